@@ -1,0 +1,1 @@
+"""One robot: a sans-I/O brain and the runtime that moves its messages."""

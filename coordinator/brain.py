@@ -1,0 +1,318 @@
+"""The coordinator brain: the clock, the task pool and the assignment (DESIGN.md layer 3).
+
+It never plans a path and never decides a negotiation. It hands out planning turns one at a
+time, books deliveries, checks safety and keeps the per-tick event record.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+
+from engine.assignment import Candidate, OpenTask, assign
+from engine.astar import min_time
+from engine.config import SimConfig
+from engine.grid import grid_of
+from engine.metrics import run_metrics
+from engine.safety import check_tick, starving
+from engine.streams import make_streams
+from engine.tasks import TaskRecord, spawn_agents, spawn_task
+from engine.types import Status
+from protocol import messages as m
+
+log = logging.getLogger(__name__)
+
+ALL = -1
+Envelope = tuple[int, m.Message]
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced."""
+
+    config: SimConfig
+    metrics: dict[str, float]
+    karma_balances: list[float]
+    negotiation_cases: dict[str, int]
+    violations: list[m.ViolationRecord]
+    starving: list[int]
+    records: list[m.TickRecord] = field(default_factory=list)
+    lost_tasks: int = 0
+
+    def row(self) -> dict:
+        """The reference's per-run row: metrics plus balances and case counts."""
+        out = dict(self.metrics)
+        out["astar_calls"] = int(self.metrics["A* Calls"])
+        out["karma_balances"] = list(self.karma_balances)
+        out["negotiation_cases"] = dict(self.negotiation_cases)
+        out["violations"] = len(self.violations)
+        out["starving_agents"] = list(self.starving)
+        return out
+
+
+class CoordinatorBrain:
+    """Lockstep clock and task service of one run."""
+
+    def __init__(self, config: SimConfig, run: str = "", streams=None) -> None:
+        self.config = config
+        self.run = run
+        self.grid = grid_of(config.size)
+        self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
+        self.ids = list(range(1, config.agents + 1))
+        self.tick = 0
+        self.seq = 0
+        self.phase = "new"
+        self.tasks: list[TaskRecord] = []
+        self.completed: dict[int, list[TaskRecord]] = {}
+        self.by_id: dict[int, TaskRecord] = {}
+        self.states: dict[int, m.State] = {}
+        self.status: dict[int, int] = {}
+        self.poses: dict[int, tuple[int, int, int]] = {}
+        self.versions: dict[int, int] = {}
+        self.reports: dict[int, m.Report] = {}
+        self.cases: Counter[str] = Counter()
+        self.violations: list[m.ViolationRecord] = []
+        self.records: list[m.TickRecord] = []
+        self.result: RunResult | None = None
+        self._task_rng = None
+        self._pending_acks = 0
+        self._order: list[int] = []
+        self._turn = 0
+        self._events: list[m.TaskEvent] = []
+        self._negotiations: list[m.NegotiationRecord] = []
+        self._restores: list[tuple[int, int]] = []
+        self._tick_violations: list[m.ViolationRecord] = []
+
+    def _msg(self, cls, **kw) -> m.Message:
+        self.seq += 1
+        return cls(run=self.run, tick=self.tick, sender=m.COORDINATOR, seq=self.seq, **kw)
+
+    @property
+    def done(self) -> bool:
+        """Whether the run has ended and its result is available."""
+        return self.result is not None
+
+    # ------------------------------------------------------------------ set-up
+    def start(self) -> list[Envelope]:
+        """Spawn agents and the initial tasks; announce the run."""
+        cfg = self.config
+        spawned = spawn_agents(self.grid, cfg.agents, self.streams.agent_spawn())
+        poses = []
+        for aid, (cell, heading) in zip(self.ids, spawned):
+            x, y = self.grid.xy(cell)
+            poses.append(m.AgentPose(aid, x, y, heading))
+            self.poses[aid] = (x, y, heading)
+            self.status[aid] = Status.IDLE
+        if cfg.loop == "benchmark":
+            # n calls at t = 0; a failed call does not stop the later ones (MODEL.md §4)
+            for _ in range(cfg.agents):
+                self._spawn_task(0)
+        self.phase = "starting"
+        return [(ALL, self._msg(m.Start, config=cfg.to_dict(), poses=poses))]
+
+    def _spawn_task(self, t: int) -> bool:
+        if self._task_rng is None:
+            self._task_rng = self.streams.task_spawn(t)
+        blocked = {self.grid.cell(x, y) for x, y, _ in self.poses.values()}
+        for task in self.tasks:
+            blocked.add(task.pickup)
+            blocked.add(task.delivery)
+        cells = spawn_task(self.grid, blocked, self._task_rng)
+        if cells is None:
+            return False
+        tid = self.tasks[-1].id + 1 if self.tasks else 1
+        rec = TaskRecord(tid, cells[0], cells[1], t)
+        self.tasks.append(rec)
+        self.by_id[tid] = rec
+        self._events.append(m.TaskEvent("spawned", tid, None, cells[0], cells[1]))
+        return True
+
+    # ------------------------------------------------------------------ dispatch
+    def handle(self, msg: m.Message) -> list[Envelope]:
+        """React to one message; returns the messages to send."""
+        kind = type(msg)
+        if kind is m.Trajectory:
+            if msg.version > self.versions.get(msg.agent, 0):
+                self.versions[msg.agent] = msg.version
+            if self.phase == "starting" and len(self.versions) == len(self.ids):
+                return self._begin_tick(1)
+            return []
+        if kind is m.State:
+            return self._on_state(msg)
+        if kind is m.AssignAck:
+            return self._on_ack(msg)
+        if kind is m.PlanDone:
+            return self._on_plan_done(msg)
+        if kind is m.Report:
+            return self._on_report(msg)
+        return []
+
+    def _begin_tick(self, t: int) -> list[Envelope]:
+        if t > self.config.ticks:
+            self.phase = "ending"
+            self.tick = t - 1
+            return [(ALL, self._msg(m.End))]
+        self.tick = t
+        self.phase = "states"
+        self.states = {}
+        self._task_rng = None
+        if t > 1 or self.config.loop != "benchmark":
+            self._events = []
+        self._negotiations, self._restores, self._tick_violations = [], [], []
+        return [(ALL, self._msg(m.Tick))]
+
+    def _on_state(self, msg: m.State) -> list[Envelope]:
+        if self.phase != "states" or msg.tick != self.tick or msg.sender not in self.status:
+            return []
+        self.states[msg.sender] = msg
+        if len(self.states) < len(self.ids):
+            return []
+        return self._after_states()
+
+    # ------------------------------------------------------------------ one tick
+    def _after_states(self) -> list[Envelope]:
+        t, grid = self.tick, self.grid
+        now = {a: (s.x, s.y, s.heading) for a, s in self.states.items()}
+        for v in check_tick(grid.size, t, self.poses, now):
+            x, y = v.cell if v.cell else (-1, -1)
+            rec = m.ViolationRecord(v.kind, list(v.agents), x, y)
+            self._tick_violations.append(rec)
+            self.violations.append(rec)
+            log.warning("safety violation: %s", v.describe())
+        self.poses = now
+        for a in self.ids:
+            s = self.states[a]
+            self.status[a] = s.status
+            if s.picked is not None:
+                rec = self.by_id.get(s.picked)
+                if rec is not None and rec.picked is None:
+                    rec.picked, rec.min_task = t, s.min_task
+                    self._events.append(m.TaskEvent("picked", rec.id, a, s.min_task))
+        out: list[Envelope] = []
+        # close finished tasks, in task-list order
+        finished = [task for task in self.tasks if task.agent is not None
+                    and self.states[task.agent].at_delivery and self.states[task.agent].task == task.id]
+        for task in finished:
+            task.completed = t
+            self.tasks.remove(task)
+            self.completed.setdefault(task.agent, []).append(task)
+            self.status[task.agent] = Status.IDLE
+            self._events.append(m.TaskEvent("delivered", task.id, task.agent))
+            out.append((task.agent, self._msg(m.Release, agent=task.agent, task=task.id)))
+        # top up the spare pool: ceil(n/2) unassigned tasks
+        spare = (len(self.ids) + 1) // 2
+        while sum(1 for task in self.tasks if task.agent is None) < spare:
+            if not self._spawn_task(t):
+                break
+        out.extend(self._assign())
+        if self._pending_acks == 0:
+            out.extend(self._start_planning())
+        else:
+            self.phase = "acks"
+        return out
+
+    def _assign(self) -> list[Envelope]:
+        t = self.tick
+        cands = []
+        for a in self.ids:
+            st = self.status[a]
+            if st == Status.IDLE or st == Status.CARRY:
+                s = self.states[a]
+                delivery = self.by_id[s.task].delivery if st == Status.CARRY else None
+                cands.append(Candidate(a, st, self.grid.cell(s.x, s.y), s.heading, s.remaining, delivery))
+        open_tasks = [OpenTask(task.id, task.pickup, task.spawned) for task in self.tasks if task.agent is None]
+        if not cands or not open_tasks:
+            return []
+        pairs = assign(self.grid, cands, open_tasks, t, self.config.alpha, self.streams.assignment(t))
+        out = []
+        for a, tid in pairs:
+            task = self.by_id[tid]
+            task.agent, task.assigned = a, t
+            self.status[a] = Status.PICKUP
+            px, py = self.grid.xy(task.pickup)
+            dx, dy = self.grid.xy(task.delivery)
+            out.append((a, self._msg(m.Assign, agent=a, task=tid, pickup_x=px, pickup_y=py,
+                                     delivery_x=dx, delivery_y=dy)))
+        self._pending_acks = len(out)
+        return out
+
+    def _on_ack(self, msg: m.AssignAck) -> list[Envelope]:
+        if self.phase != "acks" or msg.tick != self.tick:
+            return []
+        task = self.by_id.get(msg.task)
+        if task is not None and task.agent == msg.sender:
+            task.min_pickup = msg.min_pickup
+            self.status[msg.sender] = msg.status
+            self._events.append(m.TaskEvent("assigned", task.id, msg.sender, msg.min_pickup))
+            if msg.picked and task.picked is None:
+                task.picked, task.min_task = self.tick, msg.min_task
+                self._events.append(m.TaskEvent("picked", task.id, msg.sender, msg.min_task))
+        self._pending_acks -= 1
+        if self._pending_acks > 0:
+            return []
+        return self._start_planning()
+
+    def _start_planning(self) -> list[Envelope]:
+        planners = [a for a in self.ids
+                    if self.status[a] != Status.IDLE and self.states[a].remaining == 0]
+        if self.config.negotiates:
+            self.streams.planning_order(self.tick).shuffle(planners)
+        self._order = planners
+        self._turn = 0
+        self.phase = "planning"
+        return self._next_turn()
+
+    def _next_turn(self) -> list[Envelope]:
+        if self._turn < len(self._order):
+            a = self._order[self._turn]
+            self._turn += 1
+            return [(a, self._msg(m.Turn, agent=a, index=self._turn - 1))]
+        return self._end_tick()
+
+    def _on_plan_done(self, msg: m.PlanDone) -> list[Envelope]:
+        if self.phase != "planning" or msg.tick != self.tick:
+            return []
+        if self._turn == 0 or self._order[self._turn - 1] != msg.sender:
+            return []
+        self._negotiations.extend(msg.negotiations)
+        self._restores.extend((msg.sender, j) for j in msg.restores)
+        self.cases.update(msg.cases)
+        return self._next_turn()
+
+    def _end_tick(self) -> list[Envelope]:
+        agents = [m.AgentRecord(a, s.x, s.y, s.heading, s.status, s.task, s.version, s.remaining,
+                                s.balance, s.astar_calls)
+                  for a, s in sorted(self.states.items())]
+        self.records.append(m.TickRecord(self.tick, list(self._order), agents, self._events,
+                                         self._negotiations, self._restores, self._tick_violations))
+        return self._begin_tick(self.tick + 1)
+
+    # ------------------------------------------------------------------ the end
+    def _on_report(self, msg: m.Report) -> list[Envelope]:
+        if self.phase != "ending" or msg.sender not in self.status:
+            return []
+        self.reports[msg.sender] = msg
+        if len(self.reports) == len(self.ids):
+            self._finish()
+        return []
+
+    def _finish(self) -> None:
+        calls = sum(r.astar_calls for r in self.reports.values())
+        holders = []
+        for task in self.tasks:
+            if task.agent is None:
+                continue
+            trip = task.min_task if task.picked is not None else min(
+                min_time(self.grid, task.pickup, h, task.delivery) for h in range(4))
+            holders.append((task.agent, self.tick - task.assigned, task.min_pickup + trip))
+        self.result = RunResult(
+            config=self.config,
+            metrics=run_metrics(self.completed, calls),
+            karma_balances=[self.reports[a].balance for a in self.ids],
+            negotiation_cases=dict(self.cases),
+            violations=list(self.violations),
+            starving=starving(self.grid, self.tick, holders),
+            records=self.records,
+        )
+        self.phase = "done"

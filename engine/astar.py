@@ -1,0 +1,269 @@
+"""Space-time A* for orientation-aware robots: reach the goal, then rest safely (MODEL.md §7).
+
+A reservation table is a flat list ``occ`` with ``occ[t * G² + cell]`` = the id of the agent
+on that cell at time t, or -1; its depth H is ``len(occ) // G² - 1``.
+
+Two searches return the same kind of answer (an optimal route, or None):
+
+* :func:`search_exact` reproduces the reference code's open list bit for bit: entries compare
+  by (f, t) only, and among entries equal in both the binary heap's layout decides. That is what
+  makes the reference rows reproducible digit for digit.
+* :func:`search_fast` breaks (f, t) ties towards larger t (deeper first) and never pushes a
+  state that cannot reach the goal within the horizon; it returns an equally optimal route
+  after far fewer expansions. It is the default mode's planner.
+
+Unobstructed "minimum time" searches are breadth-first distance tables (:func:`min_time`).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections import deque
+
+from engine.grid import Grid
+from engine.types import Action
+
+MAX_ITERATIONS = 100_000
+
+_NAN = float("nan")
+
+
+def route_from_states(cells: list[int], heads: list[int]) -> list[int]:
+    """Actions that lead through a list of (cell, heading) states."""
+    route = []
+    for k in range(1, len(cells)):
+        if cells[k] != cells[k - 1]:
+            route.append(Action.FORWARD)
+        elif heads[k] == heads[k - 1]:
+            route.append(Action.WAIT)
+        elif heads[k] == (heads[k - 1] - 1) % 4:
+            route.append(Action.LEFT)
+        else:
+            route.append(Action.RIGHT)
+    return route
+
+
+def search_exact(
+    grid: Grid,
+    start: int,
+    heading: int,
+    goal: int,
+    occ: list[int],
+    horizon: int,
+    max_iterations: int = MAX_ITERATIONS,
+) -> list[int] | None:
+    """Reference-exact A* over the reservation table ``occ`` (MODEL.md §7 and §19)."""
+    n_cells = grid.cells
+    depth = len(occ) // n_cells - 1
+    if depth < 0:
+        return None
+    eff = min(horizon, depth)
+    xs, ys, fwd = grid.xs, grid.ys, grid.fwd
+    gx, gy = xs[goal], ys[goal]
+    push, pop = heapq.heappush, heapq.heappop
+    # Entries: (f * 4096 + t, a fresh NaN, cell, heading, t, goal_reached, parent). Two entries
+    # with equal (f, t) differ at the NaN, and NaN < NaN is False both ways: exactly the
+    # "not less in either direction" of the reference's state comparison.
+    open_list = [((abs(xs[start] - gx) + abs(ys[start] - gy)) * 4096, _NAN + 0.0,
+                  start, heading, 0, start == goal, None)]
+    visited = set()
+    last_busy: dict[int, int] = {}
+    steps = 0
+    while open_list:
+        steps += 1
+        if steps > max_iterations:
+            return None
+        entry = pop(open_list)
+        _, _, c, hd, t, gr, _ = entry
+        key = (((t * n_cells + c) << 2) | hd) << 1 | gr
+        if key in visited:
+            continue
+        visited.add(key)
+        base = t * n_cells
+        if occ[base + c] != -1:
+            continue
+        if gr:
+            lb = last_busy.get(c)
+            if lb is None:
+                lb = -1
+                for tt in range(eff, -1, -1):
+                    if occ[tt * n_cells + c] != -1:
+                        lb = tt
+                        break
+                last_busy[c] = lb
+            if lb < t:
+                return _unwind_exact(entry)
+        nt = t + 1
+        if nt > eff:
+            continue
+        nbase = base + n_cells
+        hval = 0 if gr else abs(xs[c] - gx) + abs(ys[c] - gy)
+        ngr = gr or c == goal
+        if occ[nbase + c] == -1:
+            k = (nt + hval) * 4096 + nt
+            push(open_list, (k, _NAN + 0.0, c, hd, nt, ngr, entry))
+            push(open_list, (k, _NAN + 0.0, c, (hd - 1) % 4, nt, ngr, entry))
+            push(open_list, (k, _NAN + 0.0, c, (hd + 1) % 4, nt, ngr, entry))
+        nc = fwd[c * 4 + hd]
+        if nc >= 0 and occ[nbase + nc] == -1:
+            a = occ[base + nc]
+            if a == -1 or a != occ[nbase + c]:
+                hn = 0 if gr else abs(xs[nc] - gx) + abs(ys[nc] - gy)
+                push(open_list, ((nt + hn) * 4096 + nt, _NAN + 0.0, nc, hd, nt,
+                                 gr or nc == goal, entry))
+    return None
+
+
+def _unwind_exact(entry: tuple) -> list[int]:
+    cells, heads = [], []
+    while entry is not None:
+        cells.append(entry[2])
+        heads.append(entry[3])
+        entry = entry[6]
+    cells.reverse()
+    heads.reverse()
+    return route_from_states(cells, heads)
+
+
+def search_fast(
+    grid: Grid,
+    start: int,
+    heading: int,
+    goal: int,
+    occ: list[int],
+    horizon: int,
+    max_iterations: int = MAX_ITERATIONS,
+) -> list[int] | None:
+    """Optimal reach-then-rest A* with deep-first ties, integer states and parent pointers."""
+    n_cells = grid.cells
+    depth = len(occ) // n_cells - 1
+    if depth < 0:
+        return None
+    eff = min(horizon, depth)
+    xs, ys, fwd = grid.xs, grid.ys, grid.fwd
+    gx, gy = xs[goal], ys[goal]
+    h0 = abs(xs[start] - gx) + abs(ys[start] - gy)
+    if h0 > eff:
+        return None
+    tt_span = eff + 2
+    sbits = ((eff + 1) * n_cells * 8).bit_length()
+    smask = (1 << sbits) - 1
+    # State id: ((t * G² + cell) << 3) | heading << 1 | goal_reached.
+    sid0 = (start << 3) | (heading << 1) | (start == goal)
+    open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
+    parent = {sid0: -1}
+    visited = set()
+    last_busy: dict[int, int] = {}
+    push, pop = heapq.heappush, heapq.heappop
+    steps = 0
+    while open_list:
+        steps += 1
+        if steps > max_iterations:
+            return None
+        sid = pop(open_list) & smask
+        if sid in visited:
+            continue
+        visited.add(sid)
+        q = sid >> 3
+        t, c = divmod(q, n_cells)
+        hd = (sid >> 1) & 3
+        gr = sid & 1
+        base = q - c
+        if occ[base + c] != -1:
+            continue
+        if gr:
+            lb = last_busy.get(c)
+            if lb is None:
+                lb = -1
+                for tt in range(eff, -1, -1):
+                    if occ[tt * n_cells + c] != -1:
+                        lb = tt
+                        break
+                last_busy[c] = lb
+            if lb < t:
+                return _unwind_fast(sid, parent, n_cells)
+        nt = t + 1
+        if nt > eff:
+            continue
+        nbase = base + n_cells
+        if occ[nbase + c] == -1:
+            if gr:
+                ngr, f = 1, nt
+            else:
+                ngr = 1 if c == goal else 0
+                f = nt + abs(xs[c] - gx) + abs(ys[c] - gy)
+            if f <= eff:
+                kbase = (f * tt_span + tt_span - 1 - nt) << sbits
+                sbase = (nbase + c) << 3 | ngr
+                for nh in (hd, (hd - 1) % 4, (hd + 1) % 4):
+                    s = sbase | (nh << 1)
+                    if s not in parent:
+                        parent[s] = sid
+                        push(open_list, kbase | s)
+        nc = fwd[c * 4 + hd]
+        if nc >= 0 and occ[nbase + nc] == -1:
+            a = occ[base + nc]
+            if a == -1 or a != occ[nbase + c]:
+                if gr:
+                    ngr, f = 1, nt
+                else:
+                    ngr = 1 if nc == goal else 0
+                    f = nt + abs(xs[nc] - gx) + abs(ys[nc] - gy)
+                if f <= eff:
+                    s = ((nbase + nc) << 3) | (hd << 1) | ngr
+                    if s not in parent:
+                        parent[s] = sid
+                        push(open_list, ((f * tt_span + tt_span - 1 - nt) << sbits) | s)
+    return None
+
+
+def _unwind_fast(sid: int, parent: dict[int, int], n_cells: int) -> list[int]:
+    cells, heads = [], []
+    while sid != -1:
+        cells.append((sid >> 3) % n_cells)
+        heads.append((sid >> 1) & 3)
+        sid = parent[sid]
+    cells.reverse()
+    heads.reverse()
+    return route_from_states(cells, heads)
+
+
+_DIST_CACHE: dict[tuple[int, int], list[int]] = {}
+
+
+def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
+    """Actions of the unobstructed time-optimal route from a pose to a cell (uncounted)."""
+    key = (grid.size, goal)
+    dist = _DIST_CACHE.get(key)
+    if dist is None:
+        dist = _distances_to(grid, goal)
+        _DIST_CACHE[key] = dist
+    return dist[start * 4 + heading]
+
+
+def _distances_to(grid: Grid, goal: int) -> list[int]:
+    # Reverse breadth-first search over (cell, heading): a pose reaches the goal cell in d
+    # steps if one of its successors does in d - 1.
+    n = grid.cells
+    dist = [-1] * (n * 4)
+    queue = deque()
+    for h in range(4):
+        dist[goal * 4 + h] = 0
+        queue.append(goal * 4 + h)
+    back = [[] for _ in range(n * 4)]
+    for c in range(n):
+        for h in range(4):
+            s = c * 4 + h
+            back[c * 4 + (h - 1) % 4].append(s)  # LEFT from s
+            back[c * 4 + (h + 1) % 4].append(s)  # RIGHT from s
+            nc = grid.fwd[s]
+            if nc >= 0:
+                back[nc * 4 + h].append(s)
+    while queue:
+        s = queue.popleft()
+        d = dist[s] + 1
+        for p in back[s]:
+            if dist[p] < 0:
+                dist[p] = d
+                queue.append(p)
+    return dist

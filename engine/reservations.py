@@ -1,0 +1,282 @@
+"""Committed trajectories, reservation tables and conflict detection (MODEL.md §8).
+
+A :class:`TrajectoryView` is one agent's picture of the world: the latest committed
+trajectory of every agent, and an incrementally maintained occupancy table over the planning
+depth. Tables handed to A* are flat lists (see :mod:`engine.astar`); they reproduce the
+reference semantics exactly, including the rule that where two listed agents share a
+(t, cell) the later one in the list (the higher id, in the world's list) is the one seen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from engine.grid import Grid
+from engine.types import Action
+
+
+@dataclass(frozen=True, slots=True)
+class Trajectory:
+    """A committed route: the pose at tick ``t0`` and the actions that follow it."""
+
+    agent: int
+    version: int
+    t0: int
+    cell: int
+    heading: int
+    actions: tuple[int, ...]
+    cells: tuple[int, ...] = field(default=(), compare=False)
+    heads: tuple[int, ...] = field(default=(), compare=False)
+
+    @staticmethod
+    def build(grid: Grid, agent: int, version: int, t0: int, cell: int, heading: int,
+              actions: tuple[int, ...] | list[int]) -> "Trajectory":
+        """Trajectory with its states replayed once (one state per action, plus the start)."""
+        cells, heads = replay(grid, cell, heading, actions)
+        return Trajectory(agent, version, t0, cell, heading, tuple(actions), cells, heads)
+
+    def offset(self, tick: int) -> int:
+        """Index of the state at ``tick``, held at the end."""
+        return min(max(tick - self.t0, 0), len(self.actions))
+
+    def remaining(self, tick: int) -> tuple[int, ...]:
+        """Actions still to execute after ``tick``."""
+        return self.actions[self.offset(tick):]
+
+    def cells_from(self, tick: int) -> tuple[int, ...]:
+        """Cells from ``tick`` on (relative time 0 .. remaining actions)."""
+        return self.cells[self.offset(tick):]
+
+
+def replay(grid: Grid, cell: int, heading: int, actions) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """States (cells, headings) visited by a route, start included."""
+    fwd = grid.fwd
+    cells, heads = [cell], [heading]
+    for a in actions:
+        if a == Action.FORWARD:
+            nc = fwd[cell * 4 + heading]
+            if nc >= 0:
+                cell = nc
+        elif a == Action.LEFT:
+            heading = (heading - 1) % 4
+        elif a == Action.RIGHT:
+            heading = (heading + 1) % 4
+        cells.append(cell)
+        heads.append(heading)
+    return tuple(cells), tuple(heads)
+
+
+def write_path(occ: list[int], n_cells: int, depth: int, cells, aid: int, only_free: bool) -> None:
+    """Write a path's cells (t = 0..) into a table and hold its last cell through the depth."""
+    last = len(cells) - 1
+    if only_free:
+        for t, c in enumerate(cells):
+            if t > depth:
+                return
+            i = t * n_cells + c
+            if occ[i] == -1:
+                occ[i] = aid
+        c = cells[-1]
+        for t in range(last + 1, depth + 1):
+            i = t * n_cells + c
+            if occ[i] == -1:
+                occ[i] = aid
+    else:
+        for t in range(min(last, depth + 1)):
+            occ[t * n_cells + cells[t]] = aid
+        if last <= depth:
+            start = last * n_cells + cells[-1]
+            occ[start::n_cells] = [aid] * (depth + 1 - last)
+
+
+class TrajectoryView:
+    """Latest committed trajectory of every agent, and the occupancy they imply from ``tick`` on."""
+
+    def __init__(self, grid: Grid, depth: int) -> None:
+        self.grid = grid
+        self.depth = depth  # H: table layers t = 0..H
+        self.tick = 0
+        self.trajectories: dict[int, Trajectory] = {}
+        self.ids: list[int] = []
+        size = (depth + 1) * grid.cells
+        self.occ = [-1] * size
+        # (index) -> every id that stands there, only where two or more do.
+        self.overlap: dict[int, list[int]] = {}
+        self.stamp = 0  # changes whenever the table changes (a cache key)
+
+    # ----------------------------------------------------------------- maintenance
+    def set_tick(self, tick: int) -> None:
+        """Advance the time origin; every trajectory has executed the actions in between."""
+        if tick == self.tick:
+            return
+        n = self.grid.cells
+        if tick == self.tick + 1 and not self.overlap:
+            # Layer H stays the held final cells (routes are shorter than H): drop layer 0.
+            self.occ = self.occ[n:] + self.occ[-n:]
+            self.tick = tick
+        else:
+            self.tick = tick
+            self._rebuild()
+        self.stamp += 1
+
+    def _rebuild(self) -> None:
+        n, depth = self.grid.cells, self.depth
+        self.occ = [-1] * ((depth + 1) * n)
+        self.overlap = {}
+        for aid in self.ids:
+            self._add(aid, self.trajectories[aid].cells_from(self.tick))
+
+    def update(self, traj: Trajectory) -> None:
+        """Adopt an agent's newer trajectory (older or equal versions are ignored)."""
+        old = self.trajectories.get(traj.agent)
+        if old is not None and traj.version <= old.version:
+            return
+        if len(traj.actions) > self.depth:
+            raise ValueError(f"trajectory of agent {traj.agent} is longer than the table depth {self.depth}")
+        if old is not None:
+            self._remove(old.agent, old.cells_from(self.tick))
+        else:
+            self.ids.append(traj.agent)
+            self.ids.sort()
+        self.trajectories[traj.agent] = traj
+        self._add(traj.agent, traj.cells_from(self.tick))
+        self.stamp += 1
+
+    def remove_agent(self, aid: int) -> None:
+        """Forget an agent entirely (it left the world)."""
+        old = self.trajectories.pop(aid, None)
+        if old is None:
+            return
+        self._remove(aid, old.cells_from(self.tick))
+        self.ids.remove(aid)
+        self.stamp += 1
+
+    def _indices(self, cells) -> list[int]:
+        n, depth = self.grid.cells, self.depth
+        last = len(cells) - 1
+        idx = [t * n + cells[t] for t in range(min(last, depth + 1))]
+        idx.extend(range(last * n + cells[-1], (depth + 1) * n, n))
+        return idx
+
+    def _add(self, aid: int, cells) -> None:
+        occ = self.occ
+        idx = self._indices(cells)
+        if all(occ[i] == -1 for i in idx):
+            for i in idx:
+                occ[i] = aid
+            return
+        for i in idx:
+            cur = occ[i]
+            if cur == -1:
+                occ[i] = aid
+            else:
+                lst = self.overlap.setdefault(i, [cur])
+                lst.append(aid)
+                occ[i] = max(lst)
+
+    def _remove(self, aid: int, cells) -> None:
+        occ, overlap = self.occ, self.overlap
+        for i in self._indices(cells):
+            lst = overlap.get(i)
+            if lst is None:
+                if occ[i] == aid:
+                    occ[i] = -1
+            else:
+                lst.remove(aid)
+                if len(lst) == 1:
+                    occ[i] = lst[0]
+                    del overlap[i]
+                else:
+                    occ[i] = max(lst)
+
+    # ----------------------------------------------------------------- queries
+    def cell(self, aid: int) -> int:
+        """Current cell of an agent."""
+        traj = self.trajectories[aid]
+        return traj.cells[traj.offset(self.tick)]
+
+    def heading(self, aid: int) -> int:
+        """Current heading of an agent."""
+        traj = self.trajectories[aid]
+        return traj.heads[traj.offset(self.tick)]
+
+    def remaining(self, aid: int) -> tuple[int, ...]:
+        """Actions an agent still has to execute."""
+        return self.trajectories[aid].remaining(self.tick)
+
+    def cells_now(self, aid: int) -> tuple[int, ...]:
+        """An agent's cells from now on (relative time 0..)."""
+        return self.trajectories[aid].cells_from(self.tick)
+
+    def table_excluding(self, excluded: tuple[int, ...]) -> list[int]:
+        """Reservation of every agent in the world except ``excluded`` (a fresh list)."""
+        occ = self.occ.copy()
+        overlap = self.overlap
+        n, depth = self.grid.cells, self.depth
+        for aid in excluded:
+            if aid not in self.trajectories:
+                continue
+            cells = self.cells_now(aid)
+            if not overlap:
+                last = len(cells) - 1
+                for t in range(min(last, depth + 1)):
+                    i = t * n + cells[t]
+                    if occ[i] == aid:
+                        occ[i] = -1
+                if last <= depth:
+                    start = last * n + cells[-1]
+                    occ[start::n] = [-1] * (depth + 1 - last)
+                continue
+            for i in self._indices(cells):
+                lst = overlap.get(i)
+                if lst is None:
+                    if occ[i] == aid:
+                        occ[i] = -1
+                else:
+                    rest = [a for a in lst if a not in excluded]
+                    occ[i] = max(rest) if rest else -1
+        return occ
+
+    def table_of(self, agents: list[int]) -> list[int]:
+        """Reservation of just the listed agents, written in list order (later ones win)."""
+        n, depth = self.grid.cells, self.depth
+        occ = [-1] * ((depth + 1) * n)
+        for aid in agents:
+            write_path(occ, n, depth, self.cells_now(aid), aid, only_free=False)
+        return occ
+
+    def conflicting_agents(self, me: int, cells) -> list[int]:
+        """Ids of the agents whose committed paths meet ``cells`` (vertex or swap), ascending."""
+        n, depth = self.grid.cells, self.depth
+        occ, overlap = self.occ, self.overlap
+        found: set[int] = set()
+        last = len(cells) - 1
+
+        def ids_at(i: int) -> list[int]:
+            lst = overlap.get(i)
+            if lst is not None:
+                return lst
+            a = occ[i]
+            return [a] if a != -1 else []
+
+        for t in range(depth + 1):
+            c = cells[t] if t <= last else cells[last]
+            i = t * n + c
+            a = occ[i]
+            if a != -1:
+                if overlap and i in overlap:
+                    found.update(overlap[i])
+                else:
+                    found.add(a)
+        for t in range(1, min(last, depth) + 1):
+            a_cell, b_cell = cells[t - 1], cells[t]
+            if a_cell == b_cell:
+                continue
+            before = ids_at((t - 1) * n + b_cell)
+            if before:
+                after = ids_at(t * n + a_cell)
+                for k in before:
+                    if k in after:
+                        found.add(k)
+        found.discard(me)
+        return sorted(found)

@@ -1,0 +1,75 @@
+"""The safety checker: what went wrong in one tick, as data, never an assertion."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from engine.grid import Grid
+
+
+@dataclass(frozen=True, slots=True)
+class Violation:
+    """One broken rule at one tick."""
+
+    tick: int
+    kind: str  # "vertex", "swap", "illegal_move", "out_of_grid"
+    agents: tuple[int, ...]
+    cell: tuple[int, int] | None = None
+
+    def describe(self) -> str:
+        """One human-readable line."""
+        where = f" at {self.cell}" if self.cell is not None else ""
+        return f"t={self.tick}: {self.kind} of agent(s) {', '.join(map(str, self.agents))}{where}"
+
+
+def check_tick(size: int, tick: int, before: dict[int, tuple[int, int, int]],
+               after: dict[int, tuple[int, int, int]]) -> list[Violation]:
+    """Vertex and swap conflicts, illegal moves and positions off the grid, from two snapshots.
+
+    Poses are (x, y, heading); agents missing from ``before`` are only checked for vertex
+    conflicts and bounds.
+    """
+    out: list[Violation] = []
+    seen: dict[tuple[int, int], int] = {}
+    for aid in sorted(after):
+        x, y, h = after[aid]
+        if not (0 <= x < size and 0 <= y < size) or h not in (0, 1, 2, 3):
+            out.append(Violation(tick, "out_of_grid", (aid,), (x, y)))
+        other = seen.get((x, y))
+        if other is not None:
+            out.append(Violation(tick, "vertex", (other, aid), (x, y)))
+        else:
+            seen[(x, y)] = aid
+        prev = before.get(aid)
+        if prev is None:
+            continue
+        px, py, ph = prev
+        dx, dy = x - px, y - py
+        moved = abs(dx) + abs(dy)
+        turned = (h - ph) % 4
+        legal = (moved == 0 and turned in (0, 1, 3)) or (
+            moved == 1 and turned == 0 and (dx, dy) == ((0, 1), (1, 0), (0, -1), (-1, 0))[ph])
+        if not legal:
+            out.append(Violation(tick, "illegal_move", (aid,), (x, y)))
+    by_cell = {(p[0], p[1]): aid for aid, p in before.items()}
+    for aid in sorted(after):
+        prev = before.get(aid)
+        if prev is None:
+            continue
+        x, y, _ = after[aid]
+        if (x, y) == (prev[0], prev[1]):
+            continue
+        other = by_cell.get((x, y))
+        if other is not None and other != aid and other > aid and other in after:
+            ox, oy, _ = after[other]
+            if (ox, oy) == (prev[0], prev[1]):
+                out.append(Violation(tick, "swap", (aid, other), (x, y)))
+    return out
+
+
+def starving(grid: Grid, tick: int, holders: list[tuple[int, int, int]]) -> list[int]:
+    """Agents holding a task longer than 4 × its unobstructed time + 50 ticks.
+
+    ``holders`` lists (agent, ticks held, unobstructed time of the whole trip).
+    """
+    return [aid for aid, held, unobstructed in holders if held > 4 * unobstructed + 50]

@@ -1,0 +1,64 @@
+"""Task records and spawning (MODEL.md §2, §3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.grid import Grid
+
+
+@dataclass(slots=True)
+class TaskRecord:
+    """One pickup-and-delivery task as the coordinator books it."""
+
+    id: int
+    pickup: int  # cell
+    delivery: int  # cell
+    spawned: int
+    agent: int | None = None
+    assigned: int | None = None
+    picked: int | None = None
+    completed: int | None = None
+    min_pickup: int = 0
+    min_task: int = 0
+    lost: bool = False
+
+    def task_time(self, v1: bool = False) -> int:
+        """Completed minus assigned (v2) or minus spawned (v1)."""
+        return self.completed - (self.spawned if v1 else self.assigned)
+
+    def service_time(self) -> int:
+        """Completed minus picked up."""
+        return self.completed - self.picked
+
+    def delay(self) -> int:
+        """Task time beyond the unobstructed pickup drive and delivery drive."""
+        return self.task_time() - self.min_pickup - self.min_task
+
+
+def spawn_agents(grid: Grid, n: int, rng: np.random.Generator) -> list[tuple[int, int]]:
+    """(cell, heading) of n agents: a free cell, then a heading, one agent after the other."""
+    free = list(range(grid.cells))
+    out = []
+    for _ in range(n):
+        if not free:
+            raise ValueError("no free cell left to spawn an agent")
+        idx = int(rng.choice(len(free)))
+        cell = free.pop(idx)
+        heading = int(rng.choice([0, 1, 2, 3]))
+        out.append((cell, heading))
+    return out
+
+
+def spawn_task(grid: Grid, blocked: set[int], rng: np.random.Generator) -> tuple[int, int] | None:
+    """Pickup and delivery cells for a new task, or None (nothing drawn) when none fit."""
+    cands = [c for c in grid.task_cells if c not in blocked]
+    if not cands:
+        return None
+    pickup = cands.pop(int(rng.choice(len(cands))))
+    if not cands:
+        return None
+    delivery = cands[int(rng.choice(len(cands)))]
+    return pickup, delivery

@@ -1,0 +1,1 @@
+"""The wire contract: one msgspec Struct per message, one codec, every key expression."""

@@ -1,0 +1,33 @@
+"""The one codec: msgpack on the wire, with one error for anything that is not ours."""
+
+from __future__ import annotations
+
+import msgspec
+
+from protocol.messages import PROTOCOL_VERSION, AnyMessage, Message
+
+
+class ProtocolError(ValueError):
+    """A message that cannot be decoded, is of the wrong shape, or speaks another version."""
+
+
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder(AnyMessage)
+
+
+def encode(msg: Message) -> bytes:
+    """Bytes of a message."""
+    return _encoder.encode(msg)
+
+
+def decode(data: bytes) -> Message:
+    """A message from bytes, or :class:`ProtocolError` naming what is wrong."""
+    try:
+        msg = _decoder.decode(data)
+    except msgspec.ValidationError as exc:
+        raise ProtocolError(f"malformed message: {exc}") from None
+    except msgspec.DecodeError as exc:
+        raise ProtocolError(f"undecodable message: {exc}") from None
+    if msg.v != PROTOCOL_VERSION:
+        raise ProtocolError(f"protocol version {msg.v} is not {PROTOCOL_VERSION}")
+    return msg

@@ -1,0 +1,246 @@
+"""Every message of the system, one frozen msgspec Struct each, in one tagged union.
+
+Coordinator id is 0; agents are 1..n. Every message carries the protocol version, the run id,
+the tick, the sender and the sender's sequence number, so receivers can drop duplicates,
+stale ticks and foreign runs. Infeasible costs travel as ``None`` (never a magic number).
+"""
+
+from __future__ import annotations
+
+from typing import Union
+
+import msgspec
+
+PROTOCOL_VERSION = 1
+COORDINATOR = 0
+
+
+class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):
+    """Header common to every message."""
+
+    v: int = PROTOCOL_VERSION
+    run: str = ""
+    tick: int
+    sender: int
+    seq: int = 0
+
+
+class AgentPose(msgspec.Struct, frozen=True, array_like=True):
+    """An agent's spawn pose."""
+
+    agent: int
+    x: int
+    y: int
+    heading: int
+
+
+class Start(Message, tag=True):
+    """Coordinator → all: the run's configuration and every agent's spawn pose."""
+
+    config: dict
+    poses: list[AgentPose]
+
+
+class Tick(Message, tag=True):
+    """Coordinator → all: execute one action and report your state."""
+
+
+class State(Message, tag=True):
+    """Agent → coordinator: pose and status after this tick's action."""
+
+    x: int
+    y: int
+    heading: int
+    status: int
+    task: int | None
+    remaining: int
+    balance: float
+    version: int
+    at_delivery: bool = False
+    picked: int | None = None  # task picked up in this tick's action
+    min_task: int = 0  # its unobstructed delivery time, when picked
+    astar_calls: int = 0  # cumulative counted A* calls of this agent
+
+
+class Trajectory(Message, tag=True):
+    """Agent → all: a newly committed route from the pose at ``t0``."""
+
+    agent: int
+    version: int
+    t0: int
+    x: int
+    y: int
+    heading: int
+    actions: list[int]
+
+
+class Release(Message, tag=True):
+    """Coordinator → agent: your delivery is booked; you are idle."""
+
+    agent: int
+    task: int
+
+
+class Assign(Message, tag=True):
+    """Coordinator → agent: drive this task."""
+
+    agent: int
+    task: int
+    pickup_x: int
+    pickup_y: int
+    delivery_x: int
+    delivery_y: int
+
+
+class AssignAck(Message, tag=True):
+    """Agent → coordinator: the task's unobstructed times as the agent measured them."""
+
+    task: int
+    status: int
+    min_pickup: int
+    picked: bool
+    min_task: int
+
+
+class Turn(Message, tag=True):
+    """Coordinator → agent: your planning turn in this tick."""
+
+    agent: int
+    index: int
+
+
+class NegotiationRecord(msgspec.Struct, frozen=True, array_like=True):
+    """One negotiation as both sides saw it."""
+
+    planner: int
+    other: int
+    round: int
+    delta_i: int | None
+    delta_j: int | None
+    alternative: bool
+    idle: bool
+    coin: bool | None
+    other_yields: bool
+    payment: float
+
+
+class PlanDone(Message, tag=True):
+    """Agent → coordinator: my turn is over; the versions I ended with."""
+
+    agent: int
+    route_len: int
+    versions: list[tuple[int, int]]
+    negotiations: list[NegotiationRecord]
+    restores: list[int]
+    cases: dict[str, int]
+
+
+class Offer(Message, tag=True):
+    """Planner i → j: my candidate path conflicts with yours."""
+
+    to: int
+    round: int
+    actions: list[int]
+    delta_i: int | None
+    balance: float
+    versions: list[tuple[int, int]]
+
+
+class Bid(Message, tag=True):
+    """j → planner i: what avoiding your path would cost me, and my alternative."""
+
+    to: int
+    round: int
+    delta_j: int | None
+    has_alternative: bool
+    alternative: list[int]
+    idle: bool
+    balance: float
+
+
+class Decision(Message, tag=True):
+    """Planner i → j: the outcome, the version j's alternative gets, and the payment to j."""
+
+    to: int
+    round: int
+    other_yields: bool
+    coin: bool | None
+    version: int
+    payment: float
+
+
+class Restore(Message, tag=True):
+    """Planner i → j: my turn failed; take back the route you had before yielding to me."""
+
+    to: int
+    version: int
+    actions: list[int]
+
+
+class Levy(Message, tag=True):
+    """Planner i → all: pay-to-society, everyone but the yielder pays it a share of Δ."""
+
+    yielder: int
+    delta: int
+    round: int
+
+
+class End(Message, tag=True):
+    """Coordinator → all: the run is over; report your totals."""
+
+
+class Report(Message, tag=True):
+    """Agent → coordinator: final counters."""
+
+    astar_calls: int
+    balance: float
+
+
+AnyMessage = Union[Start, Tick, State, Trajectory, Release, Assign, AssignAck, Turn, PlanDone,
+                   Offer, Bid, Decision, Restore, Levy, End, Report]
+
+
+class AgentRecord(msgspec.Struct, frozen=True, array_like=True):
+    """One agent's line in a tick's event record."""
+
+    agent: int
+    x: int
+    y: int
+    heading: int
+    status: int
+    task: int | None
+    version: int
+    remaining: int
+    balance: float
+    astar_calls: int
+
+
+class TaskEvent(msgspec.Struct, frozen=True, array_like=True):
+    """Something that happened to a task: spawned, assigned, picked, delivered, returned, lost."""
+
+    kind: str
+    task: int
+    agent: int | None
+    a: int = 0  # spawned: pickup cell; assigned: min pickup time; picked: min task time
+    b: int = 0  # spawned: delivery cell
+
+
+class ViolationRecord(msgspec.Struct, frozen=True, array_like=True):
+    """A safety violation."""
+
+    kind: str
+    agents: list[int]
+    x: int
+    y: int
+
+
+class TickRecord(msgspec.Struct, frozen=True):
+    """The engine's event record of one tick, compared between simulator and processes."""
+
+    tick: int
+    order: list[int]
+    agents: list[AgentRecord]
+    tasks: list[TaskEvent]
+    negotiations: list[NegotiationRecord]
+    restores: list[tuple[int, int]]
+    violations: list[ViolationRecord]

@@ -1,0 +1,1 @@
+"""The in-process simulator: the same brains and messages over an in-memory bus."""

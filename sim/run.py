@@ -1,0 +1,35 @@
+"""Run one simulation: a coordinator brain and n agent brains over the in-memory bus."""
+
+from __future__ import annotations
+
+import time
+
+from agent.brain import AgentBrain
+from coordinator.brain import CoordinatorBrain, RunResult
+from engine.config import SimConfig
+from engine.grid import grid_of
+from engine.reservations import TrajectoryView
+from engine.streams import make_streams
+from sim.bus import Bus
+
+
+def simulate(config: SimConfig, wire: bool = False) -> RunResult:
+    """Run a whole simulation in this process and return its result."""
+    t0 = time.perf_counter()
+    # Over a synchronous bus every agent would hold an identical cache of the committed
+    # trajectories, so they share one (each update is applied once; versions make the
+    # repeats no-ops).
+    view = TrajectoryView(grid_of(config.size), config.depth)
+    # Keyed streams are derived anew by whoever draws; the reference mode's single generator
+    # is consumed by every brain in turn, so they must all hold the same one.
+    streams = make_streams(config.streams, config.seed)
+    coordinator = CoordinatorBrain(config, streams=streams)
+    agents = {a: AgentBrain(a, config, view=view, streams=streams) for a in coordinator.ids}
+    bus = Bus(coordinator, agents, wire=wire)
+    bus.run(coordinator.start())
+    if coordinator.result is None:
+        raise RuntimeError(f"the run stopped in phase {coordinator.phase!r} at tick {coordinator.tick}")
+    result = coordinator.result
+    result.wall_seconds = time.perf_counter() - t0
+    result.message_counts = dict(bus.counts)
+    return result
