@@ -137,6 +137,9 @@ class AgentBrain:
     def _on_trajectory(self, msg: m.Trajectory) -> None:
         if msg.agent == self.id:
             return
+        known = self.view.trajectories.get(msg.agent)
+        if known is not None and known.version >= msg.version:
+            return
         self.view.update(Traj.build(self.grid, msg.agent, msg.version, msg.t0,
                                     self.grid.cell(msg.x, msg.y), msg.heading, msg.actions))
 

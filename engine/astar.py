@@ -21,9 +21,12 @@ import heapq
 from collections import deque
 
 from engine.grid import Grid
+from engine.reservations import Table
 from engine.types import Action
 
 MAX_ITERATIONS = 100_000
+#: Pops after which a search first asks whether it can succeed at all (see :func:`hopeless`).
+PROOF_AFTER = 48
 
 _NAN = float("nan")
 
@@ -48,13 +51,14 @@ def search_exact(
     start: int,
     heading: int,
     goal: int,
-    occ: list[int],
+    table: Table,
     horizon: int,
     max_iterations: int = MAX_ITERATIONS,
 ) -> list[int] | None:
     """Reference-exact A* over the reservation table ``occ`` (MODEL.md §7 and §19)."""
     n_cells = grid.cells
-    depth = len(occ) // n_cells - 1
+    occ = table.occ
+    depth = table.depth
     if depth < 0:
         return None
     eff = min(horizon, depth)
@@ -72,6 +76,8 @@ def search_exact(
     while open_list:
         steps += 1
         if steps > max_iterations:
+            return None
+        if steps == PROOF_AFTER and hopeless(grid, start, goal, table, eff):
             return None
         entry = pop(open_list)
         _, _, c, hd, t, gr, _ = entry
@@ -130,19 +136,21 @@ def search_fast(
     start: int,
     heading: int,
     goal: int,
-    occ: list[int],
+    table: Table,
     horizon: int,
     max_iterations: int = MAX_ITERATIONS,
 ) -> list[int] | None:
-    """Optimal reach-then-rest A* with deep-first ties, integer states and parent pointers."""
+    """Optimal reach-then-rest A*: deep-first ties, integer states, parent pointers, and the
+    exact unobstructed time-to-goal (turns included) as the heuristic instead of Manhattan."""
     n_cells = grid.cells
-    depth = len(occ) // n_cells - 1
+    occ = table.occ
+    depth = table.depth
     if depth < 0:
         return None
     eff = min(horizon, depth)
-    xs, ys, fwd = grid.xs, grid.ys, grid.fwd
-    gx, gy = xs[goal], ys[goal]
-    h0 = abs(xs[start] - gx) + abs(ys[start] - gy)
+    fwd = grid.fwd
+    dist = _distance_table(grid, goal)
+    h0 = dist[start * 4 + heading]
     if h0 > eff:
         return None
     tt_span = eff + 2
@@ -150,9 +158,14 @@ def search_fast(
     smask = (1 << sbits) - 1
     # State id: ((t * G² + cell) << 3) | heading << 1 | goal_reached.
     sid0 = (start << 3) | (heading << 1) | (start == goal)
+    if occ[start] != -1:
+        return None
+    if not any(table.masks[: eff + 1]):
+        return _descend(grid, start, heading, goal, dist)
     open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
+    # Every state is pushed once, by its first parent, and only onto free cells, so a popped
+    # state needs neither a closed set nor a second occupancy check.
     parent = {sid0: -1}
-    visited = set()
     last_busy: dict[int, int] = {}
     push, pop = heapq.heappush, heapq.heappop
     steps = 0
@@ -160,17 +173,14 @@ def search_fast(
         steps += 1
         if steps > max_iterations:
             return None
+        if steps == PROOF_AFTER and hopeless(grid, start, goal, table, eff):
+            return None
         sid = pop(open_list) & smask
-        if sid in visited:
-            continue
-        visited.add(sid)
         q = sid >> 3
         t, c = divmod(q, n_cells)
         hd = (sid >> 1) & 3
         gr = sid & 1
         base = q - c
-        if occ[base + c] != -1:
-            continue
         if gr:
             lb = last_busy.get(c)
             if lb is None:
@@ -186,35 +196,49 @@ def search_fast(
         if nt > eff:
             continue
         nbase = base + n_cells
+        low = tt_span - 1 - nt
         if occ[nbase + c] == -1:
-            if gr:
-                ngr, f = 1, nt
-            else:
-                ngr = 1 if c == goal else 0
-                f = nt + abs(xs[c] - gx) + abs(ys[c] - gy)
-            if f <= eff:
-                kbase = (f * tt_span + tt_span - 1 - nt) << sbits
-                sbase = (nbase + c) << 3 | ngr
-                for nh in (hd, (hd - 1) % 4, (hd + 1) % 4):
+            ngr = 1 if (gr or c == goal) else 0
+            sbase = (nbase + c) << 3 | ngr
+            for nh in (hd, (hd - 1) % 4, (hd + 1) % 4):
+                f = nt if ngr else nt + dist[c * 4 + nh]
+                if f <= eff:
                     s = sbase | (nh << 1)
                     if s not in parent:
                         parent[s] = sid
-                        push(open_list, kbase | s)
+                        push(open_list, ((f * tt_span + low) << sbits) | s)
         nc = fwd[c * 4 + hd]
         if nc >= 0 and occ[nbase + nc] == -1:
             a = occ[base + nc]
             if a == -1 or a != occ[nbase + c]:
-                if gr:
-                    ngr, f = 1, nt
-                else:
-                    ngr = 1 if nc == goal else 0
-                    f = nt + abs(xs[nc] - gx) + abs(ys[nc] - gy)
+                ngr = 1 if (gr or nc == goal) else 0
+                f = nt if ngr else nt + dist[nc * 4 + hd]
                 if f <= eff:
                     s = ((nbase + nc) << 3) | (hd << 1) | ngr
                     if s not in parent:
                         parent[s] = sid
-                        push(open_list, ((f * tt_span + tt_span - 1 - nt) << sbits) | s)
+                        push(open_list, ((f * tt_span + low) << sbits) | s)
     return None
+
+
+def _descend(grid: Grid, start: int, heading: int, goal: int, dist: list[int]) -> list[int]:
+    """An optimal route on an empty table: follow the distance table down to the goal."""
+    route = []
+    c, h = start, heading
+    fwd = grid.fwd
+    while c != goal:
+        d = dist[c * 4 + h]
+        nc = fwd[c * 4 + h]
+        if nc >= 0 and dist[nc * 4 + h] == d - 1:
+            route.append(Action.FORWARD)
+            c = nc
+        elif dist[c * 4 + (h - 1) % 4] == d - 1:
+            route.append(Action.LEFT)
+            h = (h - 1) % 4
+        else:
+            route.append(Action.RIGHT)
+            h = (h + 1) % 4
+    return route
 
 
 def _unwind_fast(sid: int, parent: dict[int, int], n_cells: int) -> list[int]:
@@ -228,17 +252,65 @@ def _unwind_fast(sid: int, parent: dict[int, int], n_cells: int) -> list[int]:
     return route_from_states(cells, heads)
 
 
+_MASKS: dict[int, tuple[int, int, int]] = {}
+
+
+def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
+    """Whether no route can exist: reachability in a relaxation of the search (any direction,
+    no turning, no swap rule) over the table's bitmasks, a few big-int ops per layer. Only a
+    proof of failure is acted on, so exact searches stay exact."""
+    masks = table.masks
+    n = grid.size
+    consts = _MASKS.get(n)
+    if consts is None:
+        full = (1 << grid.cells) - 1
+        not_ymax = sum(1 << c for c in range(grid.cells) if grid.ys[c] != n - 1)
+        not_ymin = sum(1 << c for c in range(grid.cells) if grid.ys[c] != 0)
+        consts = _MASKS[n] = (full, not_ymax, not_ymin)
+    full, not_ymax, not_ymin = consts
+    free = [full & ~masks[t] for t in range(eff + 1)]
+    sbit, gbit = 1 << start, 1 << goal
+    if not free[0] & sbit:
+        return True
+    rest = [0] * (eff + 1)  # cells free from t through eff
+    acc = full
+    for t in range(eff, -1, -1):
+        acc &= free[t]
+        rest[t] = acc
+    if start == goal:
+        ng, gr = 0, sbit
+    else:
+        ng, gr = sbit, 0
+    for t in range(eff + 1):
+        if gr & rest[t]:
+            return False
+        if t == eff:
+            break
+        f = free[t + 1]
+        e_ng = (ng | ((ng << n) & full) | (ng >> n) | ((ng & not_ymax) << 1) | ((ng & not_ymin) >> 1)) & f
+        e_gr = (gr | ((gr << n) & full) | (gr >> n) | ((gr & not_ymax) << 1) | ((gr & not_ymin) >> 1)) & f
+        gr = e_gr | (e_ng & gbit)
+        ng = e_ng & ~gbit
+        if not (ng or gr):
+            return True
+    return True
+
+
 _DIST_CACHE: dict[tuple[int, int], list[int]] = {}
 
 
-def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
-    """Actions of the unobstructed time-optimal route from a pose to a cell (uncounted)."""
+def _distance_table(grid: Grid, goal: int) -> list[int]:
     key = (grid.size, goal)
     dist = _DIST_CACHE.get(key)
     if dist is None:
         dist = _distances_to(grid, goal)
         _DIST_CACHE[key] = dist
-    return dist[start * 4 + heading]
+    return dist
+
+
+def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
+    """Actions of the unobstructed time-optimal route from a pose to a cell (uncounted)."""
+    return _distance_table(grid, goal)[start * 4 + heading]
 
 
 def _distances_to(grid: Grid, goal: int) -> list[int]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from engine.astar import min_time, search_exact, search_fast
 from engine.grid import Grid
-from engine.reservations import TrajectoryView, write_path
+from engine.reservations import Table, TrajectoryView
 from engine.types import INF
 
 
@@ -21,34 +21,60 @@ class Planner:
         self.max_iterations = max_iterations
         self.search = search_exact if exact else search_fast
         self.calls = 0
+        self.cache_hits = 0
+        # A search is a pure function of its pose, goal and table; a table is a pure function
+        # of the trajectories in it. Within a tick the negotiation asks the same question
+        # often (a hypothetical plan becomes the next round's plan when the planner yields),
+        # so answers are memoised per tick. Every request still counts as a logical A* call.
+        self._memo: dict[tuple, list[int] | None] = {}
+        self._memo_tick = -1
 
-    def astar(self, start: int, heading: int, goal: int, occ: list[int]) -> list[int] | None:
+    def astar(self, start: int, heading: int, goal: int, table: Table) -> list[int] | None:
         """One counted A* call."""
         self.calls += 1
-        return self.search(self.grid, start, heading, goal, occ, self.horizon, self.max_iterations)
+        return self.search(self.grid, start, heading, goal, table, self.horizon, self.max_iterations)
+
+    def _cached(self, view: TrajectoryView, key: tuple, build, start: int, heading: int, goal: int):
+        if view.tick != self._memo_tick:
+            self._memo.clear()
+            self._memo_tick = view.tick
+        self.calls += 1
+        if key in self._memo:
+            self.cache_hits += 1
+            return self._memo[key]
+        route = self.search(self.grid, start, heading, goal, build(), self.horizon, self.max_iterations)
+        self._memo[key] = route
+        return route
 
     # ------------------------------------------------------------------ building blocks
     def plan_around(self, view: TrajectoryView, me: int, goal: int, considered: list[int]) -> list[int] | None:
         """Shortest route to ``goal`` that avoids only the ``considered`` agents (list order)."""
-        return self.astar(view.cell(me), view.heading(me), goal, view.table_of(considered))
+        cell, heading = view.cell(me), view.heading(me)
+        trajs = view.trajectories
+        key = ("around", cell, heading, goal, tuple((a, trajs[a].version) for a in considered))
+        return self._cached(view, key, lambda: view.table_of(considered), cell, heading, goal)
 
-    def parking(self, occ: list[int], cell: int, heading: int) -> list[int] | None:
+    def around_everyone(self, view: TrajectoryView, me: int, goal: int) -> list[int] | None:
+        """Shortest route to ``goal`` around every other agent's committed trajectory."""
+        cell, heading = view.cell(me), view.heading(me)
+        key = ("all", view.stamp, me, cell, heading, goal)
+        return self._cached(view, key, lambda: view.table_excluding((me,)), cell, heading, goal)
+
+    def parking(self, table: Table, cell: int, heading: int) -> list[int] | None:
         """Route to the nearest cell within ±2 that stays free for the whole table (§12)."""
-        n = self.grid.cells
+        n, occ = self.grid.cells, table.occ
         for c in self.grid.parking_candidates(cell):
             if max(occ[c::n]) == -1:
-                route = self.astar(cell, heading, c, occ)
+                route = self.astar(cell, heading, c, table)
                 if route is not None:
                     return route
         return None
 
     def token_passing(self, view: TrajectoryView, me: int, goal: int, step_aside: bool) -> list[int] | None:
         """Route around everybody's committed trajectory; a busy agent may step aside (§9)."""
-        occ = view.table_excluding((me,))
-        cell, heading = view.cell(me), view.heading(me)
-        route = self.astar(cell, heading, goal, occ)
+        route = self.around_everyone(view, me, goal)
         if route is None and step_aside:
-            route = self.parking(occ, cell, heading)
+            route = self.parking(view.table_excluding((me,)), view.cell(me), view.heading(me))
         return route
 
     def prioritise(self, view: TrajectoryView, me: int, goal: int, considered: list[int],
@@ -73,12 +99,12 @@ class Planner:
         cell, heading = view.cell(me), view.heading(me)
         if fix_unplanned and current == 0 and goal is not None:
             current = min_time(self.grid, cell, heading, goal)
-        occ = view.table_excluding((me, *without))
-        write_path(occ, self.grid.cells, view.depth, avoid_cells, me, only_free=True)
+        table = view.table_excluding((me, *without))
+        table.write_path(avoid_cells, me, only_free=True)
         if goal is not None:
-            alt = self.astar(cell, heading, goal, occ)
+            alt = self.astar(cell, heading, goal, table)
         else:
-            alt = self.parking(occ, cell, heading)
+            alt = self.parking(table, cell, heading)
             if idle_infeasible:
                 return INF, alt
         if alt is None:
@@ -87,8 +113,12 @@ class Planner:
 
     def own_cost(self, view: TrajectoryView, me: int, goal: int, other: int, route_len: int) -> int:
         """Δ_i: what avoiding ``other``'s current path (around everyone) costs the planner."""
-        occ = view.table_excluding((me,))
-        # The reference writes the other's path with the planner's own id, into free cells only.
-        write_path(occ, self.grid.cells, view.depth, view.cells_now(other), me, only_free=True)
-        alt = self.astar(view.cell(me), view.heading(me), goal, occ)
+        if view.owns_all_cells(other):
+            # The reference writes the other's path with the planner's own id into free cells
+            # only; where every one of them already holds the other's id that changes nothing.
+            alt = self.around_everyone(view, me, goal)
+        else:
+            table = view.table_excluding((me,))
+            table.write_path(view.cells_now(other), me, only_free=True)
+            alt = self.astar(view.cell(me), view.heading(me), goal, table)
         return INF if alt is None else len(alt) - route_len

@@ -66,27 +66,53 @@ def replay(grid: Grid, cell: int, heading: int, actions) -> tuple[tuple[int, ...
     return tuple(cells), tuple(heads)
 
 
-def write_path(occ: list[int], n_cells: int, depth: int, cells, aid: int, only_free: bool) -> None:
-    """Write a path's cells (t = 0..) into a table and hold its last cell through the depth."""
-    last = len(cells) - 1
-    if only_free:
-        for t, c in enumerate(cells):
-            if t > depth:
-                return
-            i = t * n_cells + c
-            if occ[i] == -1:
-                occ[i] = aid
-        c = cells[-1]
-        for t in range(last + 1, depth + 1):
-            i = t * n_cells + c
-            if occ[i] == -1:
-                occ[i] = aid
-    else:
-        for t in range(min(last, depth + 1)):
-            occ[t * n_cells + cells[t]] = aid
-        if last <= depth:
-            start = last * n_cells + cells[-1]
-            occ[start::n_cells] = [aid] * (depth + 1 - last)
+class Table:
+    """A reservation table: ``occ[t * G² + cell]`` = id or -1, and per layer a bitmask of the
+    occupied cells (bit ``cell``), which lets A* prove a search hopeless in a few big-int ops."""
+
+    __slots__ = ("occ", "masks", "n_cells", "depth")
+
+    def __init__(self, occ: list[int], masks: list[int], n_cells: int) -> None:
+        self.occ = occ
+        self.masks = masks
+        self.n_cells = n_cells
+        self.depth = len(masks) - 1
+
+    @staticmethod
+    def empty(n_cells: int, depth: int) -> "Table":
+        """A table with nobody in it."""
+        return Table([-1] * ((depth + 1) * n_cells), [0] * (depth + 1), n_cells)
+
+    def write_path(self, cells, aid: int, only_free: bool) -> None:
+        """Write a path's cells (t = 0..) and hold its last cell through the depth."""
+        occ, masks, n, depth = self.occ, self.masks, self.n_cells, self.depth
+        last = len(cells) - 1
+        if only_free:
+            for t, c in enumerate(cells):
+                if t > depth:
+                    return
+                i = t * n + c
+                if occ[i] == -1:
+                    occ[i] = aid
+                    masks[t] |= 1 << c
+            c = cells[-1]
+            bit = 1 << c
+            for t in range(last + 1, depth + 1):
+                i = t * n + c
+                if occ[i] == -1:
+                    occ[i] = aid
+                    masks[t] |= bit
+        else:
+            for t in range(min(last, depth + 1)):
+                c = cells[t]
+                occ[t * n + c] = aid
+                masks[t] |= 1 << c
+            if last <= depth:
+                c = cells[-1]
+                occ[last * n + c::n] = [aid] * (depth + 1 - last)
+                bit = 1 << c
+                for t in range(last, depth + 1):
+                    masks[t] |= bit
 
 
 class TrajectoryView:
@@ -100,6 +126,7 @@ class TrajectoryView:
         self.ids: list[int] = []
         size = (depth + 1) * grid.cells
         self.occ = [-1] * size
+        self.masks = [0] * (depth + 1)
         # (index) -> every id that stands there, only where two or more do.
         self.overlap: dict[int, list[int]] = {}
         self.stamp = 0  # changes whenever the table changes (a cache key)
@@ -113,6 +140,7 @@ class TrajectoryView:
         if tick == self.tick + 1 and not self.overlap:
             # Layer H stays the held final cells (routes are shorter than H): drop layer 0.
             self.occ = self.occ[n:] + self.occ[-n:]
+            self.masks = self.masks[1:] + self.masks[-1:]
             self.tick = tick
         else:
             self.tick = tick
@@ -122,6 +150,7 @@ class TrajectoryView:
     def _rebuild(self) -> None:
         n, depth = self.grid.cells, self.depth
         self.occ = [-1] * ((depth + 1) * n)
+        self.masks = [0] * (depth + 1)
         self.overlap = {}
         for aid in self.ids:
             self._add(aid, self.trajectories[aid].cells_from(self.tick))
@@ -159,8 +188,10 @@ class TrajectoryView:
         return idx
 
     def _add(self, aid: int, cells) -> None:
-        occ = self.occ
+        occ, masks, n = self.occ, self.masks, self.grid.cells
         idx = self._indices(cells)
+        for i in idx:
+            masks[i // n] |= 1 << (i % n)
         if all(occ[i] == -1 for i in idx):
             for i in idx:
                 occ[i] = aid
@@ -175,12 +206,13 @@ class TrajectoryView:
                 occ[i] = max(lst)
 
     def _remove(self, aid: int, cells) -> None:
-        occ, overlap = self.occ, self.overlap
+        occ, overlap, masks, n = self.occ, self.overlap, self.masks, self.grid.cells
         for i in self._indices(cells):
             lst = overlap.get(i)
             if lst is None:
                 if occ[i] == aid:
                     occ[i] = -1
+                    masks[i // n] &= ~(1 << (i % n))
             else:
                 lst.remove(aid)
                 if len(lst) == 1:
@@ -208,9 +240,15 @@ class TrajectoryView:
         """An agent's cells from now on (relative time 0..)."""
         return self.trajectories[aid].cells_from(self.tick)
 
-    def table_excluding(self, excluded: tuple[int, ...]) -> list[int]:
-        """Reservation of every agent in the world except ``excluded`` (a fresh list)."""
+    def owns_all_cells(self, aid: int) -> bool:
+        """Whether the table shows ``aid`` at every (t, cell) of its path (no one overlaps it)."""
+        occ = self.occ
+        return all(occ[i] == aid for i in self._indices(self.cells_now(aid)))
+
+    def table_excluding(self, excluded: tuple[int, ...]) -> Table:
+        """Reservation of every agent in the world except ``excluded`` (a fresh table)."""
         occ = self.occ.copy()
+        masks = self.masks.copy()
         overlap = self.overlap
         n, depth = self.grid.cells, self.depth
         for aid in excluded:
@@ -220,30 +258,37 @@ class TrajectoryView:
             if not overlap:
                 last = len(cells) - 1
                 for t in range(min(last, depth + 1)):
-                    i = t * n + cells[t]
+                    c = cells[t]
+                    i = t * n + c
                     if occ[i] == aid:
                         occ[i] = -1
+                        masks[t] &= ~(1 << c)
                 if last <= depth:
-                    start = last * n + cells[-1]
-                    occ[start::n] = [-1] * (depth + 1 - last)
+                    c = cells[-1]
+                    occ[last * n + c::n] = [-1] * (depth + 1 - last)
+                    keep = ~(1 << c)
+                    for t in range(last, depth + 1):
+                        masks[t] &= keep
                 continue
             for i in self._indices(cells):
                 lst = overlap.get(i)
                 if lst is None:
                     if occ[i] == aid:
                         occ[i] = -1
+                        masks[i // n] &= ~(1 << (i % n))
                 else:
                     rest = [a for a in lst if a not in excluded]
                     occ[i] = max(rest) if rest else -1
-        return occ
+                    if not rest:
+                        masks[i // n] &= ~(1 << (i % n))
+        return Table(occ, masks, n)
 
-    def table_of(self, agents: list[int]) -> list[int]:
+    def table_of(self, agents: list[int]) -> Table:
         """Reservation of just the listed agents, written in list order (later ones win)."""
-        n, depth = self.grid.cells, self.depth
-        occ = [-1] * ((depth + 1) * n)
+        table = Table.empty(self.grid.cells, self.depth)
         for aid in agents:
-            write_path(occ, n, depth, self.cells_now(aid), aid, only_free=False)
-        return occ
+            table.write_path(self.cells_now(aid), aid, only_free=False)
+        return table
 
     def conflicting_agents(self, me: int, cells) -> list[int]:
         """Ids of the agents whose committed paths meet ``cells`` (vertex or swap), ascending."""
