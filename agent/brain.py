@@ -59,7 +59,7 @@ class AgentBrain:
         self.task: int | None = None
         self.pickup = -1
         self.delivery = -1
-        self.balance: float = config.initial_karma
+        self.balance = float(config.initial_karma)
         self.version = 0
         self.tick = 0
         self.seq = 0
@@ -109,7 +109,7 @@ class AgentBrain:
         """Switch to carrying at the pickup cell; returns the unobstructed delivery time."""
         self.status = Status.CARRY
         if self.config.karma_reset:
-            self.balance = self.config.initial_karma
+            self.balance = float(self.config.initial_karma)
         return min_time(self.grid, self.cell(), self.heading(), self.delivery)
 
     # ------------------------------------------------------------------ dispatch

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from engine.assignment import Candidate, OpenTask, assign
 from engine.astar import min_time
-from engine.config import SimConfig
+from engine.config import Layout, SimConfig
 from engine.grid import grid_of
 from engine.metrics import run_metrics
 from engine.safety import check_tick, starving
@@ -39,6 +39,8 @@ class RunResult:
     starving: list[int]
     records: list[m.TickRecord] = field(default_factory=list)
     lost_tasks: int = 0
+    wall_seconds: float = 0.0
+    message_counts: dict[str, int] = field(default_factory=dict)
 
     def row(self) -> dict:
         """The reference's per-run row: metrics plus balances and case counts."""
@@ -54,8 +56,12 @@ class RunResult:
 class CoordinatorBrain:
     """Lockstep clock and task service of one run."""
 
-    def __init__(self, config: SimConfig, run: str = "", streams=None) -> None:
+    def __init__(self, config: SimConfig, run: str = "", streams=None,
+                 layout: Layout | None = None) -> None:
+        if layout is not None:
+            layout.validate(config)
         self.config = config
+        self.layout = layout
         self.run = run
         self.grid = grid_of(config.size)
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
@@ -66,6 +72,7 @@ class CoordinatorBrain:
         self.tasks: list[TaskRecord] = []
         self.completed: dict[int, list[TaskRecord]] = {}
         self.by_id: dict[int, TaskRecord] = {}
+        self._last_task_id = 0
         self.states: dict[int, m.State] = {}
         self.status: dict[int, int] = {}
         self.poses: dict[int, tuple[int, int, int]] = {}
@@ -97,14 +104,20 @@ class CoordinatorBrain:
     def start(self) -> list[Envelope]:
         """Spawn agents and the initial tasks; announce the run."""
         cfg = self.config
-        spawned = spawn_agents(self.grid, cfg.agents, self.streams.agent_spawn())
+        if self.layout is not None:
+            spawned = [(self.grid.cell(x, y), h) for x, y, h in self.layout.agents]
+        else:
+            spawned = spawn_agents(self.grid, cfg.agents, self.streams.agent_spawn())
         poses = []
         for aid, (cell, heading) in zip(self.ids, spawned):
             x, y = self.grid.xy(cell)
             poses.append(m.AgentPose(aid, x, y, heading))
             self.poses[aid] = (x, y, heading)
             self.status[aid] = Status.IDLE
-        if cfg.loop == "benchmark":
+        if self.layout is not None:
+            for a, b in self.layout.tasks:
+                self._add_task(self.grid.cell(*a), self.grid.cell(*b), 0)
+        elif cfg.loop == "benchmark":
             # n calls at t = 0; a failed call does not stop the later ones (MODEL.md §4)
             for _ in range(cfg.agents):
                 self._spawn_task(0)
@@ -121,12 +134,18 @@ class CoordinatorBrain:
         cells = spawn_task(self.grid, blocked, self._task_rng)
         if cells is None:
             return False
-        tid = self.tasks[-1].id + 1 if self.tasks else 1
-        rec = TaskRecord(tid, cells[0], cells[1], t)
+        self._add_task(cells[0], cells[1], t)
+        return True
+
+    def _add_task(self, pickup: int, delivery: int, t: int) -> None:
+        # Unique for the whole run (the reference reuses ids after delivery; nothing reads them,
+        # so unique ids change no result and keep messages unambiguous).
+        self._last_task_id += 1
+        tid = self._last_task_id
+        rec = TaskRecord(tid, pickup, delivery, t)
         self.tasks.append(rec)
         self.by_id[tid] = rec
-        self._events.append(m.TaskEvent("spawned", tid, None, cells[0], cells[1]))
-        return True
+        self._events.append(m.TaskEvent("spawned", tid, None, pickup, delivery))
 
     # ------------------------------------------------------------------ dispatch
     def handle(self, msg: m.Message) -> list[Envelope]:
@@ -202,7 +221,8 @@ class CoordinatorBrain:
             out.append((task.agent, self._msg(m.Release, agent=task.agent, task=task.id)))
         # top up the spare pool: ceil(n/2) unassigned tasks
         spare = (len(self.ids) + 1) // 2
-        while sum(1 for task in self.tasks if task.agent is None) < spare:
+        spawning = self.layout is None or self.layout.spawn_tasks
+        while spawning and sum(1 for task in self.tasks if task.agent is None) < spare:
             if not self._spawn_task(t):
                 break
         out.extend(self._assign())

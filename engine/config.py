@@ -35,6 +35,38 @@ FIELD_HELP = {
 
 
 @dataclass(frozen=True)
+class Layout:
+    """A hand-made start: agent poses (x, y, heading) and initial tasks ((x, y), (x, y)).
+
+    With a layout, agents are not spawned at random, the initial tasks are exactly these, and
+    new tasks are spawned only if ``spawn_tasks`` is true.
+    """
+
+    agents: tuple[tuple[int, int, int], ...]
+    tasks: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = ()
+    spawn_tasks: bool = False
+
+    def validate(self, config: "SimConfig") -> None:
+        """Raise ValueError if the layout does not fit the configuration."""
+        g = config.size
+        if len(self.agents) != config.agents:
+            raise ValueError(f"layout has {len(self.agents)} agents, the configuration {config.agents}")
+        seen = set()
+        for x, y, h in self.agents:
+            if not (0 <= x < g and 0 <= y < g) or h not in (0, 1, 2, 3):
+                raise ValueError(f"agent pose {(x, y, h)} is off the {g}x{g} grid or has no valid heading")
+            if (x, y) in seen:
+                raise ValueError(f"two agents start on {(x, y)}")
+            seen.add((x, y))
+        for a, b in self.tasks:
+            for x, y in (a, b):
+                if not (0 < x < g - 1 and 0 < y < g - 1):
+                    raise ValueError(f"task cell {(x, y)} is on the border or off the grid")
+            if a == b:
+                raise ValueError(f"task pickup and delivery are the same cell {a}")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """Everything that determines one run; equal configs give equal runs."""
 

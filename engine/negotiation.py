@@ -105,10 +105,10 @@ class Limits:
 def peer_payment(winner_balance: float, yielder_balance: float, delta_yielder: int,
                  limits: Limits) -> float:
     """Eq. 6: the winner pays the yielder its (non-negative) Δ, within both balances' limits."""
-    p = max(0, delta_yielder)
-    p = min(p, max(0, winner_balance - limits.minimum))
+    p = float(max(0, delta_yielder))
+    p = min(p, max(0.0, winner_balance - limits.minimum))
     if limits.maximum is not None:
-        p = min(p, max(0, limits.maximum - yielder_balance))
+        p = min(p, max(0.0, limits.maximum - yielder_balance))
     return p
 
 

@@ -6,14 +6,14 @@ import time
 
 from agent.brain import AgentBrain
 from coordinator.brain import CoordinatorBrain, RunResult
-from engine.config import SimConfig
+from engine.config import Layout, SimConfig
 from engine.grid import grid_of
 from engine.reservations import TrajectoryView
 from engine.streams import make_streams
 from sim.bus import Bus
 
 
-def simulate(config: SimConfig, wire: bool = False) -> RunResult:
+def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None) -> RunResult:
     """Run a whole simulation in this process and return its result."""
     t0 = time.perf_counter()
     # Over a synchronous bus every agent would hold an identical cache of the committed
@@ -23,7 +23,7 @@ def simulate(config: SimConfig, wire: bool = False) -> RunResult:
     # Keyed streams are derived anew by whoever draws; the reference mode's single generator
     # is consumed by every brain in turn, so they must all hold the same one.
     streams = make_streams(config.streams, config.seed)
-    coordinator = CoordinatorBrain(config, streams=streams)
+    coordinator = CoordinatorBrain(config, streams=streams, layout=layout)
     agents = {a: AgentBrain(a, config, view=view, streams=streams) for a in coordinator.ids}
     bus = Bus(coordinator, agents, wire=wire)
     bus.run(coordinator.start())

@@ -1,0 +1,95 @@
+"""Many runs at once: configurations over seeds and policies, on all cores, with progress."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
+from typing import Callable, Iterable
+
+from coordinator.brain import RunResult
+from engine.config import SimConfig
+from engine.metrics import METRIC_KEYS, summarize
+from sim.run import simulate
+
+
+def expand(base: SimConfig, policies: Iterable[str], seeds: Iterable[int]) -> list[SimConfig]:
+    """One configuration per (policy, seed), policies outer."""
+    return [replace(base, policy=p, seed=s) for p in policies for s in seeds]
+
+
+def _run_one(args: tuple[SimConfig, bool]) -> RunResult:
+    config, keep_records = args
+    result = simulate(config)
+    if not keep_records:
+        result.records = []
+    return result
+
+
+class Progress:
+    """A one-line progress bar with an ETA on stderr (silent when stderr is not a terminal)."""
+
+    def __init__(self, total: int, enabled: bool | None = None, label: str = "runs") -> None:
+        self.total = total
+        self.done = 0
+        self.t0 = time.monotonic()
+        self.label = label
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+
+    def step(self) -> None:
+        """One more unit finished."""
+        self.done += 1
+        if not self.enabled:
+            return
+        elapsed = time.monotonic() - self.t0
+        eta = elapsed / self.done * (self.total - self.done)
+        width = 30
+        filled = int(width * self.done / max(1, self.total))
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
+                         f"{self.label}  {elapsed:5.1f}s elapsed, ETA {eta:5.1f}s ")
+        if self.done == self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bool = False,
+             progress: bool | None = None,
+             on_result: Callable[[RunResult], None] | None = None) -> list[RunResult]:
+    """Run configurations, in parallel over ``jobs`` processes; results in input order."""
+    jobs = jobs or os.cpu_count() or 1
+    bar = Progress(len(configs), progress)
+    results: list[RunResult | None] = [None] * len(configs)
+    if jobs <= 1 or len(configs) <= 1:
+        for k, cfg in enumerate(configs):
+            results[k] = _run_one((cfg, keep_records))
+            if on_result:
+                on_result(results[k])
+            bar.step()
+        return results  # type: ignore[return-value]
+    with ProcessPoolExecutor(max_workers=min(jobs, len(configs))) as pool:
+        futures = {pool.submit(_run_one, (cfg, keep_records)): k for k, cfg in enumerate(configs)}
+        for fut in as_completed(futures):
+            k = futures[fut]
+            results[k] = fut.result()
+            if on_result:
+                on_result(results[k])
+            bar.step()
+    return results  # type: ignore[return-value]
+
+
+def summary_by_policy(results: list[RunResult]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per policy, per metric: mean, std, median, Gini and IQR over its runs."""
+    by: dict[str, list[RunResult]] = {}
+    for r in results:
+        by.setdefault(r.config.policy, []).append(r)
+    out = {}
+    for policy, runs in by.items():
+        keys = list(METRIC_KEYS) + ["violations", "starving agents", "wall seconds"]
+        values = {k: [r.metrics[k] for r in runs] for k in METRIC_KEYS}
+        values["violations"] = [len(r.violations) for r in runs]
+        values["starving agents"] = [len(r.starving) for r in runs]
+        values["wall seconds"] = [r.wall_seconds for r in runs]
+        out[policy] = {k: summarize(values[k]) for k in keys}
+    return out

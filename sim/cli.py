@@ -1,0 +1,185 @@
+"""``karma-sim``: run the in-process simulator and print a result table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from dataclasses import fields, replace
+
+import msgspec
+
+from engine.config import FIELD_HELP, SimConfig
+from engine.negotiation import PAYMENT_RULES, POLICIES
+from sim.batch import expand, run_many, summary_by_policy
+from sim.scenario import (DEFAULT_SCENARIO, ScenarioError, load_scenario, load_scenario_file,
+                          parse_policies, parse_seeds)
+
+TABLE = (
+    ("completed", "Completed Tasks", 1),
+    ("A* calls", "A* Calls", 0),
+    ("task time", "Avg Task Time (incl. Reallocation) (all agents)", 2),
+    ("service", "Avg Service Time (all agents)", 2),
+    ("incr. %", "Avg Service Time Increase (%) (all agents)", 1),
+    ("delay", "Avg Task Delay (all agents)", 2),
+    ("std cum. delay", "Std Cumulative Delay (per agent)", 2),
+    ("gini", "Gini Cumulative Delay (per agent)", 3),
+    ("violations", "violations", 0),
+    ("starving", "starving agents", 0),
+    ("wall s", "wall seconds", 2),
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line."""
+    p = _Parser(prog="karma-sim", description=(
+        "Run the in-process Karma-MAPF warehouse simulator. With no options it runs the embedded "
+        "default scenario (10x10 grid, 30 robots, 100 steps, four policies, seeds 41-45)."))
+    p.add_argument("--scenario", metavar="FILE", help="TOML scenario file (keys as the options below)")
+    p.add_argument("--policy", "--policies", dest="policies", metavar="P[,P]",
+                   help=f"policies, comma separated, or all ({', '.join(POLICIES)})")
+    p.add_argument("--seeds", "--seed", dest="seeds", metavar="LIST", help="seeds, e.g. 41-45,50")
+    p.add_argument("--grid", type=int, help=FIELD_HELP["grid"])
+    p.add_argument("--agents", type=int, help=FIELD_HELP["agents"])
+    p.add_argument("--ticks", type=int, help=FIELD_HELP["ticks"])
+    p.add_argument("--tau", type=float, help=FIELD_HELP["tau"])
+    p.add_argument("--initial-karma", type=float, help=FIELD_HELP["initial_karma"])
+    p.add_argument("--payment", choices=PAYMENT_RULES, help=FIELD_HELP["payment"])
+    p.add_argument("--min-balance", type=float, help=FIELD_HELP["min_balance"])
+    p.add_argument("--max-balance", type=float, help=FIELD_HELP["max_balance"])
+    p.add_argument("--delta-threshold", type=float, help=FIELD_HELP["delta_threshold"])
+    p.add_argument("--loop", choices=("benchmark", "delay"), help=FIELD_HELP["loop"])
+    p.add_argument("--streams", choices=("keyed", "reference"), help=FIELD_HELP["streams"])
+    p.add_argument("--planning-horizon", type=int, help=FIELD_HELP["planning_horizon"])
+    p.add_argument("--max-iterations", type=int, help=FIELD_HELP["max_iterations"])
+    p.add_argument("--json", metavar="FILE", help="write every run's metrics and the summary as JSON")
+    p.add_argument("--events", metavar="FILE", help="write the per-tick event record as JSON Lines")
+    p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: when stderr is a terminal)")
+    p.add_argument("--quiet", action="store_true", help="print no table")
+    return p
+
+
+def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int]]:
+    if args.scenario:
+        data, policies, seeds = load_scenario_file(args.scenario)
+    else:
+        data, policies, seeds = load_scenario(DEFAULT_SCENARIO, "default scenario")
+        if any(getattr(args, k.replace("-", "_"), None) is not None
+               for k in ("grid", "agents", "ticks", "policies", "seeds")):
+            data = {}  # an explicit experiment starts from the model's defaults
+            policies, seeds = ["karma"], [41]
+    overrides = {f.name: getattr(args, f.name) for f in fields(SimConfig)
+                 if hasattr(args, f.name) and getattr(args, f.name) is not None}
+    data.update(overrides)
+    if args.policies is not None:
+        policies = parse_policies(args.policies)
+    if args.seeds is not None:
+        seeds = parse_seeds(args.seeds)
+    for k in ("grid", "agents", "ticks", "planning_horizon", "max_iterations"):
+        if k in data and isinstance(data[k], float) and data[k].is_integer():
+            data[k] = int(data[k])
+    try:
+        base = SimConfig(**data, policy=policies[0], seed=seeds[0])
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(str(exc)) from None
+    return base, policies, seeds
+
+
+def _fmt(s: dict, digits: int) -> str:
+    mean, std = s["mean"], s["std"]
+    if math.isnan(mean):
+        return "n/a"
+    if s["n"] > 1:
+        return f"{mean:.{digits}f} ({std:.{digits}f})"
+    return f"{mean:.{digits}f}"
+
+
+def format_table(summary: dict, base: SimConfig, n_seeds: int) -> str:
+    """The result table: one row per policy, mean (std) over seeds."""
+    head = ["policy"] + [h for h, _, _ in TABLE]
+    rows = [head]
+    for policy, s in summary.items():
+        rows.append([policy] + [_fmt(s[key], d) for _, key, d in TABLE])
+    widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
+    lines = [f"{base.grid}x{base.grid} grid ({base.size}x{base.size} with border), {base.agents} agents, "
+             f"T = {base.ticks}, {n_seeds} seed(s), {base.loop} loop, {base.streams} streams"
+             + (f", tau = {base.tau}" if any(p in summary for p in ("karma", "trip_karma")) else "")]
+    for k, r in enumerate(rows):
+        lines.append("  ".join(x.rjust(w) if c else x.ljust(w) for c, (x, w) in enumerate(zip(r, widths))))
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    lines.append("values: mean (population std) over seeds")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``karma-sim``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        base, policies, seeds = _settings(args)
+    except ScenarioError as exc:
+        parser.error(str(exc))
+    if args.jobs is not None and args.jobs < 1:
+        parser.error("--jobs must be at least 1")
+    configs = expand(base, policies, seeds)
+    events_fh = None
+    if args.events:
+        try:
+            events_fh = open(args.events, "w", encoding="utf-8")
+        except OSError as exc:
+            parser.error(f"cannot write {args.events}: {exc.strerror or exc}")
+    if args.json:
+        try:
+            open(args.json, "a", encoding="utf-8").close()
+        except OSError as exc:
+            parser.error(f"cannot write {args.json}: {exc.strerror or exc}")
+    enc = msgspec.json.Encoder()
+
+    def write_events(result) -> None:
+        # written as each run finishes, so an interrupted batch keeps what it recorded
+        if events_fh is None:
+            return
+        head = {"policy": result.config.policy, "seed": result.config.seed}
+        for rec in result.records:
+            events_fh.write(json.dumps({**head, "record": json.loads(enc.encode(rec))}) + "\n")
+        events_fh.flush()
+
+    try:
+        results = run_many(configs, jobs=args.jobs, keep_records=events_fh is not None,
+                           progress=args.progress, on_result=write_events)
+    except KeyboardInterrupt:
+        sys.stderr.write("karma-sim: interrupted\n")
+        return 130
+    finally:
+        if events_fh is not None:
+            events_fh.close()
+    summary = summary_by_policy(results)
+    if args.json:
+        doc = {
+            "runs": [{"config": r.config.to_dict(), **r.row(), "wall_seconds": r.wall_seconds}
+                     for r in results],
+            "summary": summary,
+        }
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=1, allow_nan=True)
+    if not args.quiet:
+        print(format_table(summary, base, len(seeds)))
+    bad = sum(len(r.violations) for r in results)
+    if bad:
+        sys.stderr.write(f"karma-sim: {bad} safety violation(s) recorded\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,114 @@
+"""Small builders shared by the tests."""
+
+from __future__ import annotations
+
+import heapq
+
+from engine.grid import Grid
+from engine.reservations import Table
+
+DIRS = [(0, 1), (1, 0), (0, -1), (-1, 0)]
+
+
+def table_from(grid: Grid, layers: list[dict[tuple[int, int], int]]) -> Table:
+    """A table from per-layer {(x, y): id} maps."""
+    table = Table.empty(grid.cells, len(layers) - 1)
+    for t, layer in enumerate(layers):
+        for (x, y), aid in layer.items():
+            c = grid.cell(x, y)
+            table.occ[t * grid.cells + c] = aid
+            table.masks[t] |= 1 << c
+    return table
+
+
+def exhaustive_length(grid: Grid, start: int, heading: int, goal: int, table: Table, horizon: int):
+    """Shortest reach-then-rest route length by breadth-first search over time (or None)."""
+    n, occ = grid.cells, table.occ
+    eff = min(horizon, table.depth)
+
+    def free(t, c):
+        return occ[t * n + c] == -1
+
+    def rests(t, c):
+        return all(free(tt, c) for tt in range(t, eff + 1))
+
+    if not free(0, start):
+        return None
+    layer = {(start, heading, start == goal)}
+    for t in range(eff + 1):
+        if any(gr and rests(t, c) for c, _, gr in layer):
+            return t
+        if t == eff:
+            return None
+        nxt = set()
+        for c, h, gr in layer:
+            if free(t + 1, c):
+                for nh in (h, (h - 1) % 4, (h + 1) % 4):
+                    nxt.add((c, nh, gr or c == goal))
+            nc = grid.fwd[c * 4 + h]
+            if nc >= 0 and free(t + 1, nc):
+                a, b = occ[t * n + nc], occ[(t + 1) * n + c]
+                if not (a != -1 and a == b):
+                    nxt.add((nc, h, gr or nc == goal))
+        layer = nxt
+    return None
+
+
+class _State:
+    __slots__ = ("x", "y", "th", "t", "gr")
+
+    def __init__(self, x, y, th, t, gr):
+        self.x, self.y, self.th, self.t, self.gr = x, y, th, t, gr
+
+    def __lt__(self, other):
+        return self.t < other.t
+
+
+def literal_reference_astar(grid: Grid, start: int, heading: int, goal: int, table: Table, horizon: int):
+    """A line-by-line transcription of MODEL.md §7 with (f, state, path) heap entries."""
+    n, occ = grid.cells, table.occ
+    size = grid.size
+    eff = min(horizon, table.depth)
+    gx, gy = grid.xy(goal)
+
+    def R(t, x, y):
+        return occ[t * n + x * size + y]
+
+    def man(x, y):
+        return abs(x - gx) + abs(y - gy)
+
+    sx, sy = grid.xy(start)
+    open_list = [(man(sx, sy), _State(sx, sy, heading, 0, (sx, sy) == (gx, gy)), [])]
+    visited = set()
+    steps = 0
+    while open_list:
+        steps += 1
+        if steps > 100_000:
+            return None
+        _, s, path = heapq.heappop(open_list)
+        key = (s.x, s.y, s.th, s.t, s.gr)
+        if key in visited:
+            continue
+        visited.add(key)
+        new_path = path + [s]
+        if R(s.t, s.x, s.y) != -1:
+            continue
+        if s.gr and all(R(t, s.x, s.y) == -1 for t in range(s.t, eff + 1)):
+            return [(p.x * size + p.y, p.th) for p in new_path]
+        nt = s.t + 1
+        if nt > eff:
+            continue
+        h = 0 if s.gr else man(s.x, s.y)
+        g2 = s.gr or (s.x, s.y) == (gx, gy)
+        if R(nt, s.x, s.y) == -1:
+            for th in (s.th, (s.th - 1) % 4, (s.th + 1) % 4):
+                heapq.heappush(open_list, (nt + h, _State(s.x, s.y, th, nt, g2), new_path))
+        dx, dy = DIRS[s.th]
+        nx, ny = s.x + dx, s.y + dy
+        if 0 <= nx < size and 0 <= ny < size and R(nt, nx, ny) == -1:
+            a, b = R(s.t, nx, ny), R(nt, s.x, s.y)
+            if not (a != -1 and b != -1 and a == b):
+                hn = 0 if s.gr else man(nx, ny)
+                heapq.heappush(open_list, (nt + hn, _State(nx, ny, s.th, nt, s.gr or (nx, ny) == (gx, gy)),
+                                           new_path))
+    return None

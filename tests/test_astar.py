@@ -1,0 +1,112 @@
+"""Space-time A*: optimal reach-then-rest routes, reference-exact tie-breaking, sound pruning."""
+
+from __future__ import annotations
+
+import random
+
+from helpers import exhaustive_length, literal_reference_astar, table_from
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from engine.astar import hopeless, min_time, route_from_states, search_exact, search_fast
+from engine.grid import Grid
+from engine.reservations import replay
+
+
+def random_table(rng: random.Random, grid: Grid, depth: int, walkers: int):
+    layers = [dict() for _ in range(depth + 1)]
+    for aid in range(1, walkers + 1):
+        x, y = rng.randrange(grid.size), rng.randrange(grid.size)
+        for t in range(depth + 1):
+            if rng.random() < 0.4:
+                nx, ny = x + rng.choice((-1, 0, 1)), y + rng.choice((-1, 0, 1))
+                if grid.in_bounds(nx, ny):
+                    x, y = nx, ny
+            layers[t].setdefault((x, y), aid)
+    return table_from(grid, layers)
+
+
+instances = st.builds(
+    lambda seed, size, depth, walkers: (seed, size, depth, walkers),
+    st.integers(0, 10**9), st.sampled_from([3, 4, 5, 6]), st.integers(3, 16), st.integers(0, 8))
+
+
+def _case(params):
+    seed, size, depth, walkers = params
+    rng = random.Random(seed)
+    grid = Grid(size)
+    table = random_table(rng, grid, depth, walkers)
+    start, goal = rng.randrange(grid.cells), rng.randrange(grid.cells)
+    return grid, table, start, rng.randrange(4), goal, rng.choice([depth, max(1, depth - 3), 50])
+
+
+def _valid(grid, table, start, heading, route, horizon):
+    cells, _ = replay(grid, start, heading, route)
+    n = grid.cells
+    for t in range(1, len(cells)):
+        assert table.occ[t * n + cells[t]] == -1
+        a, b = table.occ[(t - 1) * n + cells[t]], table.occ[t * n + cells[t - 1]]
+        assert not (cells[t] != cells[t - 1] and a != -1 and a == b), "swap"
+    eff = min(horizon, table.depth)
+    assert all(table.occ[t * n + cells[-1]] == -1 for t in range(len(cells) - 1, eff + 1)), "unsafe rest"
+
+
+@settings(max_examples=250, deadline=None)
+@given(instances)
+def test_fast_search_is_optimal_against_exhaustive_search(params):
+    grid, table, start, heading, goal, horizon = _case(params)
+    want = exhaustive_length(grid, start, heading, goal, table, horizon)
+    got = search_fast(grid, start, heading, goal, table, horizon)
+    assert (got is None) == (want is None)
+    if got is not None:
+        assert len(got) == want
+        _valid(grid, table, start, heading, got, horizon)
+        cells, _ = replay(grid, start, heading, got)
+        assert goal in cells
+
+
+@settings(max_examples=250, deadline=None)
+@given(instances)
+def test_exact_search_reproduces_the_reference_heap_order(params):
+    grid, table, start, heading, goal, horizon = _case(params)
+    lit = literal_reference_astar(grid, start, heading, goal, table, horizon)
+    want = None if lit is None else route_from_states([c for c, _ in lit], [h for _, h in lit])
+    assert search_exact(grid, start, heading, goal, table, horizon) == want
+
+
+@settings(max_examples=300, deadline=None)
+@given(instances)
+def test_hopeless_is_only_said_of_searches_without_a_route(params):
+    grid, table, start, heading, goal, horizon = _case(params)
+    if hopeless(grid, start, goal, table, min(horizon, table.depth)):
+        assert exhaustive_length(grid, start, heading, goal, table, horizon) is None
+
+
+def test_min_time_counts_turns_and_moves():
+    grid = Grid(7)
+    c = grid.cell
+    assert min_time(grid, c(1, 1), 1, c(4, 1)) == 3  # facing east: three moves
+    assert min_time(grid, c(1, 1), 3, c(4, 1)) == 5  # facing west: two turns first
+    assert min_time(grid, c(1, 1), 0, c(2, 2)) == 3  # north, turn, east
+    assert min_time(grid, c(3, 3), 2, c(3, 3)) == 0
+
+
+def test_resting_on_a_goal_that_is_taken_later_means_moving_on():
+    # The goal (3,1) is free until t = 4, then taken: reach it, then rest elsewhere.
+    grid = Grid(5)
+    layers = [dict() for _ in range(11)]
+    for t in range(4, 11):
+        layers[t][(3, 1)] = 9
+    table = table_from(grid, layers)
+    route = search_fast(grid, grid.cell(1, 1), 1, grid.cell(3, 1), table, 10)
+    cells, _ = replay(grid, grid.cell(1, 1), 1, route)
+    assert grid.cell(3, 1) in cells and cells[-1] != grid.cell(3, 1)
+    assert len(route) == exhaustive_length(grid, grid.cell(1, 1), 1, grid.cell(3, 1), table, 10)
+
+
+def test_a_goal_held_for_the_whole_horizon_has_no_route():
+    grid = Grid(5)
+    table = table_from(grid, [{(3, 3): 4} for _ in range(21)])
+    assert search_fast(grid, grid.cell(1, 1), 0, grid.cell(3, 3), table, 20) is None
+    assert search_exact(grid, grid.cell(1, 1), 0, grid.cell(3, 3), table, 20) is None
+    assert hopeless(grid, grid.cell(1, 1), grid.cell(3, 3), table, 20)

@@ -1,0 +1,27 @@
+"""Exact reproduction: the reference mode matches every row of the authors' v2-final runs.
+
+Data: reference/v2_benchmark_T100.jsonl (runs of the authors' corrected code, see
+reference/README.md). A* calls, completed tasks, every metric to the last digit, the final
+Karma balances and the negotiation-case counts must all be equal.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.reference import config_of, describe, differences, load
+from sim.run import simulate
+
+ROWS = load()
+
+
+@pytest.mark.parametrize("row", ROWS, ids=[describe(r).replace(" ", "_") for r in ROWS])
+def test_reference_row_is_reproduced_digit_for_digit(row):
+    result = simulate(config_of(row))
+    assert differences(row, result.row()) == []
+    assert result.violations == []
+
+
+def test_the_file_holds_every_policy_and_both_loops():
+    assert len(ROWS) == 55
+    assert {r["loop"] for r in ROWS} == {"benchmark", "delay"}

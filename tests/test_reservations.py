@@ -1,0 +1,89 @@
+"""The incrementally kept view against tables built from scratch; conflict detection."""
+
+from __future__ import annotations
+
+import random
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from engine.grid import Grid
+from engine.reservations import Table, Trajectory, TrajectoryView
+from engine.types import Action
+
+
+def scratch(view: TrajectoryView, agents) -> Table:
+    table = Table.empty(view.grid.cells, view.depth)
+    for a in agents:
+        table.write_path(view.cells_now(a), a, only_free=False)
+    return table
+
+
+def pairwise_conflicts(view: TrajectoryView, me: int, cells) -> list[int]:
+    out = []
+    for k in view.ids:
+        if k == me:
+            continue
+        other = view.cells_now(k)
+        top = min(view.depth, max(len(cells) - 1, len(other) - 1))
+
+        def at(p, t):
+            return p[t] if t < len(p) else p[-1]
+        for t in range(top + 1):
+            if at(cells, t) == at(other, t):
+                out.append(k)
+                break
+            if t and at(cells, t - 1) == at(other, t) and at(other, t - 1) == at(cells, t):
+                out.append(k)
+                break
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10**9))
+def test_view_matches_tables_built_from_scratch(seed):
+    rng = random.Random(seed)
+    grid = Grid(rng.choice([4, 5, 7]))
+    view = TrajectoryView(grid, 12)
+    versions = {}
+    for step in range(40):
+        op = rng.random()
+        if op < 0.15:
+            view.set_tick(view.tick + 1)
+            continue
+        aid = rng.randint(1, 6)
+        versions[aid] = versions.get(aid, 0) + 1
+        if aid in view.trajectories:
+            cell, head = view.cell(aid), view.heading(aid)
+        else:
+            cell, head = rng.randrange(grid.cells), rng.randrange(4)
+        actions = [rng.choice(list(Action)) for _ in range(rng.randint(0, 10))]
+        view.update(Trajectory.build(grid, aid, versions[aid], view.tick, cell, head, actions))
+        ex = tuple(rng.sample(view.ids, k=min(len(view.ids), rng.randint(0, 2))))
+        got = view.table_excluding(ex)
+        want = scratch(view, [a for a in view.ids if a not in ex])
+        assert got.occ == want.occ and got.masks == want.masks
+        sub = rng.sample(view.ids, k=min(len(view.ids), 3))
+        assert view.table_of(sub).occ == scratch(view, sub).occ
+        me = rng.choice(view.ids)
+        probe = Trajectory.build(grid, me, 0, view.tick, view.cell(me), view.heading(me),
+                                 [rng.choice(list(Action)) for _ in range(rng.randint(1, 8))]).cells
+        assert view.conflicting_agents(me, probe) == pairwise_conflicts(view, me, probe)
+
+
+def test_older_versions_are_ignored():
+    grid = Grid(5)
+    view = TrajectoryView(grid, 10)
+    view.update(Trajectory.build(grid, 1, 2, 0, 6, 1, [Action.FORWARD]))
+    view.update(Trajectory.build(grid, 1, 1, 0, 12, 1, []))
+    assert view.trajectories[1].version == 2 and view.cell(1) == 6
+
+
+def test_write_only_into_free_cells_keeps_other_ids():
+    grid = Grid(4)
+    table = Table.empty(grid.cells, 5)
+    table.write_path((0, 1, 2), 7, only_free=False)
+    table.write_path((0, 4, 8), 3, only_free=True)
+    assert table.occ[0] == 7                      # (t=0, cell 0) stays agent 7's
+    assert table.occ[1 * grid.cells + 4] == 3
+    assert all(table.occ[t * grid.cells + 8] == 3 for t in range(2, 6))

@@ -1,0 +1,37 @@
+"""The safety checker, and zero violations and starving agents over many seeds and policies."""
+
+from __future__ import annotations
+
+import pytest
+
+from engine.config import SimConfig
+from engine.safety import check_tick
+from sim.batch import expand, run_many
+
+POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
+
+
+def test_checker_reports_each_kind_as_data():
+    before = {1: (1, 1, 1), 2: (2, 1, 3), 3: (4, 4, 0), 4: (0, 0, 0)}
+    after = {1: (2, 1, 1), 2: (1, 1, 3), 3: (4, 4, 2), 4: (0, -1, 0)}
+    kinds = sorted(v.kind for v in check_tick(5, 1, before, after))
+    assert kinds == ["illegal_move", "illegal_move", "out_of_grid", "swap"]
+    assert check_tick(5, 1, {1: (1, 1, 0)}, {1: (1, 2, 0)}) == []
+    (v,) = check_tick(5, 1, {1: (1, 1, 0), 2: (1, 3, 2)}, {1: (1, 2, 0), 2: (1, 2, 2)})
+    assert v.kind == "vertex" and v.agents == (1, 2)
+
+
+@pytest.mark.parametrize("grid, agents, seeds", [(5, 10, range(41, 61)), (10, 30, range(41, 61))])
+def test_no_violation_and_no_starving_agent(grid, agents, seeds):
+    configs = expand(SimConfig(grid=grid, agents=agents, ticks=100), POLICIES, seeds)
+    results = run_many(configs, jobs=1, progress=False)
+    bad = [(r.config.policy, r.config.seed, r.violations[:2], r.starving)
+           for r in results if r.violations or r.starving]
+    assert bad == []
+
+
+@pytest.mark.heavy
+def test_no_violation_and_no_starving_agent_on_the_largest_scenario():
+    configs = expand(SimConfig(grid=15, agents=80, ticks=100), POLICIES, range(41, 44))
+    results = run_many(configs, progress=False)
+    assert [(r.config.policy, r.config.seed) for r in results if r.violations or r.starving] == []
