@@ -1,0 +1,57 @@
+#!/usr/bin/env python3
+"""Set up a local virtual environment (once) and run the simulator or the test suite.
+
+    python3 dev.py sim [karma-sim options]   # the main job: the embedded default scenario
+    python3 dev.py test [pytest options]     # the whole default test suite
+
+Only Python >= 3.11 is needed; everything else is installed into ./.venv from the package
+registry. The environment is reinstalled when pyproject.toml changes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+PY = BIN / ("python.exe" if os.name == "nt" else "python")
+
+
+def ensure(extras: str) -> None:
+    """Create .venv and install the project with the given extras, unless already done."""
+    if sys.version_info < (3, 11):
+        sys.exit(f"dev.py: Python 3.11 or newer is needed, this is {sys.version.split()[0]}")
+    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + extras.encode()).hexdigest()[:16]
+    stamp = VENV / f".installed-{digest}"
+    if stamp.exists():
+        return
+    if not PY.exists():
+        print("dev.py: creating .venv", file=sys.stderr)
+        venv.EnvBuilder(with_pip=True).create(VENV)
+    print(f"dev.py: installing karma-dmapf[{extras}] into .venv", file=sys.stderr)
+    subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
+    subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "-e", f".[{extras}]"], cwd=ROOT, check=True)
+    stamp.touch()
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in ("sim", "test"):
+        print(__doc__.strip(), file=sys.stderr)
+        return 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd == "sim":
+        ensure("dev")
+        return subprocess.call([str(BIN / "karma-sim"), *rest], cwd=ROOT)
+    ensure("dev")
+    jobs = os.environ.get("KARMA_TEST_JOBS", str(max(1, min(os.cpu_count() or 1, 4))))
+    return subprocess.call([str(PY), "-m", "pytest", "-n", jobs, "-q", *rest], cwd=ROOT)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
