@@ -9,13 +9,21 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from typing import Generator
+from collections.abc import Generator
 
 from engine.astar import min_time
 from engine.config import SimConfig
 from engine.grid import grid_of
-from engine.negotiation import (RULES, Limits, Sides, case_key, peer_payment, society_credit,
-                                society_debit, society_share)
+from engine.negotiation import (
+    RULES,
+    Limits,
+    Sides,
+    case_key,
+    peer_payment,
+    society_credit,
+    society_debit,
+    society_share,
+)
 from engine.planning import Planner
 from engine.reservations import Trajectory as Traj
 from engine.reservations import TrajectoryView
@@ -286,7 +294,7 @@ class AgentBrain:
                 if bid.has_alternative:
                     sides = Sides(delta_i, delta_j, bid.idle, self.balance, bid.balance)
                     outcome = rule(sides, cfg.tau, cfg.delta_threshold,
-                                   lambda: toss(self.streams.coin(t, me, j, it)))
+                                   lambda j=j, it=it: toss(self.streams.coin(t, me, j, it)))
                     other_yields, coin = outcome.other_yields, outcome.coin
                 else:
                     other_yields = False

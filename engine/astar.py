@@ -177,10 +177,10 @@ def search_fast(
             return None
         sid = pop(open_list) & smask
         q = sid >> 3
-        t, c = divmod(q, n_cells)
+        t = q // n_cells
+        c = q - t * n_cells
         hd = (sid >> 1) & 3
         gr = sid & 1
-        base = q - c
         if gr:
             lb = last_busy.get(c)
             if lb is None:
@@ -195,27 +195,41 @@ def search_fast(
         nt = t + 1
         if nt > eff:
             continue
-        nbase = base + n_cells
+        nq = q + n_cells
         low = tt_span - 1 - nt
-        if occ[nbase + c] == -1:
-            ngr = 1 if (gr or c == goal) else 0
-            sbase = (nbase + c) << 3 | ngr
-            for nh in (hd, (hd - 1) % 4, (hd + 1) % 4):
-                f = nt if ngr else nt + dist[c * 4 + nh]
-                if f <= eff:
-                    s = sbase | (nh << 1)
+        c4 = c * 4
+        if occ[nq] == -1:
+            # wait, turn left, turn right: same cell, next layer
+            if gr or c == goal:
+                sb = (nq << 3) | 1
+                kb = (nt * tt_span + low) << sbits
+                for nh in (hd, (hd - 1) & 3, (hd + 1) & 3):
+                    s = sb | (nh << 1)
                     if s not in parent:
                         parent[s] = sid
-                        push(open_list, ((f * tt_span + low) << sbits) | s)
-        nc = fwd[c * 4 + hd]
-        if nc >= 0 and occ[nbase + nc] == -1:
-            a = occ[base + nc]
-            if a == -1 or a != occ[nbase + c]:
-                ngr = 1 if (gr or nc == goal) else 0
-                f = nt if ngr else nt + dist[nc * 4 + hd]
-                if f <= eff:
-                    s = ((nbase + nc) << 3) | (hd << 1) | ngr
-                    if s not in parent:
+                        push(open_list, kb | s)
+            else:
+                sb = nq << 3
+                for nh in (hd, (hd - 1) & 3, (hd + 1) & 3):
+                    f = nt + dist[c4 + nh]
+                    if f <= eff:
+                        s = sb | (nh << 1)
+                        if s not in parent:
+                            parent[s] = sid
+                            push(open_list, ((f * tt_span + low) << sbits) | s)
+        nc = fwd[c4 + hd]
+        if nc >= 0:
+            ni = nq - c + nc
+            if occ[ni] == -1:
+                a = occ[q - c + nc]
+                if a == -1 or a != occ[nq]:
+                    if gr or nc == goal:
+                        s = (ni << 3) | (hd << 1) | 1
+                        f = nt
+                    else:
+                        s = (ni << 3) | (hd << 1)
+                        f = nt + dist[nc * 4 + hd]
+                    if f <= eff and s not in parent:
                         parent[s] = sid
                         push(open_list, ((f * tt_span + low) << sbits) | s)
     return None

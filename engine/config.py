@@ -46,7 +46,7 @@ class Layout:
     tasks: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = ()
     spawn_tasks: bool = False
 
-    def validate(self, config: "SimConfig") -> None:
+    def validate(self, config: SimConfig) -> None:
         """Raise ValueError if the layout does not fit the configuration."""
         g = config.size
         if len(self.agents) != config.agents:
@@ -159,7 +159,7 @@ class SimConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "SimConfig":
+    def from_dict(cls, data: dict[str, Any]) -> SimConfig:
         """Validated config from a mapping; unknown keys are an error."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)

@@ -7,7 +7,7 @@ first delivered, each agent's tasks in delivery order; numpy's pairwise sums do 
 from __future__ import annotations
 
 import warnings
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

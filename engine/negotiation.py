@@ -6,8 +6,9 @@ can evaluate it and agree without a third party. Payments are a separate registr
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Literal
 
 from engine.types import INF
 

@@ -81,7 +81,12 @@ class Planner:
                    conflicts: list[int], route_len: int, rng) -> int:
         """Eq. 1: the conflict that would cost ``me`` most to avoid; ties keep the shuffled order."""
         order = list(conflicts)
-        if rng is not None and len(order) > 1:
+        if len(order) == 1:
+            # One conflict is the top conflict whatever its hypothetical cost: the search is
+            # counted (the paper's A* calls include it) but its answer would not be used.
+            self.calls += 1
+            return order[0]
+        if rng is not None:
             rng.shuffle(order)
         best, best_cost = order[0], None
         for k in order:

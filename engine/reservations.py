@@ -30,7 +30,7 @@ class Trajectory:
 
     @staticmethod
     def build(grid: Grid, agent: int, version: int, t0: int, cell: int, heading: int,
-              actions: tuple[int, ...] | list[int]) -> "Trajectory":
+              actions: tuple[int, ...] | list[int]) -> Trajectory:
         """Trajectory with its states replayed once (one state per action, plus the start)."""
         cells, heads = replay(grid, cell, heading, actions)
         return Trajectory(agent, version, t0, cell, heading, tuple(actions), cells, heads)
@@ -79,7 +79,7 @@ class Table:
         self.depth = len(masks) - 1
 
     @staticmethod
-    def empty(n_cells: int, depth: int) -> "Table":
+    def empty(n_cells: int, depth: int) -> Table:
         """A table with nobody in it."""
         return Table([-1] * ((depth + 1) * n_cells), [0] * (depth + 1), n_cells)
 

@@ -7,8 +7,6 @@ stale ticks and foreign runs. Infeasible costs travel as ``None`` (never a magic
 
 from __future__ import annotations
 
-from typing import Union
-
 import msgspec
 
 PROTOCOL_VERSION = 1
@@ -196,8 +194,8 @@ class Report(Message, tag=True):
     balance: float
 
 
-AnyMessage = Union[Start, Tick, State, Trajectory, Release, Assign, AssignAck, Turn, PlanDone,
-                   Offer, Bid, Decision, Restore, Levy, End, Report]
+AnyMessage = (Start | Tick | State | Trajectory | Release | Assign | AssignAck | Turn | PlanDone
+              | Offer | Bid | Decision | Restore | Levy | End | Report)
 
 
 class AgentRecord(msgspec.Struct, frozen=True, array_like=True):

@@ -5,17 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-from dataclasses import fields, replace
+from dataclasses import fields
 
 import msgspec
 
 from engine.config import FIELD_HELP, SimConfig
 from engine.negotiation import PAYMENT_RULES, POLICIES
 from sim.batch import expand, run_many, summary_by_policy
-from sim.scenario import (DEFAULT_SCENARIO, ScenarioError, load_scenario, load_scenario_file,
-                          parse_policies, parse_seeds)
+from sim.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario, load_scenario_file, parse_policies, parse_seeds
 
 TABLE = (
     ("completed", "Completed Tasks", 1),

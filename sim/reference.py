@@ -52,4 +52,5 @@ def differences(row: dict, produced: dict) -> list[str]:
 
 def describe(row: dict) -> str:
     """Short name of a reference row."""
-    return f"{row['controller']} {row['grid']}x{row['grid']}/{row['agents']} {row['loop']} T={row['T']} seed {row['seed']}"
+    grid = f"{row['grid']}x{row['grid']}/{row['agents']}"
+    return f"{row['controller']} {grid} {row['loop']} T={row['T']} seed {row['seed']}"

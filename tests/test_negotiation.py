@@ -4,8 +4,18 @@ from __future__ import annotations
 
 import pytest
 
-from engine.negotiation import (Limits, Sides, case_key, egoistic, karma, peer_payment, society_credit,
-                                society_debit, society_share, utilitarian)
+from engine.negotiation import (
+    Limits,
+    Sides,
+    case_key,
+    egoistic,
+    karma,
+    peer_payment,
+    society_credit,
+    society_debit,
+    society_share,
+    utilitarian,
+)
 from engine.types import INF
 
 

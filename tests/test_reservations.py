@@ -46,7 +46,7 @@ def test_view_matches_tables_built_from_scratch(seed):
     grid = Grid(rng.choice([4, 5, 7]))
     view = TrajectoryView(grid, 12)
     versions = {}
-    for step in range(40):
+    for _ in range(40):
         op = rng.random()
         if op < 0.15:
             view.set_tick(view.tick + 1)
