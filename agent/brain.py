@@ -60,7 +60,7 @@ class AgentBrain:
         # In reference mode the simulator hands every brain the one shared generator.
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
         self.planner = Planner(self.grid, config.planning_horizon, config.max_iterations,
-                               exact=config.streams == "reference")
+                               exact=config.exact_planner)
         self.limits = Limits(config.min_balance, config.max_balance)
         self.n_agents = config.agents
         self.status = Status.IDLE

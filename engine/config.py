@@ -27,6 +27,7 @@ FIELD_HELP = {
     "loop": "benchmark (n initial tasks) or delay (no initial tasks)",
     "step_order": "v2 (close, top up, assign, plan) or v1 (the paper's plan, top up, assign, close)",
     "streams": "keyed (named streams, as real processes use) or reference (one generator, bit-exact)",
+    "planner": "A* tie-breaking: auto (exact with reference streams, fast otherwise), exact or fast",
     "planning_horizon": "A* planning horizon (actions)",
     "horizon_buffer": "extra reservation depth beyond the horizon",
     "max_iterations": "A* pop limit per search",
@@ -84,6 +85,7 @@ class SimConfig:
     loop: str = "benchmark"
     step_order: str = "v2"
     streams: str = "keyed"
+    planner: str = "auto"
     planning_horizon: int = 50
     horizon_buffer: int = 20
     max_iterations: int = 100_000
@@ -124,6 +126,8 @@ class SimConfig:
         need(self.step_order in ("v2", "v1"), f"unknown step order {self.step_order!r} (choose v2 or v1)")
         need(self.streams in ("keyed", "reference"),
              f"unknown stream mode {self.streams!r} (choose keyed or reference)")
+        need(self.planner in ("auto", "exact", "fast"),
+             f"unknown planner {self.planner!r} (choose auto, exact or fast)")
         need(1 <= self.planning_horizon <= 1000, "planning_horizon must be between 1 and 1000")
         need(0 <= self.horizon_buffer <= 1000, "horizon_buffer must be between 0 and 1000")
         need(self.max_iterations >= 1, "max_iterations must be at least 1")
@@ -138,6 +142,11 @@ class SimConfig:
     def depth(self) -> int:
         """Reservation depth H (routes never exceed the horizon)."""
         return self.planning_horizon + self.horizon_buffer
+
+    @property
+    def exact_planner(self) -> bool:
+        """Whether A* reproduces the reference code's heap order (slower)."""
+        return self.planner == "exact" or (self.planner == "auto" and self.streams == "reference")
 
     @property
     def negotiates(self) -> bool:
