@@ -46,6 +46,15 @@ def route_from_states(cells: list[int], heads: list[int]) -> list[int]:
     return route
 
 
+def _last_busy(occ: list[int], n_cells: int, cell: int, eff: int) -> int:
+    """The last layer up to ``eff`` in which a cell is taken (-1: free throughout). A route may
+    rest on the cell from any later time on: the reach-then-rest goal test."""
+    for t in range(eff, -1, -1):
+        if occ[t * n_cells + cell] != -1:
+            return t
+    return -1
+
+
 def search_exact(
     grid: Grid,
     start: int,
@@ -91,12 +100,7 @@ def search_exact(
         if gr:
             lb = last_busy.get(c)
             if lb is None:
-                lb = -1
-                for tt in range(eff, -1, -1):
-                    if occ[tt * n_cells + c] != -1:
-                        lb = tt
-                        break
-                last_busy[c] = lb
+                lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
             if lb < t:
                 return _unwind_exact(entry)
         nt = t + 1
@@ -184,12 +188,7 @@ def search_fast(
         if gr:
             lb = last_busy.get(c)
             if lb is None:
-                lb = -1
-                for tt in range(eff, -1, -1):
-                    if occ[tt * n_cells + c] != -1:
-                        lb = tt
-                        break
-                last_busy[c] = lb
+                lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
             if lb < t:
                 return _unwind_fast(sid, parent, n_cells)
         nt = t + 1

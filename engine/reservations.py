@@ -206,20 +206,28 @@ class TrajectoryView:
                 occ[i] = max(lst)
 
     def _remove(self, aid: int, cells) -> None:
-        occ, overlap, masks, n = self.occ, self.overlap, self.masks, self.grid.cells
+        self._erase(self.occ, self.masks, aid, cells, (aid,), keep_overlap=False)
+
+    def _erase(self, occ: list[int], masks: list[int], aid: int, cells, excluded: tuple[int, ...],
+               keep_overlap: bool) -> None:
+        """Take ``aid`` out of a table; where others stand too, the last remaining one is seen."""
+        n, overlap = self.grid.cells, self.overlap
         for i in self._indices(cells):
             lst = overlap.get(i)
             if lst is None:
                 if occ[i] == aid:
                     occ[i] = -1
                     masks[i // n] &= ~(1 << (i % n))
-            else:
-                lst.remove(aid)
-                if len(lst) == 1:
-                    occ[i] = lst[0]
+                continue
+            rest = [a for a in lst if a not in excluded]
+            occ[i] = max(rest) if rest else -1
+            if not rest:
+                masks[i // n] &= ~(1 << (i % n))
+            if not keep_overlap:
+                if len(rest) <= 1:
                     del overlap[i]
                 else:
-                    occ[i] = max(lst)
+                    overlap[i] = rest
 
     # ----------------------------------------------------------------- queries
     def cell(self, aid: int) -> int:
@@ -270,17 +278,7 @@ class TrajectoryView:
                     for t in range(last, depth + 1):
                         masks[t] &= keep
                 continue
-            for i in self._indices(cells):
-                lst = overlap.get(i)
-                if lst is None:
-                    if occ[i] == aid:
-                        occ[i] = -1
-                        masks[i // n] &= ~(1 << (i % n))
-                else:
-                    rest = [a for a in lst if a not in excluded]
-                    occ[i] = max(rest) if rest else -1
-                    if not rest:
-                        masks[i // n] &= ~(1 << (i % n))
+            self._erase(occ, masks, aid, cells, excluded, keep_overlap=True)
         return Table(occ, masks, n)
 
     def table_of(self, agents: list[int]) -> Table:
