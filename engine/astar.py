@@ -27,6 +27,8 @@ from engine.types import Action
 MAX_ITERATIONS = 100_000
 #: Pops after which a search first asks whether it can succeed at all (see :func:`hopeless`).
 PROOF_AFTER = 48
+#: Pops after which a search settles the question exactly, layer by layer (see :func:`layered`).
+LAYERED_AFTER = 256
 
 _NAN = float("nan")
 
@@ -87,6 +89,8 @@ def search_exact(
         if steps > max_iterations:
             return None
         if steps == PROOF_AFTER and hopeless(grid, start, goal, table, eff):
+            return None
+        if steps == LAYERED_AFTER and layered(grid, start, heading, goal, table, eff) is None:
             return None
         entry = pop(open_list)
         _, _, c, hd, t, gr, _ = entry
@@ -179,6 +183,9 @@ def search_fast(
             return None
         if steps == PROOF_AFTER and hopeless(grid, start, goal, table, eff):
             return None
+        if steps == LAYERED_AFTER:
+            # A long search: the layered search answers it outright with an optimal route.
+            return layered(grid, start, heading, goal, table, eff)
         sid = pop(open_list) & smask
         q = sid >> 3
         t = q // n_cells
@@ -274,13 +281,7 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
     proof of failure is acted on, so exact searches stay exact."""
     masks = table.masks
     n = grid.size
-    consts = _MASKS.get(n)
-    if consts is None:
-        full = (1 << grid.cells) - 1
-        not_ymax = sum(1 << c for c in range(grid.cells) if grid.ys[c] != n - 1)
-        not_ymin = sum(1 << c for c in range(grid.cells) if grid.ys[c] != 0)
-        consts = _MASKS[n] = (full, not_ymax, not_ymin)
-    full, not_ymax, not_ymin = consts
+    full, not_ymax, not_ymin = _consts(grid)
     free = [full & ~masks[t] for t in range(eff + 1)]
     sbit, gbit = 1 << start, 1 << goal
     if not free[0] & sbit:
@@ -307,6 +308,120 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
         if not (ng or gr):
             return True
     return True
+
+
+def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int) -> list[int] | None:
+    """The same search done breadth-first over time with bitsets: per layer and heading, the
+    set of reachable cells, before and after the goal was reached. Exact (turns, waits, the
+    swap rule, reach-then-rest); returns an optimal route, or None when none exists."""
+    n, size, occ, masks = grid.cells, grid.size, table.occ, table.masks
+    full, not_ymax, not_ymin = _consts(grid)
+    fwd = grid.fwd
+    free = [full & ~masks[t] for t in range(eff + 1)]
+    sbit, gbit = 1 << start, 1 << goal
+    if not free[0] & sbit:
+        return None
+    rest = [0] * (eff + 1)
+    acc = full
+    for t in range(eff, -1, -1):
+        acc &= free[t]
+        rest[t] = acc
+    # blocked[t][h]: cells whose forward move along h from t to t+1 would swap with someone
+    blocked = []
+    none = (0, 0, 0, 0)
+    for t in range(eff):
+        base0, base1 = t * n, (t + 1) * n
+        if masks[t] == masks[t + 1] and occ[base0:base1] == occ[base1:base1 + n]:
+            blocked.append(none)  # nobody moves between these layers
+            continue
+        row = [0, 0, 0, 0]
+        m = masks[t + 1]
+        while m:
+            low = m & -m
+            c = low.bit_length() - 1
+            m ^= low
+            aid = occ[base1 + c]
+            if occ[base0 + c] == aid:
+                continue  # it stood here already: no swap through this cell
+            for h in range(4):
+                nc = fwd[c * 4 + h]
+                if nc >= 0 and occ[base0 + nc] == aid:
+                    row[h] |= low
+        blocked.append(row)
+    layers = []
+    cur = [[0, 0, 0, 0], [0, 0, 0, 0]]  # [goal reached][heading] -> cells
+    cur[1 if start == goal else 0][heading] = sbit
+    found = -1
+    for t in range(eff + 1):
+        layers.append(cur)
+        if any(m & rest[t] for m in cur[1]):
+            found = t
+            break
+        if t == eff:
+            break
+        f = free[t + 1]
+        blk = blocked[t]
+        nxt = [[0, 0, 0, 0], [0, 0, 0, 0]]
+        for g in (0, 1):
+            s0, s1, s2, s3 = cur[g]
+            mv = (((s0 & ~blk[0] & not_ymax) << 1), ((s1 & ~blk[1]) << size) & full,
+                  (s2 & ~blk[2] & not_ymin) >> 1, (s3 & ~blk[3]) >> size)
+            st = (s0, s1, s2, s3)
+            for h in range(4):
+                nxt[g][h] = (st[h] | st[(h + 1) & 3] | st[(h - 1) & 3] | mv[h]) & f
+        for h in range(4):
+            arrived = nxt[0][h] & gbit
+            if arrived:
+                nxt[1][h] |= arrived
+                nxt[0][h] &= ~gbit
+        if not any(nxt[0]) and not any(nxt[1]):
+            break
+        cur = nxt
+    if found < 0:
+        return None
+    # Walk back from a resting goal-reached state to the start, one layer at a time.
+    t = found
+    g = 1
+    h = next(h for h in range(4) if layers[t][1][h] & rest[t])
+    m = layers[t][1][h] & rest[t]
+    c = (m & -m).bit_length() - 1
+    cells, heads = [c], [h]
+    while t > 0:
+        prev = layers[t - 1]
+        back = _behind(grid, c, h)
+        step = None
+        for pg in ((1, 0) if c == goal else (g,)):
+            for ph in (h, (h + 1) & 3, (h - 1) & 3):  # wait, or the turn that ends in h
+                if prev[pg][ph] >> c & 1:
+                    step = (pg, ph, c)
+                    break
+            if step is None and back >= 0 and prev[pg][h] >> back & 1 and not blocked[t - 1][h] >> back & 1:
+                step = (pg, h, back)
+            if step is not None:
+                break
+        g, h, c = step
+        cells.append(c)
+        heads.append(h)
+        t -= 1
+    cells.reverse()
+    heads.reverse()
+    return route_from_states(cells, heads)
+
+
+def _behind(grid: Grid, cell: int, heading: int) -> int:
+    """The cell from which a forward move along ``heading`` ends on ``cell`` (-1: none)."""
+    return grid.fwd[cell * 4 + ((heading + 2) & 3)]
+
+
+def _consts(grid: Grid) -> tuple[int, int, int]:
+    n = grid.size
+    consts = _MASKS.get(n)
+    if consts is None:
+        full = (1 << grid.cells) - 1
+        not_ymax = sum(1 << c for c in range(grid.cells) if grid.ys[c] != n - 1)
+        not_ymin = sum(1 << c for c in range(grid.cells) if grid.ys[c] != 0)
+        consts = _MASKS[n] = (full, not_ymax, not_ymin)
+    return consts
 
 
 _DIST_CACHE: dict[tuple[int, int], list[int]] = {}

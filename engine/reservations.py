@@ -9,28 +9,39 @@ reference semantics exactly, including the rule that where two listed agents sha
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 from engine.grid import Grid
 from engine.types import Action
 
 
-@dataclass(frozen=True, slots=True)
 class Trajectory:
-    """A committed route: the pose at tick ``t0`` and the actions that follow it."""
+    """A committed route: the pose at tick ``t0`` and the actions that follow it, with the states
+    they visit. Treated as immutable (a plain slotted class: these are made on hot paths)."""
 
-    agent: int
-    version: int
-    t0: int
-    cell: int
-    heading: int
-    actions: tuple[int, ...]
-    cells: tuple[int, ...] = field(default=(), compare=False)
-    heads: tuple[int, ...] = field(default=(), compare=False)
+    __slots__ = ("agent", "version", "t0", "cell", "heading", "actions", "cells", "heads")
+
+    def __init__(self, agent: int, version: int, t0: int, cell: int, heading: int,
+                 actions: tuple[int, ...], cells: tuple[int, ...], heads: tuple[int, ...]) -> None:
+        self.agent = agent
+        self.version = version
+        self.t0 = t0
+        self.cell = cell
+        self.heading = heading
+        self.actions = actions
+        self.cells = cells
+        self.heads = heads
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Trajectory) and (
+            (self.agent, self.version, self.t0, self.cell, self.heading, self.actions)
+            == (other.agent, other.version, other.t0, other.cell, other.heading, other.actions))
+
+    def __repr__(self) -> str:
+        return (f"Trajectory(agent={self.agent}, version={self.version}, t0={self.t0}, "
+                f"cell={self.cell}, heading={self.heading}, actions={self.actions})")
 
     @staticmethod
     def build(grid: Grid, agent: int, version: int, t0: int, cell: int, heading: int,
-              actions: tuple[int, ...] | list[int]) -> Trajectory:
+              actions: tuple[int, ...] | list[int]) -> "Trajectory":
         """Trajectory with its states replayed once (one state per action, plus the start)."""
         cells, heads = replay(grid, cell, heading, actions)
         return Trajectory(agent, version, t0, cell, heading, tuple(actions), cells, heads)
@@ -233,7 +244,9 @@ class TrajectoryView:
     def cell(self, aid: int) -> int:
         """Current cell of an agent."""
         traj = self.trajectories[aid]
-        return traj.cells[traj.offset(self.tick)]
+        k = self.tick - traj.t0
+        n = len(traj.actions)
+        return traj.cells[k if 0 <= k <= n else (n if k > n else 0)]
 
     def heading(self, aid: int) -> int:
         """Current heading of an agent."""

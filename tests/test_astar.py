@@ -110,3 +110,36 @@ def test_a_goal_held_for_the_whole_horizon_has_no_route():
     assert search_fast(grid, grid.cell(1, 1), 0, grid.cell(3, 3), table, 20) is None
     assert search_exact(grid, grid.cell(1, 1), 0, grid.cell(3, 3), table, 20) is None
     assert hopeless(grid, grid.cell(1, 1), grid.cell(3, 3), table, 20)
+
+
+@settings(max_examples=300, deadline=None)
+@given(instances)
+def test_layered_search_is_exact(params):
+    from engine.astar import layered
+    grid, table, start, heading, goal, horizon = _case(params)
+    eff = min(horizon, table.depth)
+    want = exhaustive_length(grid, start, heading, goal, table, horizon)
+    got = layered(grid, start, heading, goal, table, eff)
+    assert (got is None) == (want is None)
+    if got is not None:
+        assert len(got) == want
+        _valid(grid, table, start, heading, got, horizon)
+        assert goal in replay(grid, start, heading, got)[0]
+
+
+@settings(max_examples=200, deadline=None)
+@given(instances)
+def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
+    import engine.astar as astar
+    grid, table, start, heading, goal, horizon = _case(params)
+    saved = astar.PROOF_AFTER, astar.LAYERED_AFTER
+    try:
+        astar.PROOF_AFTER, astar.LAYERED_AFTER = 1, 2
+        fast = search_fast(grid, start, heading, goal, table, horizon)
+        exact = search_exact(grid, start, heading, goal, table, horizon)
+    finally:
+        astar.PROOF_AFTER, astar.LAYERED_AFTER = saved
+    want = exhaustive_length(grid, start, heading, goal, table, horizon)
+    assert (fast is None) == (want is None) and (fast is None or len(fast) == want)
+    lit = literal_reference_astar(grid, start, heading, goal, table, horizon)
+    assert exact == (None if lit is None else route_from_states([c for c, _ in lit], [h for _, h in lit]))
