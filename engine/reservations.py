@@ -41,7 +41,7 @@ class Trajectory:
 
     @staticmethod
     def build(grid: Grid, agent: int, version: int, t0: int, cell: int, heading: int,
-              actions: tuple[int, ...] | list[int]) -> "Trajectory":
+              actions: tuple[int, ...] | list[int]) -> Trajectory:
         """Trajectory with its states replayed once (one state per action, plus the start)."""
         cells, heads = replay(grid, cell, heading, actions)
         return Trajectory(agent, version, t0, cell, heading, tuple(actions), cells, heads)

@@ -30,7 +30,6 @@ def test_no_violation_and_no_starving_agent(grid, agents, seeds):
     assert bad == []
 
 
-@pytest.mark.heavy
 def test_no_violation_and_no_starving_agent_on_the_largest_scenario():
     configs = expand(SimConfig(grid=15, agents=80, ticks=100), POLICIES, range(41, 44))
     results = run_many(configs, progress=False)
