@@ -41,6 +41,8 @@ class RunResult:
     lost_tasks: int = 0
     wall_seconds: float = 0.0
     message_counts: dict[str, int] = field(default_factory=dict)
+    #: completed tasks per agent, in the order agents first delivered (the metrics' order)
+    completed: dict[int, list] = field(default_factory=dict)
 
     def row(self) -> dict:
         """The reference's per-run row: metrics plus balances and case counts."""
@@ -334,5 +336,6 @@ class CoordinatorBrain:
             violations=list(self.violations),
             starving=starving(self.grid, self.tick, holders),
             records=self.records,
+            completed=self.completed,
         )
         self.phase = "done"

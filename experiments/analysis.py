@@ -1,0 +1,74 @@
+"""Aggregates of an experiment's run records: the numbers behind every table and figure."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+POLICY_ORDER = ("token_passing", "egoistic", "utilitarian", "karma", "trip_karma")
+FAIR_METRICS = ("Std Cumulative Delay (per agent)", "Gini Cumulative Delay (per agent)")
+
+
+def stat(values) -> dict[str, float]:
+    """Mean, population std, median, quartiles and count of a list (NaN-safe)."""
+    a = np.array([v for v in values if v == v], dtype=float)
+    if len(a) == 0:
+        return {"mean": float("nan"), "std": float("nan"), "median": float("nan"),
+                "q1": float("nan"), "q3": float("nan"), "n": 0}
+    return {"mean": float(a.mean()), "std": float(a.std()), "median": float(np.median(a)),
+            "q1": float(np.percentile(a, 25)), "q3": float(np.percentile(a, 75)), "n": int(len(a))}
+
+
+def by(records: list[dict], *keys) -> dict[tuple, list[dict]]:
+    """Group records by config fields (or 'label'), in first-seen order."""
+    out: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        out[tuple(r["label"] if k == "label" else r["config"][k] for k in keys)].append(r)
+    return dict(out)
+
+
+def ordered(policies) -> list[str]:
+    """Policies in the paper's order."""
+    return sorted(set(policies), key=lambda p: POLICY_ORDER.index(p) if p in POLICY_ORDER else 99)
+
+
+def ratio_ci(num: list[float], den: list[float], paired: bool, seed: int = 0, rounds: int = 2000):
+    """mean(num) / mean(den) with a 95 % bootstrap interval over seeds (paired when the runs
+    share seeds, i.e. the same worlds)."""
+    a, b = np.array(num, dtype=float), np.array(den, dtype=float)
+    if len(a) == 0 or len(b) == 0 or b.mean() == 0:
+        return float("nan"), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    est = a.mean() / b.mean()
+    boots = []
+    for _ in range(rounds):
+        if paired and len(a) == len(b):
+            idx = rng.integers(0, len(a), len(a))
+            ra, rb = a[idx].mean(), b[idx].mean()
+        else:
+            ra, rb = a[rng.integers(0, len(a), len(a))].mean(), b[rng.integers(0, len(b), len(b))].mean()
+        if rb:
+            boots.append(ra / rb)
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return float(est), float(lo), float(hi)
+
+
+def fairness_table(records: list[dict]) -> list[dict]:
+    """Per scenario (grid, agents) and series (label, policy): fairness and its ratio to utilitarian."""
+    rows = []
+    for (grid, agents), recs in by(records, "grid", "agents").items():
+        series = by(recs, "label", "policy")
+        base = next((v for (lab, pol), v in series.items() if pol == "utilitarian"), None)
+        for (label, policy), runs in series.items():
+            row = {"grid": grid, "agents": agents, "label": label, "policy": policy, "runs": len(runs)}
+            for m in FAIR_METRICS + ("Avg Task Delay (all agents)", "Completed Tasks"):
+                row[m] = stat([r["metrics"][m] for r in runs])
+            if base is not None:
+                paired = sorted(r["config"]["seed"] for r in runs) == sorted(r["config"]["seed"] for r in base)
+                key = lambda r: r["config"]["seed"]  # noqa: E731
+                ra, rb = sorted(runs, key=key), sorted(base, key=key)
+                for m in FAIR_METRICS + ("Avg Task Delay (all agents)",):
+                    row["ratio " + m] = ratio_ci([r["metrics"][m] for r in ra], [r["metrics"][m] for r in rb], paired)
+            rows.append(row)
+    return rows

@@ -1,0 +1,166 @@
+"""Figures of the analyses (matplotlib, headless): colour-blind safe, readable in greyscale.
+
+Colours are Okabe-Ito; every policy also has its own marker and hatch, so the figures work
+without colour. Each figure is written as PNG and PDF.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from experiments.analysis import by, fairness_table, ordered, stat  # noqa: E402
+
+STYLE = {
+    "token_passing": ("#000000", "D", "xxx", "Token passing"),
+    "egoistic": ("#0072B2", "^", "\\\\\\", "Egoistic"),
+    "utilitarian": ("#009E73", "s", "///", "Utilitarian"),
+    "karma": ("#D55E00", "o", "", "Karma"),
+    "trip_karma": ("#CC79A7", "v", "...", "Trip Karma"),
+}
+
+
+def _style(policy: str):
+    return STYLE.get(policy, ("#999999", "x", "", policy))
+
+
+def _save(fig, out: Path, name: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f"{name}.png", out / f"{name}.pdf"]
+    fig.savefig(paths[0], dpi=130, bbox_inches="tight")
+    fig.savefig(paths[1], bbox_inches="tight")
+    plt.close(fig)
+    return paths
+
+
+def efficiency(records: list[dict], labels, out: Path) -> list[Path]:
+    """Completed tasks and A* calls against the number of agents, mean ± std over seeds."""
+    labels = [lab for lab in labels if any(r["label"] == lab for r in records)]
+    fig, axes = plt.subplots(2, len(labels), figsize=(4.2 * len(labels), 6.4), squeeze=False)
+    for col, label in enumerate(labels):
+        recs = [r for r in records if r["label"] == label]
+        for policy in ordered(r["config"]["policy"] for r in recs):
+            colour, marker, _, name = _style(policy)
+            groups = by([r for r in recs if r["config"]["policy"] == policy], "agents")
+            xs = sorted(n for (n,) in groups)
+            for row, metric in enumerate(("Completed Tasks", "A* Calls")):
+                s = [stat([r["metrics"][metric] for r in groups[(n,)]]) for n in xs]
+                mean = np.array([v["mean"] for v in s])
+                std = np.array([v["std"] for v in s])
+                ax = axes[row][col]
+                ax.plot(xs, mean, marker=marker, color=colour, label=name, lw=1.5, ms=5)
+                ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.15, lw=0)
+        cfg = recs[0]["config"]
+        axes[0][col].set_title(f"{label} (T = {cfg['ticks']})")
+        axes[0][col].set_ylabel("completed tasks")
+        axes[1][col].set_ylabel("A* calls")
+        axes[1][col].set_xlabel("agents")
+        for row in (0, 1):
+            axes[row][col].grid(alpha=0.3)
+    axes[0][0].legend(frameon=False, fontsize=8)
+    fig.suptitle("Efficiency against the number of agents (mean ± std over seeds)")
+    return _save(fig, out, "efficiency")
+
+
+def distribution(records: list[dict], labels, out: Path) -> list[Path]:
+    """Box plots of task and service times per policy, all seeds pooled."""
+    labels = [lab for lab in labels if any(r["label"] == lab for r in records)]
+    fig, axes = plt.subplots(2, len(labels), figsize=(4.2 * len(labels), 6.4), squeeze=False)
+    for col, label in enumerate(labels):
+        recs = [r for r in records if r["label"] == label]
+        pols = ordered(r["config"]["policy"] for r in recs)
+        for row, key in enumerate(("task_times", "service_times")):
+            data = [[x for r in recs if r["config"]["policy"] == p for x in r[key]] for p in pols]
+            ax = axes[row][col]
+            bp = ax.boxplot(data, patch_artist=True, showfliers=False, widths=0.6)
+            for patch, p in zip(bp["boxes"], pols):
+                colour, _, hatch, _ = _style(p)
+                patch.set_facecolor(colour)
+                patch.set_alpha(0.55)
+                patch.set_hatch(hatch)
+                patch.set_edgecolor("black")
+            for med in bp["medians"]:
+                med.set_color("black")
+            ax.set_xticks(range(1, len(pols) + 1), [_style(p)[3] for p in pols], rotation=20, fontsize=8)
+            ax.set_ylabel("task time" if row == 0 else "service time")
+            ax.grid(alpha=0.3, axis="y")
+        axes[0][col].set_title(label)
+    fig.suptitle("Task times (assignment to delivery) and service times (pickup to delivery)")
+    return _save(fig, out, "distribution")
+
+
+def tau(records: list[dict], labels, out: Path, metric: str = "Avg Service Time Increase (%) (all agents)"):
+    """A metric against τ for the Karma policies; the others as flat references."""
+    labels = [lab for lab in labels if any(r["label"] == lab for r in records)]
+    fig, axes = plt.subplots(1, len(labels), figsize=(4.6 * len(labels), 3.8), squeeze=False)
+    for col, label in enumerate(labels):
+        ax = axes[0][col]
+        recs = [r for r in records if r["label"] == label]
+        taus = sorted({r["config"]["tau"] for r in recs if r["config"]["policy"] in ("karma", "trip_karma")})
+        for policy in ordered(r["config"]["policy"] for r in recs):
+            colour, marker, _, name = _style(policy)
+            prs = [r for r in recs if r["config"]["policy"] == policy]
+            if policy in ("karma", "trip_karma"):
+                g = by(prs, "tau")
+                s = [stat([r["metrics"][metric] for r in g[(t,)]]) for t in taus]
+                mean, std = np.array([v["mean"] for v in s]), np.array([v["std"] for v in s])
+                ax.plot(taus, mean, marker=marker, color=colour, label=name)
+                ax.fill_between(taus, mean - std, mean + std, color=colour, alpha=0.15, lw=0)
+            elif taus:
+                m = stat([r["metrics"][metric] for r in prs])["mean"]
+                ax.plot([taus[0], taus[-1]], [m, m], color=colour, ls="-", lw=1.2, marker=marker,
+                        markevery=[0, 1], label=name)
+        ax.set_xlabel("τ (Karma influence)")
+        ax.set_ylabel("service time increase (%)")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(frameon=False, fontsize=8)
+    fig.suptitle("The τ trade-off (mean ± std over seeds)")
+    return _save(fig, out, "tau")
+
+
+def fairness(records: list[dict], out: Path) -> list[Path]:
+    """Std of cumulative delay as a ratio to utilitarian (95 % CI), and over time."""
+    rows = fairness_table(records)
+    groups = by(records, "grid", "agents")
+    fig, axes = plt.subplots(2, len(groups), figsize=(5.2 * len(groups), 7.0), squeeze=False)
+    for col, ((grid, agents), recs) in enumerate(groups.items()):
+        ax = axes[0][col]
+        mine = [r for r in rows if (r["grid"], r["agents"]) == (grid, agents)]
+        names, est, lo, hi, colours, hatches = [], [], [], [], [], []
+        for r in mine:
+            e, low, high = r.get("ratio Std Cumulative Delay (per agent)", (np.nan,) * 3)
+            colour, _, hatch, name = _style(r["policy"])
+            names.append(name if r["label"] == recs[0]["label"] else f"{name}\n{r['label']}")
+            est.append(e)
+            lo.append(e - low)
+            hi.append(high - e)
+            colours.append(colour)
+            hatches.append(hatch)
+        bars = ax.bar(range(len(est)), est, yerr=[lo, hi], color=colours, alpha=0.6, edgecolor="black",
+                      capsize=3)
+        for b, h in zip(bars, hatches):
+            b.set_hatch(h)
+        ax.axhline(1.0, color="black", lw=0.8, ls="--")
+        ax.set_xticks(range(len(names)), names, rotation=25, fontsize=7)
+        ax.set_ylabel("std of cumulative delay / utilitarian")
+        ax.set_title(f"{grid}x{grid}/{agents}")
+        ax2 = axes[1][col]
+        for (label, policy), runs in by(recs, "label", "policy").items():
+            colour, marker, _, name = _style(policy)
+            ts = [t for t, _ in runs[0]["fairness_over_time"]]
+            ys = np.nanmean([[v for _, v in r["fairness_over_time"]] for r in runs], axis=0)
+            ls = "-" if label == recs[0]["label"] else ":"
+            ax2.plot(ts, ys, color=colour, marker=marker, markevery=max(1, len(ts) // 6), ls=ls,
+                     label=name if ls == "-" else f"{name} ({label})")
+        ax2.set_xlabel("t")
+        ax2.set_ylabel("std of cumulative delay")
+        ax2.grid(alpha=0.3)
+        ax2.legend(frameon=False, fontsize=7)
+    fig.suptitle("Fairness: across-agent spread of cumulative delay")
+    return _save(fig, out, "fairness")

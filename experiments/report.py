@@ -1,0 +1,216 @@
+"""Markdown reports: tables, figures, and the side-by-side comparison with the paper."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from experiments import paper
+from experiments.analysis import by, fairness_table, ordered, stat
+from experiments.spec import Experiment
+
+GAPS_EFFICIENCY = """\
+Why the corrected model's numbers differ from the paper's (each correction named by its commit in
+the authors' repository):
+
+- **Step order and task pool** (c8b4b1a): the paper's code planned before assigning and kept only
+  n tasks in total, so a newly assigned robot idled a step and a delivering one waited another;
+  the corrected loop closes deliveries, tops up ⌈n/2⌉ *spare* tasks, assigns, then plans. More
+  tasks are completed per step, by every policy.
+- **Pickups on the way** (5a1c486) count now; the paper's robots had to come back.
+- **A\\*** (48ef676): the paper's heuristic was inadmissible after the goal, so resting paths were
+  longer than needed.
+- **Negotiation fixes** (fca0c81, a146a27, c540e92, 211262b): Δ was computed on a corrupted
+  reservation table, the planner blocked its own cell in the other's table, unplanned agents bid
+  their whole route, and cyclic deadlocks were never broken. All four changed who yields, and how
+  many A\\* calls a negotiation costs.
+- **Id biases** (219dc58, e201748, 2437770): planners, conflicts and assignment ties used to go in
+  id order; now they are shuffled.
+- **Karma** (5f6c043): the paper's Karma reset the balance at every pickup, started at 0 with
+  τ = 0.5, paid raw Δ (negative, or the placeholder 1000) and let balances go negative. The
+  corrected Karma never resets, starts at 20, uses τ = 0.15, pays max(0, Δ) capped by the payer's
+  balance. The paper column "Karma" is therefore the original trip Karma.
+- **Data caveats**: the published 10×10 values (and EGOISTIC_15) are not integers although
+  counts are; they are not raw simulator output, so compare them with care.
+"""
+
+GAPS_DISTRIBUTION = """\
+Differences to the paper's box plots:
+
+- **Task time** is measured from *assignment* to delivery here, from *spawn* to delivery in the
+  paper's code (which included the wait before assignment), so the paper's task times are longer.
+- The paper ran this analysis with a planning horizon of 400 (H = 420); every fix listed for the
+  efficiency benchmark applies here too.
+- The paper's trip-Karma times lie on lattices of step 0.59–0.77 instead of 1: they were
+  compressed towards their mean by 23–42 %, so its published Karma spreads (IQR, whiskers) are
+  narrower than any simulator produces; the claim that Karma has the tightest spread rests on that.
+"""
+
+GAPS_TAU = """\
+Differences to the paper's τ sweep (Fig. 4):
+
+- The paper's Karma is the trip-reset variant with initial balance 0 and the uncapped, possibly
+  negative payment; in it τ · k mixes a balance that moves by raw Δ (including the placeholder
+  1000), so large τ swamped the costs. The corrected Karma (no reset, initial 20, capped payment)
+  moves balances in small steps, and the authors' re-tuning found the best τ at 0.1–0.15.
+- Utilitarian is Karma at τ = 0 bit for bit in the corrected model (the same infeasible-first rule).
+"""
+
+GAPS_FAIRNESS = """\
+The paper has no fairness measure; its authors' later re-evaluation (T = 300, 20 seeds) reported
+for paper Karma the across-agent std of cumulative delay at **0.89× utilitarian on 10×10/30**
+(+4.4 % mean task delay) and **0.97× on 5×5/10** (+7.5 %), egoistic at 0.81× on 15×15/80 but 1.20×
+on 5×5/10, and that the large gains measured before the fixes were mostly Karma compensating for
+id biases (219dc58, e201748, 2437770) and deadlocks (a146a27, 211262b). With 5 seeds at T = 100
+the seed-to-seed noise is as large as the gaps between policies: use T = 300 and ≥ 20 seeds.
+"""
+
+
+def _f(x: float, d: int = 2) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{d}f}"
+
+
+def _ms(s: dict, d: int = 1) -> str:
+    return "–" if s["n"] == 0 else (f"{s['mean']:.{d}f} ({s['std']:.{d}f})" if s["n"] > 1 else f"{s['mean']:.{d}f}")
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _header(exp: Experiment, records: list[dict], figures: list[Path], out: Path) -> list[str]:
+    seeds = sorted({r["config"]["seed"] for r in records})
+    wall = sum(r["wall_seconds"] for r in records)
+    viol = sum(r["violations"] for r in records)
+    starving = sum(r["starving"] for r in records)
+    lines = [f"# {exp.title}", "",
+             f"Experiment `{exp.name}` ({exp.kind}) from `{exp.source}`: {len(records)} runs, "
+             f"seeds {seeds[0]}–{seeds[-1]} ({len(seeds)}), {wall:.0f} s of simulation. "
+             f"Safety violations: {viol}. Starving agents: {starving}.", ""]
+    for p in figures:
+        if p.suffix == ".png":
+            lines += [f"![{p.stem}]({p.relative_to(out).as_posix()})", ""]
+    return lines
+
+
+def efficiency(exp: Experiment, records: list[dict]) -> list[str]:
+    """Tables of completed tasks and A* calls per agent count, beside the paper's values."""
+    lines = []
+    for label in exp.labels:
+        recs = [r for r in records if r["label"] == label]
+        if not recs:
+            continue
+        grid, ticks = recs[0]["config"]["grid"], recs[0]["config"]["ticks"]
+        pols = ordered(r["config"]["policy"] for r in recs)
+        comparable = paper.EFFICIENCY_TICKS.get(grid) == ticks
+        lines += [f"## {label} (grid {grid}, T = {ticks})", ""]
+        if not comparable:
+            lines += [f"The paper's {grid}×{grid} values are for T = {paper.EFFICIENCY_TICKS.get(grid)}; "
+                      "no side-by-side column here.", ""]
+        for metric, short in (("Completed Tasks", "completed tasks"), ("A* Calls", "A* calls")):
+            head = ["agents"]
+            for p in pols:
+                head.append(p)
+                if comparable:
+                    head.append(f"{p} (paper)")
+            rows = []
+            for (n,), g in sorted(by(recs, "agents").items()):
+                row = [str(n)]
+                for p in pols:
+                    row.append(_ms(stat([r["metrics"][metric] for r in g if r["config"]["policy"] == p])))
+                    if comparable:
+                        row.append(_f(paper.efficiency(grid, p).get(n, {}).get(metric), 1))
+                rows.append(row)
+            lines += [f"**{short}**, mean (std) over seeds:", "", _table(head, rows), ""]
+    return lines + [GAPS_EFFICIENCY]
+
+
+def distribution(exp: Experiment, records: list[dict]) -> list[str]:
+    """Median and IQR of task and service times per policy, beside the paper's."""
+    lines = []
+    for label in exp.labels:
+        recs = [r for r in records if r["label"] == label]
+        if not recs:
+            continue
+        grid, agents = recs[0]["config"]["grid"], recs[0]["config"]["agents"]
+        rows = []
+        for p in ordered(r["config"]["policy"] for r in recs):
+            row = [p]
+            for key, kind in (("task_times", "task"), ("service_times", "service")):
+                xs = [x for r in recs if r["config"]["policy"] == p for x in r[key]]
+                s = stat(xs)
+                pub = stat(paper.times(kind, p, grid, agents))
+                row += [f"{_f(s['median'], 1)} [{_f(s['q1'], 1)}, {_f(s['q3'], 1)}]",
+                        f"{_f(pub['median'], 1)} [{_f(pub['q1'], 1)}, {_f(pub['q3'], 1)}]" if pub["n"] else "–"]
+            rows.append(row)
+        lines += [f"## {label} ({grid}×{grid}/{agents})", "",
+                  _table(["policy", "task time: median [q1, q3]", "paper", "service time: median [q1, q3]",
+                          "paper"], rows), ""]
+    return lines + [GAPS_DISTRIBUTION]
+
+
+def tau(exp: Experiment, records: list[dict]) -> list[str]:
+    """The service-time increase against τ, beside the paper's sweep."""
+    metric = "Avg Service Time Increase (%) (all agents)"
+    lines = []
+    for label in exp.labels:
+        recs = [r for r in records if r["label"] == label]
+        if not recs:
+            continue
+        grid, agents = recs[0]["config"]["grid"], recs[0]["config"]["agents"]
+        karma_pols = [p for p in ordered(r["config"]["policy"] for r in recs) if p in ("karma", "trip_karma")]
+        others = [p for p in ordered(r["config"]["policy"] for r in recs) if p not in karma_pols]
+        taus = sorted({r["config"]["tau"] for r in recs if r["config"]["policy"] in karma_pols})
+        rows = []
+        for t in taus:
+            row = [f"{t:g}"]
+            for p in karma_pols:
+                row.append(_ms(stat([r["metrics"][metric] for r in recs
+                                     if r["config"]["policy"] == p and r["config"]["tau"] == t]), 2))
+            row.append(_f(paper.tau_sweep(grid, agents, "karma").get(round(t, 10)), 2))
+            rows.append(row)
+        lines += [f"## {label} ({grid}×{grid}/{agents})", "", "Service time increase (%), mean (std):", "",
+                  _table(["τ"] + karma_pols + ["paper Karma (trip, v1)"], rows), ""]
+        rows = []
+        for p in others:
+            pub = paper.tau_sweep(grid, agents, p)
+            rows.append([p, _ms(stat([r["metrics"][metric] for r in recs if r["config"]["policy"] == p]), 2),
+                         _f(np.mean(list(pub.values())) if pub else float("nan"), 2)])
+        if rows:
+            lines += ["Policies without Karma (independent of τ):", "",
+                      _table(["policy", "this model", "paper"], rows), ""]
+    return lines + [GAPS_TAU]
+
+
+def fairness(exp: Experiment, records: list[dict]) -> list[str]:
+    """Std and Gini of cumulative delay, and their ratios to utilitarian with 95 % intervals."""
+    rows = []
+    def ratio(r: dict, m: str) -> str:
+        e = r.get("ratio " + m)
+        return "–" if e is None else f"{e[0]:.2f} [{e[1]:.2f}, {e[2]:.2f}]"
+
+    for r in fairness_table(records):
+        rows.append([f"{r['grid']}×{r['grid']}/{r['agents']}", r["label"], r["policy"], str(r["runs"]),
+                     _ms(r["Std Cumulative Delay (per agent)"], 2), ratio(r, "Std Cumulative Delay (per agent)"),
+                     _ms(r["Gini Cumulative Delay (per agent)"], 3), ratio(r, "Gini Cumulative Delay (per agent)"),
+                     _ms(r["Avg Task Delay (all agents)"], 2), ratio(r, "Avg Task Delay (all agents)")])
+    head = ["scenario", "series", "policy", "runs", "std cum. delay", "÷ utilitarian [95 % CI]", "Gini",
+            "÷ utilitarian", "task delay", "÷ utilitarian"]
+    return ["## Fairness per policy", "", _table(head, rows), "",
+            "Ratios are mean over seeds divided by utilitarian's mean, with a bootstrap interval over "
+            "seeds (paired: the same seeds give the same worlds).", "", GAPS_FAIRNESS]
+
+
+SECTIONS = {"efficiency": efficiency, "distribution": distribution, "tau": tau, "fairness": fairness}
+
+
+def write(exp: Experiment, records: list[dict], figures: list[Path], out: Path) -> Path:
+    """Write out/report.md."""
+    lines = _header(exp, records, figures, out) + SECTIONS[exp.kind](exp, records)
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

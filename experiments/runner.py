@@ -1,0 +1,102 @@
+"""Run an experiment over all cores, caching every finished run so a sweep can resume."""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from experiments.spec import Experiment, Run
+from sim.batch import Progress
+from sim.run import simulate
+
+RUNS_FILE = "runs.jsonl"
+
+
+def fairness_over_time(completed: dict[int, list], ticks: int, every: int = 10) -> list[tuple[int, float]]:
+    """Across-agent std of cumulative delay at t = every, 2·every, …, T (agents with a delivery)."""
+    out = []
+    for t in list(range(every, ticks + 1, every)) or [ticks]:
+        sums = [sum(task.delay() for task in lst if task.completed <= t) for lst in completed.values()
+                if any(task.completed <= t for task in lst)]
+        out.append((t, float(np.std(sums)) if sums else float("nan")))
+    return out
+
+
+def run_record(run: Run) -> dict:
+    """Simulate one run and keep what the analyses need (metrics, per-task times, fairness)."""
+    result = simulate(run.config)
+    tasks = [t for lst in result.completed.values() for t in lst]
+    return {
+        "key": run.key,
+        "label": run.label,
+        "config": run.config.to_dict(),
+        "metrics": result.metrics,
+        "karma_balances": result.karma_balances,
+        "negotiation_cases": result.negotiation_cases,
+        "violations": len(result.violations),
+        "starving": len(result.starving),
+        "wall_seconds": result.wall_seconds,
+        "task_times": [t.task_time() for t in tasks],
+        "service_times": [t.service_time() for t in tasks],
+        "cumulative_delays": [float(sum(t.delay() for t in lst)) for lst in result.completed.values()],
+        "fairness_over_time": fairness_over_time(result.completed, run.config.ticks),
+    }
+
+
+def load_cache(out: Path) -> dict[tuple[str, str], dict]:
+    """Finished runs already on disk, by (label, key); a torn last line is ignored."""
+    path = out / RUNS_FILE
+    done: dict[tuple[str, str], dict] = {}
+    if not path.exists():
+        return done
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            try:
+                rec = json.loads(line)
+                done[(rec["label"], rec["key"])] = rec
+            except (json.JSONDecodeError, KeyError, TypeError):
+                continue  # an interrupted write: that run is simply done again
+    return done
+
+
+def run_experiment(exp: Experiment, out: Path, jobs: int | None = None, progress: bool | None = None,
+                   fresh: bool = False) -> list[dict]:
+    """Every run of the experiment, from the cache where finished, in definition order."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / RUNS_FILE
+    if fresh and path.exists():
+        path.unlink()
+    done = load_cache(out)
+    if path.exists() and path.stat().st_size:
+        with open(path, "rb") as fh:
+            fh.seek(-1, 2)
+            torn = fh.read(1) != b"\n"
+        if torn:  # a run killed mid-write: start the next record on a line of its own
+            with open(path, "a", encoding="utf-8") as fh:
+                fh.write("\n")
+    todo = [r for r in exp.runs if (r.label, r.key) not in done]
+    bar = Progress(len(todo), progress, label=f"runs of {exp.name} ({len(exp.runs) - len(todo)} cached)")
+    jobs = jobs or os.cpu_count() or 1
+    with open(path, "a", encoding="utf-8") as fh:
+        def keep(rec: dict) -> None:
+            done[(rec["label"], rec["key"])] = rec
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()  # an interrupted sweep loses at most the runs still under way
+            bar.step()
+
+        if jobs <= 1 or len(todo) <= 1:
+            for r in todo:
+                keep(run_record(r))
+        else:
+            # the slow runs first, so the last minutes are not spent waiting for one of them
+            order = sorted(todo, key=lambda r: -(r.config.agents * r.config.ticks
+                                                 * (3 if r.config.policy == "egoistic" else 1)))
+            with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
+                futures = [pool.submit(run_record, r) for r in order]
+                for fut in as_completed(futures):
+                    keep(fut.result())
+    return [done[(r.label, r.key)] for r in exp.runs]

@@ -1,0 +1,99 @@
+"""Experiments end to end: data, figures and report; caching and resume; validation."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from engine.config import SimConfig
+from experiments.cli import main
+from experiments.spec import ExperimentError, load, parse
+from sim.run import simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def test_tiny_efficiency_end_to_end_equals_direct_simulator_calls(tmp_path):
+    assert main(["run", str(DATA / "tiny_efficiency.toml"), "--out", str(tmp_path), "--jobs", "1"]) == 0
+    runs = [json.loads(line) for line in (tmp_path / "runs.jsonl").read_text().splitlines()]
+    assert len(runs) == 2 * 2 * 2  # policies x agent counts x seeds
+    for rec in runs:
+        direct = simulate(SimConfig(**rec["config"]))
+        assert rec["metrics"] == json.loads(json.dumps(direct.metrics))
+    for name in ("efficiency.png", "efficiency.pdf"):
+        assert (tmp_path / "figures" / name).stat().st_size > 1000
+    report = (tmp_path / "report.md").read_text()
+    assert "figures/efficiency.png" in report and "| agents |" in report
+    karma4 = [r for r in runs if r["config"]["policy"] == "karma" and r["config"]["agents"] == 4]
+    mean = sum(r["metrics"]["Completed Tasks"] for r in karma4) / 2
+    assert f"{mean:.1f}" in report
+
+
+def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
+    args = ["run", str(DATA / "tiny_efficiency.toml"), "--out", str(tmp_path), "--jobs", "1"]
+    assert main(args) == 0
+    path = tmp_path / "runs.jsonl"
+    lines = path.read_text().splitlines()
+    # lose the last two runs, and leave a torn line as a killed process would
+    path.write_text("\n".join(lines[:-2]) + "\n" + lines[-2][: len(lines[-2]) // 2])
+    assert main(args) == 0
+    keys = []
+    for x in path.read_text().splitlines():
+        try:
+            keys.append(json.loads(x)["key"])
+        except json.JSONDecodeError:
+            pass  # the torn line stays behind, ignored
+    assert sorted(keys) == sorted(json.loads(x)["key"] for x in lines)
+    before = path.read_text()
+    assert main(args) == 0  # nothing left to do: nothing is run again
+    assert path.read_text() == before
+
+
+@pytest.mark.parametrize("name, figure", [("tiny_distribution", "distribution"), ("tiny_tau", "tau"),
+                                          ("tiny_fairness", "fairness")])
+def test_every_kind_writes_its_figures_and_report(tmp_path, name, figure):
+    assert main(["run", str(DATA / f"{name}.toml"), "--out", str(tmp_path), "--jobs", "1"]) == 0
+    assert (tmp_path / "figures" / f"{figure}.png").exists() and (tmp_path / "figures" / f"{figure}.pdf").exists()
+    text = (tmp_path / "report.md").read_text()
+    assert "Safety violations: 0" in text
+    if figure == "fairness":
+        assert "÷ utilitarian" in text and "1.00 [1.00, 1.00]" in text  # utilitarian against itself
+
+
+def test_the_shipped_analyses_are_valid():
+    names = {p.stem for p in (ROOT / "analyses").glob("*.toml")}
+    assert {"efficiency", "distribution", "tau", "fairness"} <= names
+    eff = load(ROOT / "analyses" / "efficiency.toml")
+    assert len(eff.runs) == 4 * 10 * 4 * 10
+    tau = load(ROOT / "analyses" / "tau.toml")
+    # policies without Karma are run once, not once per τ
+    assert len(tau.runs) == 2 * 20 * (3 + 11)
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"name": "x", "kind": "nope", "scenario": [{"grid": 5}]}, "kind must be"),
+    ({"name": "x y", "kind": "tau", "scenario": [{"grid": 5}]}, "name must be"),
+    ({"name": "x", "kind": "tau"}, "at least one [[scenario]]"),
+    ({"name": "x", "kind": "tau", "scenario": [{"grid": 5, "colour": 1}]}, "unknown setting"),
+    ({"name": "x", "kind": "tau", "scenario": [{"grid": [5, "a"]}]}, "grid must be an integer"),
+    ({"name": "x", "kind": "tau", "policies": ["zz"], "scenario": [{"grid": 5}]}, "unknown policy"),
+    ({"name": "x", "kind": "tau", "scenario": [{"agents": []}]}, "empty"),
+    ({"name": "x", "kind": "tau", "extra": 1, "scenario": [{"grid": 5}]}, "unknown key"),
+])
+def test_bad_experiment_definitions_are_rejected_clearly(data, message):
+    with pytest.raises(ExperimentError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        parse(data)
+
+
+def test_cli_errors_exit_2_with_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = ")
+    for args in (["run", str(bad)], ["run", "/no/such.toml"], ["run", str(DATA / "tiny_tau.toml"), "--jobs", "0"]):
+        proc = subprocess.run([sys.executable, "-m", "experiments.cli", *args], cwd=ROOT,
+                              capture_output=True, text=True)
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
