@@ -3,6 +3,7 @@
 
     python3 dev.py sim [karma-sim options]   # the main job: the embedded default scenario
     python3 dev.py test [pytest options]     # the whole default test suite
+    python3 dev.py experiments run NAME      # one of the paper's analyses (see analyses/)
 
 Only Python >= 3.11 is needed; everything else is installed into ./.venv from the package
 registry. The environment is reinstalled when pyproject.toml changes.
@@ -41,13 +42,16 @@ def ensure(extras: str) -> None:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in ("sim", "test"):
+    if not argv or argv[0] not in ("sim", "test", "experiments"):
         print(__doc__.strip(), file=sys.stderr)
         return 2
     cmd, rest = argv[0], argv[1:]
     if cmd == "sim":
         ensure("dev")
         return subprocess.call([str(BIN / "karma-sim"), *rest], cwd=ROOT)
+    if cmd == "experiments":
+        ensure("dev")
+        return subprocess.call([str(BIN / "karma-experiments"), *rest], cwd=ROOT)
     ensure("dev")
     jobs = os.environ.get("KARMA_TEST_JOBS", str(max(1, min(os.cpu_count() or 1, 4))))
     return subprocess.call([str(PY), "-m", "pytest", "-n", jobs, "-q", *rest], cwd=ROOT)

@@ -34,6 +34,8 @@ from protocol import messages as m
 log = logging.getLogger(__name__)
 
 ALL = -1  # destination: every agent (and the coordinator)
+# Messages addressed to one agent that the next Tick counts (see Tick.expect).
+_COUNTED = (m.Release, m.Assign, m.Turn, m.Decision, m.Restore)
 _ASK, _SEND = 0, 1
 
 Envelope = tuple[int, m.Message]
@@ -74,6 +76,10 @@ class AgentBrain:
         self.cases: Counter[str] = Counter()
         self._turn: Generator | None = None
         self._bids: dict[tuple[int, int, int], list[int]] = {}  # (tick, planner, round) -> alt
+        # A Turn or an Offer that needs trajectories this agent has not seen yet waits here
+        # until they arrive (over a network nothing orders messages of different senders).
+        self._waiting: list[m.Message] = []
+        self._got: Counter[int] = Counter()  # per tick: orders and outcomes received
 
     # ------------------------------------------------------------------ helpers
     def _msg(self, cls, **kw) -> m.Message:
@@ -126,11 +132,70 @@ class AgentBrain:
         kind = type(msg)
         if kind is m.Trajectory:
             self._on_trajectory(msg)
-            return []
+            return self._resume_waiting() if self._waiting else []
         handler = self._HANDLERS.get(kind)
         if handler is None:
             return []
-        return handler(self, msg)
+        if kind in _COUNTED:
+            self._got[msg.tick] += 1
+        if not self._ready(msg):
+            self._waiting.append(msg)
+            return []
+        out = handler(self, msg)
+        if self._waiting and kind in _COUNTED:
+            out.extend(self._resume_waiting())
+        return out
+
+    def _ready(self, msg: m.Message) -> bool:
+        kind = type(msg)
+        if kind is m.Turn or kind is m.Offer:
+            return not self.missing(msg.versions)
+        if kind is m.Tick:
+            return self._got[msg.tick - 1] >= self._owed(msg)
+        return True
+
+    def _owed(self, tick: m.Tick) -> int:
+        for a, n in tick.expect:
+            if a == self.id:
+                return n
+        return 0
+
+    def missing(self, versions) -> list[int]:
+        """Agents whose trajectory this agent holds in an older version than ``versions``."""
+        trajs = self.view.trajectories
+        return [a for a, v in versions if a != self.id and (a not in trajs or trajs[a].version < v)]
+
+    def wanted(self) -> list[int]:
+        """Agents whose newer trajectory a waiting Turn or Offer needs (for the runtime to fetch)."""
+        out: set[int] = set()
+        for msg in self._waiting:
+            if type(msg) is m.Turn or type(msg) is m.Offer:
+                out.update(self.missing(msg.versions))
+        return sorted(out)
+
+    def _resume_waiting(self) -> list[Envelope]:
+        out: list[Envelope] = []
+        progress = True
+        while progress and self._waiting:
+            progress = False
+            for msg in list(self._waiting):
+                if self._ready(msg):
+                    self._waiting.remove(msg)
+                    out.extend(self._HANDLERS[type(msg)](self, msg))
+                    progress = True
+                    break  # handling one may make or break the readiness of others
+        return out
+
+    def latest_trajectory(self) -> m.Trajectory | None:
+        """This agent's current trajectory as a message (what its queryable serves). It carries
+        no sequence number: it may be asked for from another thread, at any time."""
+        traj = self.view.trajectories.get(self.id)
+        if traj is None:
+            return None
+        x, y = self.grid.xy(traj.cell)
+        return m.Trajectory(run=self.run, tick=self.tick, sender=self.id, seq=0, agent=traj.agent,
+                            version=traj.version, t0=traj.t0, x=x, y=y, heading=traj.heading,
+                            actions=list(traj.actions))
 
     def _on_start(self, msg: m.Start) -> list[Envelope]:
         for p in msg.poses:
@@ -345,7 +410,7 @@ class AgentBrain:
         return self._msg(m.PlanDone, agent=self.id, route_len=route_len, versions=self._versions(),
                          negotiations=negotiations, restores=restores, cases=dict(cases))
 
-    _HANDLERS = {
+    _HANDLERS: dict = {
         m.Start: _on_start,
         m.Tick: _on_tick,
         m.Release: _on_release,

@@ -86,12 +86,15 @@ class CoordinatorBrain:
         self.result: RunResult | None = None
         self._task_rng = None
         self._pending_acks = 0
+        self._assigned: list[int] = []
+        self._acks: dict[int, m.AssignAck] = {}
         self._order: list[int] = []
         self._turn = 0
         self._events: list[m.TaskEvent] = []
         self._negotiations: list[m.NegotiationRecord] = []
         self._restores: list[tuple[int, int]] = []
         self._tick_violations: list[m.ViolationRecord] = []
+        self._owed: Counter[int] = Counter()  # messages each agent must get before the next Tick
 
     def _msg(self, cls, **kw) -> m.Message:
         self.seq += 1
@@ -150,11 +153,16 @@ class CoordinatorBrain:
         self._events.append(m.TaskEvent("spawned", tid, None, pickup, delivery))
 
     # ------------------------------------------------------------------ dispatch
+    def _to(self, dest: int, cls, **kw) -> Envelope:
+        """A message to one agent, counted for the next Tick's ``expect``."""
+        self._owed[dest] += 1
+        return dest, self._msg(cls, **kw)
+
     def handle(self, msg: m.Message) -> list[Envelope]:
         """React to one message; returns the messages to send."""
         kind = type(msg)
         if kind is m.Trajectory:
-            if msg.version > self.versions.get(msg.agent, 0):
+            if msg.agent in self.status and msg.version > self.versions.get(msg.agent, 0):
                 self.versions[msg.agent] = msg.version
             if self.phase == "starting" and len(self.versions) == len(self.ids):
                 return self._begin_tick(1)
@@ -181,7 +189,9 @@ class CoordinatorBrain:
         if t > 1 or self.config.loop != "benchmark":
             self._events = []
         self._negotiations, self._restores, self._tick_violations = [], [], []
-        return [(ALL, self._msg(m.Tick))]
+        expect = sorted(self._owed.items())
+        self._owed = Counter()
+        return [(ALL, self._msg(m.Tick, expect=expect))]
 
     def _on_state(self, msg: m.State) -> list[Envelope]:
         if self.phase != "states" or msg.tick != self.tick or msg.sender not in self.status:
@@ -220,7 +230,7 @@ class CoordinatorBrain:
             self.completed.setdefault(task.agent, []).append(task)
             self.status[task.agent] = Status.IDLE
             self._events.append(m.TaskEvent("delivered", task.id, task.agent))
-            out.append((task.agent, self._msg(m.Release, agent=task.agent, task=task.id)))
+            out.append(self._to(task.agent, m.Release, agent=task.agent, task=task.id))
         # top up the spare pool: ceil(n/2) unassigned tasks
         spare = (len(self.ids) + 1) // 2
         spawning = self.layout is None or self.layout.spawn_tasks
@@ -236,6 +246,7 @@ class CoordinatorBrain:
 
     def _assign(self) -> list[Envelope]:
         t = self.tick
+        self._pending_acks = 0
         cands = []
         for a in self.ids:
             st = self.status[a]
@@ -254,25 +265,32 @@ class CoordinatorBrain:
             self.status[a] = Status.PICKUP
             px, py = self.grid.xy(task.pickup)
             dx, dy = self.grid.xy(task.delivery)
-            out.append((a, self._msg(m.Assign, agent=a, task=tid, pickup_x=px, pickup_y=py,
-                                     delivery_x=dx, delivery_y=dy)))
+            out.append(self._to(a, m.Assign, agent=a, task=tid, pickup_x=px, pickup_y=py,
+                                delivery_x=dx, delivery_y=dy))
         self._pending_acks = len(out)
+        self._assigned = [tid for _, tid in pairs]
+        self._acks = {}
         return out
 
     def _on_ack(self, msg: m.AssignAck) -> list[Envelope]:
         if self.phase != "acks" or msg.tick != self.tick:
             return []
         task = self.by_id.get(msg.task)
-        if task is not None and task.agent == msg.sender:
-            task.min_pickup = msg.min_pickup
-            self.status[msg.sender] = msg.status
-            self._events.append(m.TaskEvent("assigned", task.id, msg.sender, msg.min_pickup))
-            if msg.picked and task.picked is None:
-                task.picked, task.min_task = self.tick, msg.min_task
-                self._events.append(m.TaskEvent("picked", task.id, msg.sender, msg.min_task))
-        self._pending_acks -= 1
-        if self._pending_acks > 0:
+        if task is None or task.agent != msg.sender or msg.task in self._acks:
             return []
+        self._acks[msg.task] = msg
+        if len(self._acks) < self._pending_acks:
+            return []
+        # book them in assignment order, whatever order they arrived in
+        for tid in self._assigned:
+            ack = self._acks[tid]
+            task = self.by_id[tid]
+            task.min_pickup = ack.min_pickup
+            self.status[ack.sender] = ack.status
+            self._events.append(m.TaskEvent("assigned", tid, ack.sender, ack.min_pickup))
+            if ack.picked and task.picked is None:
+                task.picked, task.min_task = self.tick, ack.min_task
+                self._events.append(m.TaskEvent("picked", tid, ack.sender, ack.min_task))
         return self._start_planning()
 
     def _start_planning(self) -> list[Envelope]:
@@ -289,7 +307,8 @@ class CoordinatorBrain:
         if self._turn < len(self._order):
             a = self._order[self._turn]
             self._turn += 1
-            return [(a, self._msg(m.Turn, agent=a, index=self._turn - 1))]
+            versions = sorted(self.versions.items())
+            return [self._to(a, m.Turn, agent=a, index=self._turn - 1, versions=versions)]
         return self._end_tick()
 
     def _on_plan_done(self, msg: m.PlanDone) -> list[Envelope]:
@@ -297,8 +316,15 @@ class CoordinatorBrain:
             return []
         if self._turn == 0 or self._order[self._turn - 1] != msg.sender:
             return []
+        for a, v in msg.versions:
+            if a in self.status and v > self.versions.get(a, 0):
+                self.versions[a] = v
         self._negotiations.extend(msg.negotiations)
         self._restores.extend((msg.sender, j) for j in msg.restores)
+        for n in msg.negotiations:
+            self._owed[n.other] += 1  # its Decision
+        for j in msg.restores:
+            self._owed[j] += 1
         self.cases.update(msg.cases)
         return self._next_turn()
 

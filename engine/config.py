@@ -175,3 +175,26 @@ class SimConfig:
         if unknown:
             raise ValueError(f"unknown setting(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
         return cls(**data)
+
+
+def add_config_arguments(parser, skip: tuple[str, ...] = ()) -> None:
+    """One command-line option per SimConfig field (``--planning-horizon`` for planning_horizon)."""
+    for f in fields(SimConfig):
+        if f.name in skip:
+            continue
+        kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], None)
+        if f.name in ("tau", "initial_karma", "min_balance", "delta_threshold", "alpha", "max_balance"):
+            kind = float
+        elif f.name in ("grid", "agents", "ticks", "seed", "planning_horizon", "horizon_buffer", "max_iterations"):
+            kind = int
+        else:
+            kind = str
+        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=kind, default=None,
+                            help=FIELD_HELP.get(f.name, f.name))
+
+
+def config_from_args(args) -> SimConfig:
+    """The SimConfig of the options that were given (others keep their defaults)."""
+    given = {f.name: getattr(args, f.name) for f in fields(SimConfig)
+             if getattr(args, f.name, None) is not None}
+    return SimConfig(**given)

@@ -40,7 +40,11 @@ class Start(Message, tag=True):
 
 
 class Tick(Message, tag=True):
-    """Coordinator → all: execute one action and report your state."""
+    """Coordinator → all: execute one action and report your state, once you have received the
+    ``expect`` messages owed to you from the previous tick (coordinator orders and negotiation
+    outcomes: over a network, messages of different keys or senders can overtake each other)."""
+
+    expect: list[tuple[int, int]] = []
 
 
 class State(Message, tag=True):
@@ -101,10 +105,12 @@ class AssignAck(Message, tag=True):
 
 
 class Turn(Message, tag=True):
-    """Coordinator → agent: your planning turn in this tick."""
+    """Coordinator → agent: your planning turn in this tick; plan once your cache holds at
+    least these trajectory versions (what the previous planner ended with)."""
 
     agent: int
     index: int
+    versions: list[tuple[int, int]] = []
 
 
 class NegotiationRecord(msgspec.Struct, frozen=True, array_like=True):

@@ -1,0 +1,54 @@
+"""``karma-agent --id N``: one robot as its own process."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from protocol.transport import add_zenoh_arguments, zenoh_config
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``karma-agent``."""
+    p = _Parser(prog="karma-agent", description="One robot: plans, negotiates and drives over Zenoh.")
+    p.add_argument("--id", type=int, required=True, help="agent id, 1..n")
+    p.add_argument("--orphan-timeout", type=float, default=60.0,
+                   help="seconds without a coordinator before the agent leaves")
+    p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
+    add_zenoh_arguments(p)
+    args = p.parse_args(argv)
+    if args.id < 1:
+        p.error("--id must be at least 1")
+    logging.basicConfig(level=args.log.upper(), format=f"agent {args.id}: %(levelname)s %(message)s")
+    try:
+        zconf = zenoh_config(args)
+    except ValueError as exc:
+        p.error(str(exc))
+    from agent.runtime import AgentRuntime  # zenoh session start-up after argument checks
+
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        rt = AgentRuntime(args.id, args.world, zconf, orphan_timeout=args.orphan_timeout)
+    except ValueError as exc:
+        p.error(str(exc))
+    except Exception as exc:  # a zenoh error opening the session: say it in one line
+        sys.stderr.write(f"karma-agent: cannot open the zenoh session: {exc}\n")
+        return 1
+    try:
+        return rt.run()
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        rt.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

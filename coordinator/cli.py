@@ -1,0 +1,121 @@
+"""``karma-coordinator`` (the tick/task service) and ``karma-hub`` (a Zenoh router)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import time
+import uuid
+
+from engine.config import add_config_arguments, config_from_args
+from engine.metrics import METRIC_KEYS, summarize
+from protocol.transport import add_zenoh_arguments, zenoh_config
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _sigterm_is_interrupt() -> None:
+    def raise_interrupt(*_):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, raise_interrupt)
+
+
+def write_result(path: str, result) -> None:
+    """The same JSON as ``karma-sim --json`` for one run."""
+    row = {"config": result.config.to_dict(), **result.row(), "wall_seconds": result.wall_seconds,
+           "messages": result.message_counts}
+    summary = {result.config.policy: {k: summarize([result.metrics[k]]) for k in METRIC_KEYS}}
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump({"runs": [row], "summary": summary}, fh, indent=1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``karma-coordinator``."""
+    p = _Parser(prog="karma-coordinator", description="The clock, task pool and assignment of one world.")
+    add_config_arguments(p)
+    p.add_argument("--run-id", help="run id carried by every message (default: random)")
+    p.add_argument("--json", metavar="FILE", help="write the run's metrics as JSON (as karma-sim does)")
+    p.add_argument("--events", metavar="FILE", help="journal the per-tick event record as JSON Lines")
+    p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for the agents")
+    p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without progress before giving up")
+    p.add_argument("--progress", action="store_true", help="show the tick on stderr")
+    p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
+    add_zenoh_arguments(p)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=args.log.upper(), format="coordinator: %(levelname)s %(message)s")
+    try:
+        config = config_from_args(args)
+        zconf = zenoh_config(args)
+    except (TypeError, ValueError) as exc:
+        p.error(str(exc))
+    from coordinator.runtime import CoordinatorRuntime, StuckError
+
+    _sigterm_is_interrupt()
+    try:
+        rt = CoordinatorRuntime(config, args.world, zconf, args.run_id or uuid.uuid4().hex[:12],
+                                join_timeout=args.join_timeout, step_timeout=args.step_timeout,
+                                events_path=args.events, progress=args.progress)
+    except ValueError as exc:
+        p.error(str(exc))
+    except OSError as exc:
+        p.error(f"cannot write {args.events}: {exc.strerror or exc}")
+    except Exception as exc:
+        sys.stderr.write(f"karma-coordinator: cannot open the zenoh session: {exc}\n")
+        return 1
+    try:
+        result = rt.run()
+    except StuckError as exc:
+        sys.stderr.write(f"karma-coordinator: {exc}\n")
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write(f"karma-coordinator: interrupted at tick {rt.brain.tick}\n")
+        return 130
+    finally:
+        rt.close()
+    if args.json:
+        write_result(args.json, result)
+    r = result.metrics
+    print(f"{config.policy} {config.grid}x{config.grid}/{config.agents} T={config.ticks} seed {config.seed}: "
+          f"{r['Completed Tasks']:.0f} tasks, {r['A* Calls']:.0f} A* calls, {len(result.violations)} violations, "
+          f"{result.wall_seconds:.2f} s")
+    return 0
+
+
+def hub_main(argv: list[str] | None = None) -> int:
+    """Entry point of ``karma-hub``: a Zenoh session in router mode that forwards between peers."""
+    p = _Parser(prog="karma-hub", description="A Zenoh router for worlds that should not mesh, and for containers.")
+    add_zenoh_arguments(p)
+    args = p.parse_args(argv)
+    if not args.listen:
+        args.listen = ["tcp/127.0.0.1:7447"]
+    try:
+        zconf = zenoh_config(args, mode="router")
+    except ValueError as exc:
+        p.error(str(exc))
+    import zenoh
+
+    _sigterm_is_interrupt()
+    try:
+        session = zenoh.open(zconf)
+    except Exception as exc:
+        sys.stderr.write(f"karma-hub: cannot open the zenoh router: {exc}\n")
+        return 1
+    print(f"karma-hub: routing on {', '.join(args.listen)}", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        session.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

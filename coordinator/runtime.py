@@ -1,0 +1,129 @@
+"""The coordinator runtime: the tick/task service on its own Zenoh session."""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import sys
+import time
+
+import msgspec
+
+from coordinator.brain import CoordinatorBrain, RunResult
+from engine.config import SimConfig
+from protocol import keys
+from protocol import messages as m
+from protocol.codec import encode
+from protocol.transport import Dedup, Link
+
+log = logging.getLogger(__name__)
+
+
+class StuckError(RuntimeError):
+    """A run that made no progress within the step timeout."""
+
+
+class CoordinatorRuntime:
+    """Runs one world's clock over Zenoh and returns the same result as the simulator."""
+
+    def __init__(self, config: SimConfig, world: str, zconf, run_id: str, join_timeout: float = 60.0,
+                 step_timeout: float = 30.0, events_path: str | None = None, progress: bool = False) -> None:
+        self.config = config
+        self.world = world
+        self.run_id = run_id
+        self.join_timeout = join_timeout
+        self.step_timeout = step_timeout
+        self.progress = progress
+        self.brain = CoordinatorBrain(config, run=run_id)
+        self.link = Link(world, m.COORDINATOR, zconf)
+        self.alive: set[int] = set()
+        self._start_bytes: bytes | None = None
+        self._events = open(events_path, "w", encoding="utf-8") if events_path else None
+        self._journaled = 0
+        self._enc = msgspec.json.Encoder()
+        self._dedup = Dedup()
+        self.link.subscribe(keys.coordinator(world))
+        self.link.subscribe(keys.everyone(world))
+        self.link.watch_liveliness(keys.alive_agents(world))
+        self.link.serve(keys.start(world), lambda: self._start_bytes)
+        self.link.declare_token(keys.alive_coordinator(world))
+
+    def _presence(self, kind: str, key: str) -> None:
+        aid = keys.agent_of(key)
+        if aid is None:
+            return
+        if kind == "alive":
+            self.alive.add(aid)
+        else:
+            self.alive.discard(aid)
+            if self._start_bytes is not None and aid in self.brain.status and not self.brain.done:
+                log.error("agent %d left the run at tick %d", aid, self.brain.tick)
+
+    def _journal(self) -> None:
+        # the event record, one line per finished tick, written as the run goes
+        while self._journaled < len(self.brain.records):
+            rec = self.brain.records[self._journaled]
+            self._journaled += 1
+            if self._events is not None:
+                head = {"policy": self.config.policy, "seed": self.config.seed}
+                self._events.write(json.dumps({**head, "record": json.loads(self._enc.encode(rec))}) + "\n")
+                self._events.flush()
+            if self.progress:
+                sys.stderr.write(f"\rtick {rec.tick}/{self.config.ticks}")
+                sys.stderr.flush()
+
+    def run(self) -> RunResult:
+        """Wait for the agents, run every tick, and return the result."""
+        want = set(self.brain.ids)
+        deadline = time.monotonic() + self.join_timeout
+        while not want <= self.alive:
+            try:
+                kind, key, _ = self.link.inbox.get(timeout=0.05)
+            except queue.Empty:
+                if time.monotonic() > deadline:
+                    raise StuckError(f"only {len(want & self.alive)} of {len(want)} agents appeared "
+                                     f"within {self.join_timeout:.0f} s (missing: "
+                                     f"{sorted(want - self.alive)[:10]})") from None
+                continue
+            if kind in ("alive", "gone"):
+                self._presence(kind, key)
+        t0 = time.perf_counter()
+        out = self.brain.start()
+        self._start_bytes = encode(out[0][1])
+        self.link.send_all(out)
+        last = time.monotonic()
+        while not self.brain.done:
+            try:
+                kind, key, data = self.link.inbox.get(timeout=0.1)
+            except queue.Empty:
+                if time.monotonic() - last > self.step_timeout:
+                    raise StuckError(f"no progress for {self.step_timeout:.0f} s at tick {self.brain.tick} "
+                                     f"in phase {self.brain.phase!r}") from None
+                continue
+            if kind != "msg":
+                self._presence(kind, key)
+                continue
+            msg = self.link.decode(data, self.run_id)
+            if msg is None or msg.sender == m.COORDINATOR:
+                continue
+            if not self._dedup.first_time(msg.sender, msg.seq):
+                self.link.counters.duplicates += 1
+                continue
+            replies = self.brain.handle(msg)
+            if replies or self.brain.done:
+                last = time.monotonic()
+            self.link.send_all(replies)
+            self._journal()
+        if self.progress:
+            sys.stderr.write("\n")
+        result = self.brain.result
+        result.wall_seconds = time.perf_counter() - t0
+        result.message_counts = dict(self.link.counters.by_type)
+        return result
+
+    def close(self) -> None:
+        """Close the journal and leave the Zenoh network."""
+        if self._events is not None:
+            self._events.close()
+        self.link.close()
