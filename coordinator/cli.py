@@ -27,10 +27,10 @@ def _sigterm_is_interrupt() -> None:
     signal.signal(signal.SIGTERM, raise_interrupt)
 
 
-def write_result(path: str, result) -> None:
-    """The same JSON as ``karma-sim --json`` for one run."""
+def write_result(path: str, result, wire: dict | None = None) -> None:
+    """The same JSON as ``karma-sim --json`` for one run (plus what crossed the wire)."""
     row = {"config": result.config.to_dict(), **result.row(), "wall_seconds": result.wall_seconds,
-           "messages": result.message_counts}
+           "messages": result.message_counts, "wire": wire or {}}
     summary = {result.config.policy: {k: summarize([result.metrics[k]]) for k in METRIC_KEYS}}
     with open(path, "w", encoding="utf-8") as fh:
         json.dump({"runs": [row], "summary": summary}, fh, indent=1)
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         rt.close()
     if args.json:
-        write_result(args.json, result)
+        write_result(args.json, result, rt.wire)
     r = result.metrics
     print(f"{config.policy} {config.grid}x{config.grid}/{config.agents} T={config.ticks} seed {config.seed}: "
           f"{r['Completed Tasks']:.0f} tasks, {r['A* Calls']:.0f} A* calls, {len(result.violations)} violations, "

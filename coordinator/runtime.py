@@ -43,6 +43,7 @@ class CoordinatorRuntime:
         self._journaled = 0
         self._enc = msgspec.json.Encoder()
         self._dedup = Dedup()
+        self.wire: dict[str, int] = {}
         self.link.subscribe(keys.coordinator(world))
         self.link.subscribe(keys.everyone(world))
         self.link.watch_liveliness(keys.alive_agents(world))
@@ -57,7 +58,7 @@ class CoordinatorRuntime:
             self.alive.add(aid)
         else:
             self.alive.discard(aid)
-            if self._start_bytes is not None and aid in self.brain.status and not self.brain.done:
+            if self._start_bytes is not None and aid in self.brain.status and self.brain.phase not in ("ending", "done"):
                 log.error("agent %d left the run at tick %d", aid, self.brain.tick)
 
     def _journal(self) -> None:
@@ -69,8 +70,9 @@ class CoordinatorRuntime:
                 head = {"policy": self.config.policy, "seed": self.config.seed}
                 self._events.write(json.dumps({**head, "record": json.loads(self._enc.encode(rec))}) + "\n")
                 self._events.flush()
-            if self.progress:
-                sys.stderr.write(f"\rtick {rec.tick}/{self.config.ticks}")
+            if self.progress and (sys.stderr.isatty() or rec.tick % 25 == 0 or rec.tick == self.config.ticks):
+                end = "" if sys.stderr.isatty() else "\n"
+                sys.stderr.write(f"\rtick {rec.tick}/{self.config.ticks}{end}")
                 sys.stderr.flush()
 
     def run(self) -> RunResult:
@@ -115,11 +117,15 @@ class CoordinatorRuntime:
                 last = time.monotonic()
             self.link.send_all(replies)
             self._journal()
-        if self.progress:
+        if self.progress and sys.stderr.isatty():
             sys.stderr.write("\n")
         result = self.brain.result
         result.wall_seconds = time.perf_counter() - t0
         result.message_counts = dict(self.link.counters.by_type)
+        c = self.link.counters
+        self.wire = {"received": c.received, "sent": c.sent, "bytes_received": c.bytes_received,
+                     "bytes_sent": c.bytes_sent, "rejected": c.rejected, "foreign": c.foreign,
+                     "duplicates": c.duplicates}
         return result
 
     def close(self) -> None:

@@ -41,7 +41,8 @@ def _save(fig, out: Path, name: str) -> list[Path]:
 def efficiency(records: list[dict], labels, out: Path) -> list[Path]:
     """Completed tasks and A* calls against the number of agents, mean ± std over seeds."""
     labels = [lab for lab in labels if any(r["label"] == lab for r in records)]
-    fig, axes = plt.subplots(2, len(labels), figsize=(4.2 * len(labels), 6.4), squeeze=False)
+    fig, axes = plt.subplots(2, len(labels), figsize=(4.2 * len(labels), 6.4), squeeze=False,
+                             layout="constrained")
     for col, label in enumerate(labels):
         recs = [r for r in records if r["label"] == label]
         for policy in ordered(r["config"]["policy"] for r in recs):
@@ -56,7 +57,7 @@ def efficiency(records: list[dict], labels, out: Path) -> list[Path]:
                 ax.plot(xs, mean, marker=marker, color=colour, label=name, lw=1.5, ms=5)
                 ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.15, lw=0)
         cfg = recs[0]["config"]
-        axes[0][col].set_title(f"{label} (T = {cfg['ticks']})")
+        axes[0][col].set_title(label if "T =" in label else f"{label} (T = {cfg['ticks']})")
         axes[0][col].set_ylabel("completed tasks")
         axes[1][col].set_ylabel("A* calls")
         axes[1][col].set_xlabel("agents")

@@ -51,6 +51,9 @@ def zenoh_config(args: argparse.Namespace, mode: str | None = None, default_list
     listen = args.listen or (["tcp/127.0.0.1:0"] if default_listen and (mode or args.mode) != "client" else [])
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    if args.connect:
+        # keep trying in the background: processes of a world may start in any order
+        conf.insert_json5("connect/exit_on_failure", "false")
     if args.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(args.lease_ms))
     for item in args.cfg:

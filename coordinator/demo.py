@@ -1,0 +1,147 @@
+"""``karma-demo``: a whole world on this machine — hub, coordinator and N agent processes.
+
+It only starts commands (karma-hub, karma-coordinator, karma-agent) and watches them; it
+imports no brain. Every process it started is ended by its PID when the run ends, on Ctrl-C,
+or on an error, so nothing is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+from engine.config import add_config_arguments, config_from_args
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nobody listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    """Return once 127.0.0.1:port accepts connections (RuntimeError if it never does)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[0]} exited with code {proc.returncode} before listening")
+        with socket.socket() as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.02)
+    raise RuntimeError(f"nothing listens on port {port} after {timeout:.0f} s")
+
+
+def _bin(name: str) -> list[str]:
+    here = os.path.join(os.path.dirname(sys.executable), name)
+    if os.path.exists(here):
+        return [here]
+    module = {"karma-agent": "agent.cli", "karma-coordinator": "coordinator.cli"}.get(name)
+    if module:
+        return [sys.executable, "-m", module]
+    return [sys.executable, "-c", "from coordinator.cli import hub_main; raise SystemExit(hub_main())"]
+
+
+@dataclass
+class World:
+    """The processes of one local world."""
+
+    procs: list[subprocess.Popen] = field(default_factory=list)
+
+    def start(self, cmd: list[str], quiet: bool = True) -> subprocess.Popen:
+        """Start one process of the world."""
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None, stderr=None)
+        self.procs.append(p)
+        return p
+
+    def stop(self, grace: float = 3.0) -> None:
+        """End every process still running: SIGTERM, then SIGKILL after ``grace`` seconds."""
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for p in self.procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def run_world(config_args: list[str], agents: int, world: str = "demo", hub: bool = False,
+              port: int | None = None, json_out: str | None = None, events_out: str | None = None,
+              progress: bool = False, timeout: float = 600.0, extra_agent_args: list[str] | None = None) -> int:
+    """Start a world, wait for the coordinator, stop everything; the coordinator's exit code."""
+    port = port or free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    w = World()
+    try:
+        if hub:
+            wait_for_port(port, w.start(_bin("karma-hub") + ["--listen", endpoint, "--world", world]))
+            coord_net = ["--connect", endpoint]
+            agent_net = ["--connect", endpoint, "--mode", "client"]
+        else:
+            coord_net = ["--listen", endpoint]
+            agent_net = ["--connect", endpoint]
+        cmd = _bin("karma-coordinator") + config_args + ["--agents", str(agents), "--world", world] + coord_net
+        if json_out:
+            cmd += ["--json", json_out]
+        if events_out:
+            cmd += ["--events", events_out]
+        if progress:
+            cmd += ["--progress"]
+        coord = w.start(cmd, quiet=False)
+        if not hub:
+            wait_for_port(port, coord)
+        for aid in range(1, agents + 1):
+            w.start(_bin("karma-agent") + ["--id", str(aid), "--world", world, "--orphan-timeout", "5"]
+                    + agent_net + (extra_agent_args or []))
+        return coord.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        sys.stderr.write(f"karma-demo: the run took longer than {timeout:.0f} s; stopping it\n")
+        return 1
+    except RuntimeError as exc:
+        sys.stderr.write(f"karma-demo: {exc}\n")
+        return 1
+    finally:
+        w.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``karma-demo``."""
+    p = argparse.ArgumentParser(prog="karma-demo", description=__doc__.splitlines()[0])
+    add_config_arguments(p)
+    p.add_argument("--world", default="demo")
+    p.add_argument("--hub", action="store_true", help="route through a karma-hub instead of a peer mesh")
+    p.add_argument("--port", type=int, help="TCP port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--json", metavar="FILE")
+    p.add_argument("--events", metavar="FILE")
+    p.add_argument("--timeout", type=float, default=600.0)
+    args = p.parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+    except (TypeError, ValueError) as exc:
+        sys.stderr.write(f"karma-demo: error: {exc}\n")
+        return 2
+    passed = []
+    for f, v in cfg.to_dict().items():
+        if f != "agents" and v is not None:
+            passed += ["--" + f.replace("_", "-"), str(v)]
+    try:
+        return run_world(passed, cfg.agents, world=args.world, hub=args.hub, port=args.port,
+                         json_out=args.json, events_out=args.events, progress=True, timeout=args.timeout)
+    except KeyboardInterrupt:
+        sys.stderr.write("karma-demo: interrupted; every process was stopped\n")
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,138 @@
+"""The central integration test: real processes over Zenoh equal the in-process simulator.
+
+Every process runs on loopback (tcp/127.0.0.1, multicast scouting off) and is ended by PID.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import msgspec
+import pytest
+
+from coordinator.demo import free_port, run_world
+from engine.config import SimConfig
+from sim.run import simulate
+
+POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
+
+
+def _args(cfg: SimConfig) -> list[str]:
+    out = []
+    for k, v in cfg.to_dict().items():
+        if k != "agents" and v is not None:
+            out += ["--" + k.replace("_", "-"), str(v)]
+    return out
+
+
+def processes(cfg: SimConfig, tmp_path, world: str = "w", hub: bool = False, port: int | None = None):
+    js, ev = tmp_path / f"{world}.json", tmp_path / f"{world}.jsonl"
+    rc = run_world(_args(cfg), cfg.agents, world=world, hub=hub, port=port, json_out=str(js),
+                   events_out=str(ev), timeout=240)
+    assert rc == 0
+    run = json.loads(js.read_text())["runs"][0]
+    records = [json.loads(line)["record"] for line in ev.read_text().splitlines()]
+    return run, records
+
+
+def assert_same(run: dict, records: list[dict], cfg: SimConfig) -> None:
+    sim = simulate(cfg)
+    assert {k: run[k] for k in sim.metrics} == json.loads(json.dumps(sim.metrics))
+    assert run["karma_balances"] == [float(b) for b in sim.karma_balances]
+    assert run["negotiation_cases"] == sim.negotiation_cases
+    enc = msgspec.json.Encoder()
+    expected = [json.loads(enc.encode(r)) for r in sim.records]
+    assert len(records) == len(expected) == cfg.ticks
+    for got, want in zip(records, expected):
+        assert got == want, f"event record of tick {want['tick']} differs"
+    assert run["violations"] == 0
+
+
+@pytest.mark.parametrize("seed", [41, 42])
+@pytest.mark.parametrize("policy", POLICIES)
+def test_processes_over_zenoh_equal_the_simulator(policy, seed, tmp_path):
+    cfg = SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=seed)
+    run, records = processes(cfg, tmp_path, hub=(seed == 42))
+    assert_same(run, records, cfg)
+    negotiations = [n for r in records for n in r["negotiations"]]
+    if policy != "token_passing":
+        assert any(n[8] for n in negotiations), "no agent ever yielded"
+    if policy in ("utilitarian", "karma", "trip_karma"):
+        assert any(n[7] is not None for n in negotiations), "no coin was tossed"
+
+
+def test_two_worlds_on_one_hub_never_see_each_other(tmp_path):
+    port = free_port()
+    a = SimConfig(policy="karma", grid=5, agents=6, ticks=40, seed=5)
+    b = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=40, seed=6)
+    from coordinator.demo import World, _bin, wait_for_port
+    hub = World()
+    proc = hub.start(_bin("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"])
+    try:
+        wait_for_port(port, proc)
+        with ThreadPoolExecutor(2) as pool:
+            fa = pool.submit(_world_via_hub, a, tmp_path, "alpha", port)
+            fb = pool.submit(_world_via_hub, b, tmp_path, "beta", port)
+            (ra, ea), (rb, eb) = fa.result(), fb.result()
+    finally:
+        hub.stop()
+    assert_same(ra, ea, a)
+    assert_same(rb, eb, b)
+
+
+def _world_via_hub(cfg, tmp_path, world, port):
+    from coordinator.demo import World, _bin
+    w = World()
+    js, ev = tmp_path / f"{world}.json", tmp_path / f"{world}.jsonl"
+    net = ["--connect", f"tcp/127.0.0.1:{port}", "--world", world]
+    try:
+        coord = w.start(_bin("karma-coordinator") + _args(cfg) + ["--agents", str(cfg.agents), "--json", str(js),
+                                                                   "--events", str(ev)] + net)
+        for aid in range(1, cfg.agents + 1):
+            w.start(_bin("karma-agent") + ["--id", str(aid), "--mode", "client"] + net)
+        assert coord.wait(timeout=120) == 0
+    finally:
+        w.stop()
+    return json.loads(js.read_text())["runs"][0], [json.loads(x)["record"] for x in ev.read_text().splitlines()]
+
+
+def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
+    import zenoh
+
+    from protocol import keys
+    from protocol.transport import zenoh_config
+
+    cfg = SimConfig(policy="karma", grid=5, agents=6, ticks=60, seed=9)
+    port = free_port()
+    stop = threading.Event()
+
+    def inject():
+        class A:  # the common zenoh flags
+            mode, multicast_scouting, no_gossip, lease_ms, cfg = "peer", False, False, None, []
+            listen, connect = ["tcp/127.0.0.1:0"], [f"tcp/127.0.0.1:{port}"]
+        s = zenoh.open(zenoh_config(A()))
+        try:
+            targets = [keys.everyone("w"), keys.coordinator("w")] + [keys.agent("w", i) for i in range(1, 7)]
+            junk = [b"", b"\xff\x00garbage", msgspec.msgpack.encode({"type": "Tick", "tick": "x", "sender": 0}),
+                    msgspec.msgpack.encode({"type": "State", "tick": 3, "sender": 2, "v": 1}),
+                    msgspec.msgpack.encode({"type": "Tick", "tick": 1, "sender": 0, "v": 7})]
+            while not stop.is_set():
+                for k in targets:
+                    for j in junk:
+                        s.put(k, j)
+                time.sleep(0.01)
+        finally:
+            s.close()
+
+    t = threading.Thread(target=inject)
+    t.start()
+    try:
+        run, records = processes(cfg, tmp_path, port=port)
+    finally:
+        stop.set()
+        t.join()
+    assert_same(run, records, cfg)
+    assert run["wire"]["rejected"] > 0  # the garbage did arrive, and was turned away
