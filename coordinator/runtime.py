@@ -58,7 +58,8 @@ class CoordinatorRuntime:
             self.alive.add(aid)
         else:
             self.alive.discard(aid)
-            if self._start_bytes is not None and aid in self.brain.status and self.brain.phase not in ("ending", "done"):
+            running = self._start_bytes is not None and self.brain.phase not in ("ending", "done")
+            if running and aid in self.brain.status:
                 log.error("agent %d left the run at tick %d", aid, self.brain.tick)
 
     def _journal(self) -> None:
