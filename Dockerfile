@@ -1,0 +1,22 @@
+# One image for the world's processes (hub, coordinator, agents) without the viewer extra,
+# and a "viewer" target that adds Rerun (about 500 MB) for the viewer slot only.
+FROM python:3.11-slim AS runtime
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY engine ./engine
+COPY protocol ./protocol
+COPY agent ./agent
+COPY coordinator ./coordinator
+COPY sim ./sim
+COPY experiments ./experiments
+COPY analyses ./analyses
+COPY reference ./reference
+RUN pip install --no-cache-dir . && useradd --create-home karma
+USER karma
+CMD ["karma-sim"]
+
+FROM runtime AS viewer
+USER root
+RUN pip install --no-cache-dir ".[viz]"
+USER karma
