@@ -47,12 +47,12 @@ def main(argv: list[str]) -> int:
         return 2
     cmd, rest = argv[0], argv[1:]
     if cmd == "sim":
-        ensure("dev")
+        ensure("dev,viz")
         return subprocess.call([str(BIN / "karma-sim"), *rest], cwd=ROOT)
     if cmd == "experiments":
-        ensure("dev")
+        ensure("dev,viz")
         return subprocess.call([str(BIN / "karma-experiments"), *rest], cwd=ROOT)
-    ensure("dev")
+    ensure("dev,viz")
     jobs = os.environ.get("KARMA_TEST_JOBS", str(max(1, min(os.cpu_count() or 1, 4))))
     return subprocess.call([str(PY), "-m", "pytest", "-n", jobs, "-q", *rest], cwd=ROOT)
 

@@ -84,6 +84,7 @@ class CoordinatorBrain:
         self.violations: list[m.ViolationRecord] = []
         self.records: list[m.TickRecord] = []
         self.result: RunResult | None = None
+        self.on_record = None  # called with each finished tick's event record
         self._task_rng = None
         self._pending_acks = 0
         self._assigned: list[int] = []
@@ -332,8 +333,11 @@ class CoordinatorBrain:
         agents = [m.AgentRecord(a, s.x, s.y, s.heading, s.status, s.task, s.version, s.remaining,
                                 s.balance, s.astar_calls)
                   for a, s in sorted(self.states.items())]
-        self.records.append(m.TickRecord(self.tick, list(self._order), agents, self._events,
-                                         self._negotiations, self._restores, self._tick_violations))
+        record = m.TickRecord(self.tick, list(self._order), agents, self._events,
+                              self._negotiations, self._restores, self._tick_violations)
+        self.records.append(record)
+        if self.on_record is not None:
+            self.on_record(record)
         return self._begin_tick(self.tick + 1)
 
     # ------------------------------------------------------------------ the end

@@ -14,7 +14,7 @@ from coordinator.brain import CoordinatorBrain, RunResult
 from engine.config import SimConfig
 from protocol import keys
 from protocol import messages as m
-from protocol.codec import encode
+from protocol.codec import encode, encode_record
 from protocol.transport import Dedup, Link
 
 log = logging.getLogger(__name__)
@@ -67,6 +67,7 @@ class CoordinatorRuntime:
         while self._journaled < len(self.brain.records):
             rec = self.brain.records[self._journaled]
             self._journaled += 1
+            self.link.session.put(keys.events(self.world), encode_record(rec))
             if self._events is not None:
                 head = {"policy": self.config.policy, "seed": self.config.seed}
                 self._events.write(json.dumps({**head, "record": json.loads(self._enc.encode(rec))}) + "\n")

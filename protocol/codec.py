@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import msgspec
 
-from protocol.messages import PROTOCOL_VERSION, AnyMessage, Message
+from protocol.messages import PROTOCOL_VERSION, AnyMessage, Message, TickRecord
 
 
 class ProtocolError(ValueError):
@@ -13,6 +13,7 @@ class ProtocolError(ValueError):
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(AnyMessage)
+_record_decoder = msgspec.msgpack.Decoder(TickRecord)
 
 
 def encode(msg: Message) -> bytes:
@@ -31,3 +32,16 @@ def decode(data: bytes) -> Message:
     if msg.v != PROTOCOL_VERSION:
         raise ProtocolError(f"protocol version {msg.v} is not {PROTOCOL_VERSION}")
     return msg
+
+
+def encode_record(record: TickRecord) -> bytes:
+    """Bytes of a tick's event record (published for viewers)."""
+    return _encoder.encode(record)
+
+
+def decode_record(data: bytes) -> TickRecord:
+    """A tick's event record from bytes, or :class:`ProtocolError`."""
+    try:
+        return _record_decoder.decode(data)
+    except msgspec.DecodeError as exc:  # ValidationError is a DecodeError
+        raise ProtocolError(f"malformed event record: {exc}") from None

@@ -7,6 +7,7 @@ Many worlds can share one Zenoh network: nothing of one world matches a key of a
 | ``karma/<w>/all`` | coordinator and agents | Start, Tick, End (coordinator); Trajectory, Levy (agents) |
 | ``karma/<w>/coord`` | agents | State, AssignAck, PlanDone, Report |
 | ``karma/<w>/agent/<id>`` | coordinator, planners | Release, Assign, Turn; Offer, Bid, Decision, Restore |
+| ``karma/<w>/events`` | coordinator | each finished tick's event record (for viewers) |
 | ``karma/<w>/start`` | coordinator (queryable) | the Start message, once every agent is alive |
 | ``karma/<w>/traj/<id>`` | each agent (queryable) | its latest Trajectory, for an agent that missed one |
 | ``karma/<w>/alive/agent/<id>``, ``karma/<w>/alive/coordinator`` | liveliness tokens | presence |
@@ -39,6 +40,11 @@ def coordinator(world: str) -> str:
 def agent(world: str, aid: int) -> str:
     """One agent's inbox."""
     return f"karma/{world}/agent/{aid}"
+
+
+def events(world: str) -> str:
+    """The coordinator's per-tick event records."""
+    return f"karma/{world}/events"
 
 
 def start(world: str) -> str:

@@ -20,11 +20,21 @@ def expand(base: SimConfig, policies: Iterable[str], seeds: Iterable[int]) -> li
     return [replace(base, policy=p, seed=s) for p in policies for s in seeds]
 
 
-def _run_one(args: tuple[SimConfig, bool]) -> RunResult:
-    config, keep_records = args
-    result = simulate(config)
+def _run_one(args: tuple) -> RunResult:
+    config, keep_records, view = args
+    sink = None
+    if view is not None:
+        from viz.sink import RerunSink, open_recording  # only with a recording: rerun is optional
+
+        kind, target = view
+        name = f"{config.policy}-seed{config.seed}"
+        rec = open_recording(name, record=target if kind == "record" else None, spawn=kind == "spawn",
+                             serve=kind == "serve", connect=target if kind == "connect" else None)
+        sink = RerunSink(rec, batch=kind == "record")
+    result = simulate(config, sink=sink)
     if not keep_records:
         result.records = []
+    result.completed = {}  # per-task records stay in the worker: only metrics travel back
     return result
 
 
@@ -56,20 +66,26 @@ class Progress:
 
 def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bool = False,
              progress: bool | None = None,
-             on_result: Callable[[RunResult], None] | None = None) -> list[RunResult]:
-    """Run configurations, in parallel over ``jobs`` processes; results in input order."""
+             on_result: Callable[[RunResult], None] | None = None,
+             views: list | None = None) -> list[RunResult]:
+    """Run configurations, in parallel over ``jobs`` processes; results in input order.
+
+    ``views`` gives per run None or a Rerun target: ("record", path), ("spawn", None),
+    ("serve", None) or ("connect", url).
+    """
     jobs = jobs or os.cpu_count() or 1
+    views = views or [None] * len(configs)
     bar = Progress(len(configs), progress)
     results: list[RunResult | None] = [None] * len(configs)
     if jobs <= 1 or len(configs) <= 1:
         for k, cfg in enumerate(configs):
-            results[k] = _run_one((cfg, keep_records))
+            results[k] = _run_one((cfg, keep_records, views[k]))
             if on_result:
                 on_result(results[k])
             bar.step()
         return results  # type: ignore[return-value]
     with ProcessPoolExecutor(max_workers=min(jobs, len(configs))) as pool:
-        futures = {pool.submit(_run_one, (cfg, keep_records)): k for k, cfg in enumerate(configs)}
+        futures = {pool.submit(_run_one, (cfg, keep_records, views[k])): k for k, cfg in enumerate(configs)}
         for fut in as_completed(futures):
             k = futures[fut]
             results[k] = fut.result()

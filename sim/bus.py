@@ -19,12 +19,13 @@ class Bus:
     """Moves envelopes between one coordinator and its agents until nothing is left to move."""
 
     def __init__(self, coordinator: CoordinatorBrain, agents: dict[int, AgentBrain],
-                 wire: bool = False) -> None:
+                 wire: bool = False, observer=None) -> None:
         self.coordinator = coordinator
         self.agents = agents
         self.order = sorted(agents)
         self.wire = wire
         self.counts: Counter[str] = Counter()
+        self.observer = observer  # sees every message once, as a subscriber to all keys would
         self.bytes = 0
 
     def run(self, first: list) -> None:
@@ -34,6 +35,8 @@ class Bus:
         while queue:
             sender, (dest, msg) = queue.popleft()
             self.counts[type(msg).__name__] += 1
+            if self.observer is not None:
+                self.observer(msg)
             if self.wire:
                 data = encode(msg)
                 self.bytes += len(data)

@@ -64,7 +64,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true", help="print no table")
+    g = p.add_argument_group("Rerun viewer (needs the viz extra: pip install 'karma-dmapf[viz]')")
+    out = g.add_mutually_exclusive_group()
+    out.add_argument("--record", metavar="PATH", help="write a recording: a .rrd file for one run, "
+                     "else a folder with one <policy>-seed<seed>.rrd per run")
+    out.add_argument("--spawn", action="store_true", help="stream live to a newly started viewer")
+    out.add_argument("--serve", action="store_true", help="serve live over gRPC for viewers to connect")
+    out.add_argument("--connect-viewer", metavar="URL", help="stream live to a viewer at this gRPC URL")
     return p
+
+
+def _views(args: argparse.Namespace, configs: list[SimConfig], parser) -> list | None:
+    """Where each run's recording goes, checking that the viewer extra is installed."""
+    if not (args.record or args.spawn or args.serve or args.connect_viewer):
+        return None
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        parser.error("the Rerun viewer is not installed; install the viz extra: pip install 'karma-dmapf[viz]' "
+                     "(python3 dev.py sim installs it)")
+    if args.record:
+        from pathlib import Path
+        path = Path(args.record)
+        if len(configs) == 1 and path.suffix == ".rrd":
+            targets = [path]
+        else:
+            if path.suffix == ".rrd":
+                parser.error(f"{len(configs)} runs need a folder for --record, not the file {path}")
+            try:
+                path.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                parser.error(f"cannot create {path}: {exc.strerror or exc}")
+            targets = [path / f"{c.policy}-seed{c.seed}.rrd" for c in configs]
+        try:
+            for t in targets:
+                t.parent.mkdir(parents=True, exist_ok=True)
+                open(t, "ab").close()
+        except OSError as exc:
+            parser.error(f"cannot write {args.record}: {exc.strerror or exc}")
+        return [("record", str(t)) for t in targets]
+    args.jobs = 1  # live views stream one run after the other
+    if args.spawn:
+        return [("spawn", None)] * len(configs)
+    if args.serve:
+        return [("serve", None)] * len(configs)
+    return [("connect", args.connect_viewer)] * len(configs)
 
 
 def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int]]:
@@ -131,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs is not None and args.jobs < 1:
         parser.error("--jobs must be at least 1")
     configs = expand(base, policies, seeds)
+    views = _views(args, configs, parser)
     events_fh = None
     if args.events:
         try:
@@ -155,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         results = run_many(configs, jobs=args.jobs, keep_records=events_fh is not None,
-                           progress=args.progress, on_result=write_events)
+                           progress=args.progress, on_result=write_events, views=views)
     except KeyboardInterrupt:
         sys.stderr.write("karma-sim: interrupted\n")
         return 130
@@ -173,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(doc, fh, indent=1, allow_nan=True)
     if not args.quiet:
         print(format_table(summary, base, len(seeds)))
+        if args.record:
+            print(f"Rerun recording(s) in {args.record}: open with `rerun {args.record}`"
+                  + (" (a folder: `rerun <file>.rrd`)" if views and len(views) > 1 else ""))
     bad = sum(len(r.violations) for r in results)
     if bad:
         sys.stderr.write(f"karma-sim: {bad} safety violation(s) recorded\n")

@@ -13,8 +13,12 @@ from engine.streams import make_streams
 from sim.bus import Bus
 
 
-def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None) -> RunResult:
-    """Run a whole simulation in this process and return its result."""
+def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None, sink=None) -> RunResult:
+    """Run a whole simulation in this process and return its result.
+
+    ``sink`` (for example a :class:`viz.sink.RerunSink`) sees every message through its
+    ``on_message`` and every tick's event record through its ``on_record``.
+    """
     t0 = time.perf_counter()
     # Over a synchronous bus every agent would hold an identical cache of the committed
     # trajectories, so they share one (each update is applied once; versions make the
@@ -25,8 +29,12 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     streams = make_streams(config.streams, config.seed)
     coordinator = CoordinatorBrain(config, streams=streams, layout=layout)
     agents = {a: AgentBrain(a, config, view=view, streams=streams) for a in coordinator.ids}
-    bus = Bus(coordinator, agents, wire=wire)
+    bus = Bus(coordinator, agents, wire=wire, observer=sink.on_message if sink is not None else None)
+    if sink is not None:
+        coordinator.on_record = sink.on_record
     bus.run(coordinator.start())
+    if sink is not None:
+        sink.finish()
     if coordinator.result is None:
         raise RuntimeError(f"the run stopped in phase {coordinator.phase!r} at tick {coordinator.tick}")
     result = coordinator.result

@@ -1,0 +1,126 @@
+"""Rerun recordings, read back with Rerun's own reader: what the sink logged is the run."""
+
+from __future__ import annotations
+
+import pytest
+
+rr = pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from engine.config import SimConfig  # noqa: E402
+from sim.cli import main as sim_main  # noqa: E402
+from sim.run import simulate  # noqa: E402
+from viz.sink import RerunSink, open_recording  # noqa: E402
+
+
+def rows(path, entity: str, column: str) -> dict[int, list]:
+    """tick -> values of one component of one entity."""
+    out: dict[int, list] = {}
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if column not in names:
+            continue
+        ticks = batch.column(names.index("tick")).to_pylist() if "tick" in names else [None] * batch.num_rows
+        for t, v in zip(ticks, batch.column(names.index(column)).to_pylist()):
+            out.setdefault(t, []).append(v)
+    return out
+
+
+def entities(path) -> set[str]:
+    return {chunk.entity_path for chunk in RrdReader(str(path)).stream()}
+
+
+def poses(path, size: int) -> dict[int, list[tuple[int, int]]]:
+    out = {}
+    for t, vals in rows(path, "/world/agents", "Points2D:positions").items():
+        (pts,) = vals
+        out[t] = [(round(x - 0.5), round(size - 0.5 - y)) for x, y in pts]
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rrd") / "karma.rrd"
+    cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=60, seed=41)
+    result = simulate(cfg, sink=RerunSink(open_recording("test", record=str(path))))
+    return path, cfg, result
+
+
+def test_the_recording_has_every_part_of_the_view(recorded):
+    path, cfg, _ = recorded
+    have = entities(path)
+    for e in ("/world/floor", "/world/floor/cells", "/world/agents", "/world/agents/heading", "/world/paths",
+              "/world/tasks/pickups", "/world/tasks/deliveries", "/world/tasks/links", "/world/negotiations",
+              "/world/violations", "/events/negotiations", "/metrics/completed", "/metrics/std_cumulative_delay",
+              "/karma/balance/1", "/karma/balance/10"):
+        assert e in have, e
+
+
+def test_one_pose_per_agent_per_tick_equal_to_the_simulator(recorded):
+    path, cfg, result = recorded
+    got = poses(path, cfg.size)
+    assert sorted(got) == list(range(1, cfg.ticks + 1))
+    for rec in result.records:
+        assert got[rec.tick] == [(a.x, a.y) for a in rec.agents]
+
+
+def test_negotiation_events_and_balances_match_the_run(recorded):
+    path, cfg, result = recorded
+    texts = rows(path, "/events/negotiations", "TextLog:text")
+    logged = sum(len(v) for v in texts.values())
+    assert logged == sum(len(rec.negotiations) for rec in result.records) > 0
+    for aid in (1, 5, 10):
+        series = rows(path, f"/karma/balance/{aid}", "Scalars:scalars")
+        last = series[max(series)][0]
+        assert last == [result.karma_balances[aid - 1]]
+
+
+def test_karma_sim_record_option(tmp_path, capsys):
+    out = tmp_path / "one.rrd"
+    assert sim_main(["--grid", "5", "--agents", "4", "--ticks", "20", "--policy", "utilitarian", "--seeds", "3",
+                     "--record", str(out), "--quiet", "--jobs", "1"]) == 0
+    assert "/world/agents" in entities(out)
+    folder = tmp_path / "many"
+    assert sim_main(["--grid", "5", "--agents", "4", "--ticks", "20", "--policy", "karma,egoistic", "--seeds", "3",
+                     "--record", str(folder), "--quiet", "--jobs", "1"]) == 0
+    assert sorted(p.name for p in folder.iterdir()) == ["egoistic-seed3.rrd", "karma-seed3.rrd"]
+    with pytest.raises(SystemExit) as exc:
+        sim_main(["--grid", "5", "--agents", "4", "--ticks", "20", "--policy", "karma,egoistic",
+                  "--record", str(tmp_path / "x.rrd")])
+    assert exc.value.code == 2
+
+
+def test_karma_viz_from_processes_equals_karma_sim(tmp_path):
+    import subprocess
+    import sys
+
+    from coordinator.demo import World, _bin, free_port, wait_for_port
+
+    cfg = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=50, seed=12)
+    sim_rrd = tmp_path / "sim.rrd"
+    simulate(cfg, sink=RerunSink(open_recording("sim", record=str(sim_rrd))))
+    port = free_port()
+    viz_rrd = tmp_path / "viz.rrd"
+    w = World()
+    net = ["--world", "v", "--connect", f"tcp/127.0.0.1:{port}"]
+    try:
+        wait_for_port(port, w.start(_bin("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"]))
+        viewer = w.start([str(__import__("pathlib").Path(sys.executable).parent / "karma-viz"), "--record",
+                          str(viz_rrd), "--mode", "client"] + net)
+        args = []
+        for k, v in cfg.to_dict().items():
+            if k != "agents" and v is not None:
+                args += ["--" + k.replace("_", "-"), str(v)]
+        coord = w.start(_bin("karma-coordinator") + args + ["--agents", str(cfg.agents)] + net)
+        for aid in range(1, cfg.agents + 1):
+            w.start(_bin("karma-agent") + ["--id", str(aid), "--mode", "client"] + net)
+        assert coord.wait(timeout=120) == 0
+        assert viewer.wait(timeout=30) == 0
+    except subprocess.TimeoutExpired:
+        raise AssertionError("the world or its viewer did not finish") from None
+    finally:
+        w.stop()
+    assert poses(viz_rrd, cfg.size) == poses(sim_rrd, cfg.size)

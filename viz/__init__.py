@@ -1,0 +1,1 @@
+"""The Rerun view of a world: the only package that imports ``rerun``; nothing imports it."""

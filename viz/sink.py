@@ -1,0 +1,221 @@
+"""A Rerun sink for the event stream: the grid, agents, paths, tasks, negotiations, Karma.
+
+It consumes protocol messages (Start, Trajectory) and the coordinator's per-tick event records,
+so it works the same on the in-process simulator and on a live Zenoh world.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from engine.config import SimConfig
+from engine.grid import grid_of
+from engine.reservations import Trajectory
+from engine.types import DIRS, Status
+from protocol import messages as m
+
+STATUS_COLOURS = {Status.IDLE: (120, 120, 120), Status.PICKUP: (0, 114, 178), Status.CARRY: (213, 94, 0)}
+BORDER, FLOOR = (95, 95, 105), (235, 235, 228)
+PICKUP_COLOUR, DELIVERY_COLOUR = (230, 159, 0), (0, 158, 115)
+
+
+def blueprint() -> rrb.Blueprint:
+    """The default layout: the warehouse beside the plots and the event log."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="world", name="warehouse"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="metrics", name="metrics"),
+                rrb.TimeSeriesView(origin="karma", name="Karma balances"),
+                rrb.TextLogView(origin="events", name="negotiations and violations"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RerunSink:
+    """Logs one run into a RecordingStream on the ``tick`` timeline."""
+
+    def __init__(self, rec: rr.RecordingStream, batch: bool = True) -> None:
+        self.rec = rec
+        self.batch = batch
+        self._rows: dict[str, dict] = {}
+        self.grid = None
+        self.trajs: dict[int, Trajectory] = {}
+        self.tasks: dict[int, dict] = {}
+        self.delays: dict[int, float] = {}
+        self.completed = 0
+        self.negotiations = 0
+
+    def _p(self, x: int, y: int) -> tuple[float, float]:
+        # Cell (x, y) is the floor image's pixel; Rerun's 2D views draw y downwards, so the
+        # warehouse's north (+y) is drawn up.
+        return x + 0.5, self.grid.size - 0.5 - y
+
+    # ------------------------------------------------------------------ inputs
+    def on_message(self, msg: m.Message) -> None:
+        """Start and Trajectory messages; everything else is ignored."""
+        if isinstance(msg, m.Start):
+            self.start(SimConfig.from_dict(msg.config))
+        elif isinstance(msg, m.Trajectory) and self.grid is not None:
+            old = self.trajs.get(msg.agent)
+            if old is None or msg.version > old.version:
+                self.trajs[msg.agent] = Trajectory.build(self.grid, msg.agent, msg.version, msg.t0,
+                                                         self.grid.cell(msg.x, msg.y), msg.heading, msg.actions)
+
+    def start(self, config: SimConfig) -> None:
+        """The static world: cells, border ring distinct from the task area."""
+        self.grid = grid_of(config.size)
+        g, n = self.grid, config.size
+        # one pixel per cell: the border ring darker than the task area
+        img = np.zeros((n, n, 3), dtype=np.uint8)
+        for c in range(g.cells):
+            img[n - 1 - g.ys[c], g.xs[c]] = BORDER if g.is_border(c) else FLOOR
+        self.rec.log("world/floor", rr.Image(img, draw_order=-10.0), static=True)
+        lines = [[(k, 0), (k, n)] for k in range(n + 1)] + [[(0, k), (n, k)] for k in range(n + 1)]
+        self.rec.log("world/floor/cells", rr.LineStrips2D(lines, radii=0.015, colors=[(150, 150, 150)] * len(lines),
+                                                          draw_order=-9.0), static=True)
+        self.rec.log("run", rr.TextDocument(
+            f"{config.policy} on {config.grid}x{config.grid} ({config.size}x{config.size} with border), "
+            f"{config.agents} agents, T = {config.ticks}, seed {config.seed}, tau = {config.tau}"), static=True)
+
+    def _emit(self, entity: str, cls, t: int, **components) -> None:
+        """Log now (live), or keep the row to send as columns at the end (a file: much faster)."""
+        if not self.batch:
+            self.rec.set_time("tick", sequence=t)
+            self.rec.log(entity, cls(**components))
+            return
+        row = self._rows.get(entity)
+        if row is None:
+            row = self._rows[entity] = {"cls": cls, "ticks": [], "lengths": [], "data": {k: [] for k in components}}
+        first = next(iter(components.values()))
+        row["ticks"].append(t)
+        row["lengths"].append(len(first) if isinstance(first, list) else 1)
+        for k, v in components.items():
+            if isinstance(v, list):
+                row["data"][k].extend(v)
+            else:
+                row["data"][k].append(v)
+
+    def on_record(self, rec: m.TickRecord) -> None:
+        """Everything that happened in one tick."""
+        if self.grid is None:
+            return
+        g, emit, t = self.grid, self._emit, rec.tick
+        xy = {a.agent: self._p(a.x, a.y) for a in rec.agents}
+        n = len(rec.agents)
+        emit("world/agents", rr.Points2D, t,
+             positions=[xy[a.agent] for a in rec.agents], radii=[0.34] * n,
+             colors=[STATUS_COLOURS.get(a.status, (0, 0, 0)) for a in rec.agents],
+             labels=[str(a.agent) for a in rec.agents], show_labels=[True] * n, draw_order=[3.0] * n)
+        emit("world/agents/heading", rr.Arrows2D, t,
+             origins=[xy[a.agent] for a in rec.agents],
+             vectors=[(DIRS[a.heading][0] * 0.34, -DIRS[a.heading][1] * 0.34) for a in rec.agents],
+             colors=[(255, 255, 255)] * n, draw_order=[4.0] * n)
+        strips, colours = [], []
+        for a in rec.agents:
+            traj = self.trajs.get(a.agent)
+            if traj is not None:
+                cells = traj.cells_from(t)
+                if len(cells) > 1:
+                    strips.append([self._p(g.xs[c], g.ys[c]) for c in cells])
+                    colours.append(STATUS_COLOURS.get(a.status, (0, 0, 0)))
+        emit("world/paths", rr.LineStrips2D, t, strips=strips, colors=colours, radii=[0.05] * len(strips),
+             draw_order=[2.0] * len(strips))
+        self._tasks(rec, xy)
+        self._negotiations(rec, xy)
+        emit("world/violations", rr.Points2D, t, positions=[self._p(v.x, v.y) for v in rec.violations],
+             radii=[0.45] * len(rec.violations), colors=[(255, 0, 0)] * len(rec.violations),
+             draw_order=[5.0] * len(rec.violations))
+        for v in rec.violations:
+            emit("events/violations", rr.TextLog, t, text=f"t={t}: {v.kind} of agents {v.agents} at ({v.x}, {v.y})",
+                 level="ERROR")
+        cums = list(self.delays.values())
+        emit("metrics/completed", rr.Scalars, t, scalars=float(self.completed))
+        emit("metrics/mean_task_delay", rr.Scalars, t,
+             scalars=(sum(cums) / max(1, self.completed)) if cums else math.nan)
+        emit("metrics/std_cumulative_delay", rr.Scalars, t, scalars=float(np.std(cums)) if cums else math.nan)
+        for a in rec.agents:
+            emit(f"karma/balance/{a.agent}", rr.Scalars, t, scalars=float(a.balance))
+
+    def _tasks(self, rec: m.TickRecord, xy) -> None:
+        g, emit, t = self.grid, self._emit, rec.tick
+        for e in rec.tasks:
+            if e.kind == "spawned":
+                self.tasks[e.task] = {"pickup": e.a, "delivery": e.b, "agent": None, "assigned": None,
+                                      "picked": False, "min": 0}
+            task = self.tasks.get(e.task)
+            if task is None:
+                continue
+            if e.kind == "assigned":
+                task["agent"], task["assigned"], task["min"] = e.agent, t, task["min"] + e.a
+            elif e.kind == "picked":
+                task["picked"], task["min"] = True, task["min"] + e.a
+            elif e.kind == "delivered":
+                delay = t - task["assigned"] - task["min"]
+                self.delays[e.agent] = self.delays.get(e.agent, 0.0) + delay
+                self.completed += 1
+                del self.tasks[e.task]
+        pick = [self._p(g.xs[k["pickup"]], g.ys[k["pickup"]]) for k in self.tasks.values() if not k["picked"]]
+        drop = [self._p(g.xs[k["delivery"]], g.ys[k["delivery"]]) for k in self.tasks.values()]
+        emit("world/tasks/pickups", rr.Points2D, t, positions=pick, radii=[0.16] * len(pick),
+             colors=[PICKUP_COLOUR] * len(pick), draw_order=[1.0] * len(pick))
+        emit("world/tasks/deliveries", rr.Points2D, t, positions=drop, radii=[0.10] * len(drop),
+             colors=[DELIVERY_COLOUR] * len(drop), draw_order=[1.0] * len(drop))
+        links = [[xy[k["agent"]], self._p(g.xs[k["delivery"]], g.ys[k["delivery"]])]
+                 for k in self.tasks.values() if k["picked"] and k["agent"] in xy]
+        emit("world/tasks/links", rr.LineStrips2D, t, strips=links, radii=[0.03] * len(links),
+             colors=[DELIVERY_COLOUR] * len(links), draw_order=[1.5] * len(links))
+
+    def _negotiations(self, rec: m.TickRecord, xy) -> None:
+        emit, t = self._emit, rec.tick
+        lines, colours = [], []
+        for n in rec.negotiations:
+            self.negotiations += 1
+            di = "inf" if n.delta_i is None else n.delta_i
+            dj = "inf" if n.delta_j is None else n.delta_j
+            paid = ""
+            if n.payment:
+                paid = f", {abs(n.payment):g} Karma to {n.other if n.payment > 0 else n.planner}"
+            text = (f"t={t} planner {n.planner} vs {n.other} (round {n.round}): Δi={di} Δj={dj}"
+                    f"{' (idle)' if n.idle else ''} → {'other yields' if n.other_yields else 'planner yields'}"
+                    f"{' by coin' if n.coin is not None else ''}{paid}")
+            emit("events/negotiations", rr.TextLog, t, text=text, level="INFO")
+            if n.planner in xy and n.other in xy:
+                lines.append([xy[n.planner], xy[n.other]])
+                colours.append((204, 121, 167) if n.other_yields else (86, 180, 233))
+        emit("world/negotiations", rr.LineStrips2D, t, strips=lines, radii=[0.06] * len(lines), colors=colours,
+             draw_order=[2.5] * len(lines))
+
+    def finish(self) -> None:
+        """Send the kept rows as columns and flush."""
+        for entity, row in self._rows.items():
+            cols = row["cls"].columns(**row["data"])
+            if row["cls"] is not rr.Scalars and row["cls"] is not rr.TextLog:
+                cols = cols.partition(row["lengths"])
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn("tick", sequence=row["ticks"])], columns=cols)
+        self._rows = {}
+        self.rec.flush()
+
+
+def open_recording(name: str, record: str | None = None, spawn: bool = False, serve: bool = False,
+                   connect: str | None = None) -> rr.RecordingStream:
+    """A RecordingStream writing to a file, a spawned viewer, a gRPC server or a remote viewer."""
+    rec = rr.RecordingStream("karma-dmapf", recording_id=name)
+    bp = blueprint()
+    if record:
+        rec.save(record, default_blueprint=bp)
+    elif spawn:
+        rec.spawn(default_blueprint=bp)
+    elif serve:
+        url = rec.serve_grpc(default_blueprint=bp)
+        print(f"karma: Rerun gRPC server at {url} (open it with: rerun --connect {url})", flush=True)
+    elif connect:
+        rec.connect_grpc(connect, default_blueprint=bp)
+    return rec
