@@ -64,5 +64,14 @@ services:
     <<: *agent
     command: ["karma-agent", "--id", "10", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
 
-  # The viewer slot: karma-viz (issue 4) subscribes to the world's keys and streams to Rerun.
-  # It uses the "viewer" build target, so only this service carries the Rerun extra.
+  # The viewer: subscribes to the world's keys and writes a Rerun recording (or serves it live:
+  # replace --record by --serve). It alone uses the "viewer" build target with the Rerun extra.
+  # Start it with: docker compose --profile viz up
+  viewer:
+    build: {context: ., target: viewer}
+    image: karma-dmapf-viewer:latest
+    profiles: ["viz"]
+    depends_on: [hub]
+    command: ["karma-viz", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447",
+              "--record", "/results/live.rrd"]
+    volumes: ["./results/compose:/results"]

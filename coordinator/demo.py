@@ -40,6 +40,15 @@ def wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> N
     raise RuntimeError(f"nothing listens on port {port} after {timeout:.0f} s")
 
 
+def _listening(port: int, proc: subprocess.Popen) -> None:
+    try:
+        wait_for_port(port, proc)
+    except RuntimeError as exc:
+        if proc.poll() is not None:
+            raise PortTaken(f"port {port}: {exc}") from None
+        raise
+
+
 def _bin(name: str) -> list[str]:
     here = os.path.join(os.path.dirname(sys.executable), name)
     if os.path.exists(here):
@@ -76,16 +85,34 @@ class World:
                 p.wait()
 
 
+class PortTaken(RuntimeError):
+    """The chosen port was taken by someone else before the world could listen on it."""
+
+
 def run_world(config_args: list[str], agents: int, world: str = "demo", hub: bool = False,
               port: int | None = None, json_out: str | None = None, events_out: str | None = None,
               progress: bool = False, timeout: float = 600.0, extra_agent_args: list[str] | None = None) -> int:
-    """Start a world, wait for the coordinator, stop everything; the coordinator's exit code."""
-    port = port or free_port()
+    """Start a world, wait for the coordinator, stop everything; the coordinator's exit code.
+
+    With no port given, a free one is chosen; if another process takes it first (a race no
+    choice can exclude), the world is started again on another one.
+    """
+    for attempt in range(3 if port is None else 1):
+        try:
+            return _run_world(config_args, agents, world, hub, port or free_port(), json_out, events_out,
+                              progress, timeout, extra_agent_args)
+        except PortTaken as exc:
+            sys.stderr.write(f"karma-demo: {exc}; trying another port\n")
+    return 1
+
+
+def _run_world(config_args, agents, world, hub, port, json_out, events_out, progress, timeout,
+               extra_agent_args) -> int:
     endpoint = f"tcp/127.0.0.1:{port}"
     w = World()
     try:
         if hub:
-            wait_for_port(port, w.start(_bin("karma-hub") + ["--listen", endpoint, "--world", world]))
+            _listening(port, w.start(_bin("karma-hub") + ["--listen", endpoint, "--world", world]))
             coord_net = ["--connect", endpoint]
             agent_net = ["--connect", endpoint, "--mode", "client"]
         else:
@@ -100,7 +127,7 @@ def run_world(config_args: list[str], agents: int, world: str = "demo", hub: boo
             cmd += ["--progress"]
         coord = w.start(cmd, quiet=False)
         if not hub:
-            wait_for_port(port, coord)
+            _listening(port, coord)
         for aid in range(1, agents + 1):
             w.start(_bin("karma-agent") + ["--id", str(aid), "--world", world, "--orphan-timeout", "5"]
                     + agent_net + (extra_agent_args or []))

@@ -48,6 +48,7 @@ class CoordinatorRuntime:
         self.link.subscribe(keys.everyone(world))
         self.link.watch_liveliness(keys.alive_agents(world))
         self.link.serve(keys.start(world), lambda: self._start_bytes)
+        self.link.serve(keys.history(world), lambda: encode_record(list(self.brain.records[:self._journaled])))
         self.link.declare_token(keys.alive_coordinator(world))
 
     def _presence(self, kind: str, key: str) -> None:

@@ -14,6 +14,7 @@ class ProtocolError(ValueError):
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(AnyMessage)
 _record_decoder = msgspec.msgpack.Decoder(TickRecord)
+_records_decoder = msgspec.msgpack.Decoder(list[TickRecord])
 
 
 def encode(msg: Message) -> bytes:
@@ -45,3 +46,11 @@ def decode_record(data: bytes) -> TickRecord:
         return _record_decoder.decode(data)
     except msgspec.DecodeError as exc:  # ValidationError is a DecodeError
         raise ProtocolError(f"malformed event record: {exc}") from None
+
+
+def decode_records(data: bytes) -> list[TickRecord]:
+    """A list of event records (the history queryable's answer), or :class:`ProtocolError`."""
+    try:
+        return _records_decoder.decode(data)
+    except msgspec.DecodeError as exc:
+        raise ProtocolError(f"malformed event history: {exc}") from None

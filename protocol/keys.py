@@ -9,6 +9,7 @@ Many worlds can share one Zenoh network: nothing of one world matches a key of a
 | ``karma/<w>/agent/<id>`` | coordinator, planners | Release, Assign, Turn; Offer, Bid, Decision, Restore |
 | ``karma/<w>/events`` | coordinator | each finished tick's event record (for viewers) |
 | ``karma/<w>/start`` | coordinator (queryable) | the Start message, once every agent is alive |
+| ``karma/<w>/history`` | coordinator (queryable) | every event record so far, for a viewer that joins late |
 | ``karma/<w>/traj/<id>`` | each agent (queryable) | its latest Trajectory, for an agent that missed one |
 | ``karma/<w>/alive/agent/<id>``, ``karma/<w>/alive/coordinator`` | liveliness tokens | presence |
 """
@@ -50,6 +51,11 @@ def events(world: str) -> str:
 def start(world: str) -> str:
     """The coordinator's queryable that hands out the Start message."""
     return f"karma/{world}/start"
+
+
+def history(world: str) -> str:
+    """The coordinator's queryable for the event records so far."""
+    return f"karma/{world}/history"
 
 
 def trajectory(world: str, aid: int) -> str:

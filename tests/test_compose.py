@@ -34,10 +34,13 @@ def test_every_service_command_runs_as_a_local_process(tmp_path):
     proc = subprocess.run([str(compose_binary()), "-f", "docker-compose.yml", "config", "--format", "json"],
                           cwd=ROOT, capture_output=True, text=True, check=True)
     services = json.loads(proc.stdout)["services"]
+    prof = subprocess.run([str(compose_binary()), "-f", "docker-compose.yml", "--profile", "viz", "config",
+                           "--format", "json"], cwd=ROOT, capture_output=True, text=True, check=True)
+    viewer = json.loads(prof.stdout)["services"]["viewer"]
     assert {"hub", "coordinator"} <= set(services) and sum(s.startswith("agent-") for s in services) == 10
     for name, svc in services.items():
-        if name != "hub":
-            assert svc.get("build", {}).get("target") != "viewer"  # no Rerun in the world's images
+        assert svc.get("build", {}).get("target", "runtime") == "runtime", name  # no Rerun in the world's images
+    assert viewer["build"]["target"] == "viewer"
     port = free_port()
     bindir = Path(sys.executable).parent
 
@@ -52,13 +55,26 @@ def test_every_service_command_runs_as_a_local_process(tmp_path):
     w = World()
     try:
         wait_for_port(port, w.start(local(services["hub"]["command"])))
+        view = w.start(local(viewer["command"])) if _has_rerun() else None
         coord = w.start(local(services["coordinator"]["command"]))
         for name in sorted(s for s in services if s.startswith("agent-")):
             w.start(local(services[name]["command"]))
         assert coord.wait(timeout=120) == 0
+        if view is not None:
+            assert view.wait(timeout=30) == 0
     finally:
         w.stop()
+    if view is not None:
+        assert (tmp_path / "live.rrd").stat().st_size > 10_000
     run = json.loads((tmp_path / "result.json").read_text())["runs"][0]
     sim = simulate(SimConfig(policy="karma", grid=5, agents=10, ticks=100, seed=41))
     assert run["Completed Tasks"] == sim.metrics["Completed Tasks"] and run["A* Calls"] == sim.metrics["A* Calls"]
     assert len((tmp_path / "events.jsonl").read_text().splitlines()) == 100
+
+
+def _has_rerun() -> bool:
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        return False
+    return True

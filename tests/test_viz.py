@@ -35,7 +35,7 @@ def entities(path) -> set[str]:
 
 def poses(path, size: int) -> dict[int, list[tuple[int, int]]]:
     out = {}
-    for t, vals in rows(path, "/world/agents", "Points2D:positions").items():
+    for t, vals in rows(path, "/world/agents", "Boxes2D:centers").items():
         (pts,) = vals
         out[t] = [(round(x - 0.5), round(size - 0.5 - y)) for x, y in pts]
     return out
@@ -52,7 +52,8 @@ def recorded(tmp_path_factory):
 def test_the_recording_has_every_part_of_the_view(recorded):
     path, cfg, _ = recorded
     have = entities(path)
-    for e in ("/world/floor", "/world/floor/cells", "/world/agents", "/world/agents/heading", "/world/paths",
+    for e in ("/world/floor", "/world/floor/cells", "/world/agents", "/world/agents/heading",
+              "/world/agents/body", "/world/paths",
               "/world/tasks/pickups", "/world/tasks/deliveries", "/world/tasks/links", "/world/negotiations",
               "/world/violations", "/events/negotiations", "/metrics/completed", "/metrics/std_cumulative_delay",
               "/karma/balance/1", "/karma/balance/10"):

@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     sink_mod = import_viz()
     from protocol import keys
     from protocol import messages as m
-    from protocol.codec import ProtocolError, decode, decode_record
+    from protocol.codec import ProtocolError, decode, decode_record, decode_records
     from protocol.transport import Link
 
     def stop(*_):
@@ -71,8 +71,25 @@ def main(argv: list[str] | None = None) -> int:
     rec = sink_mod.open_recording(f"{args.world}", record=args.record, spawn=args.spawn, serve=args.serve,
                                   connect=args.connect_viewer)
     sink = sink_mod.RerunSink(rec, batch=bool(args.record))
-    started, pending = False, []
+    started, pending, logged = False, [], set()
     last_tick, ticks, ended = 0, None, None
+
+    def log_records(records) -> None:
+        # in tick order, each tick once: live records and the history may overlap
+        for r in sorted(records, key=lambda r: r.tick):
+            if r.tick not in logged:
+                logged.add(r.tick)
+                sink.on_record(r)
+
+    def catch_up() -> None:
+        past = []
+        for data in link.fetch(keys.history(args.world), timeout=1.0):
+            try:
+                past.extend(decode_records(data))
+            except ProtocolError as exc:
+                log.warning("ignored the history: %s", exc)
+        log_records(past + pending)
+        pending.clear()
     deadline = time.monotonic() + args.timeout if args.timeout else None
     try:
         while deadline is None or time.monotonic() < deadline:
@@ -88,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                         sink.on_message(msg)
                         started = True
                         ticks = None
+                        catch_up()
             try:
                 kind, key, data = link.inbox.get(timeout=0.1)
             except queue.Empty:
@@ -97,7 +115,10 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 if key.endswith("/events"):
                     record = decode_record(data)
-                    (sink.on_record if started else pending.append)(record)
+                    if started:
+                        log_records([record])
+                    else:
+                        pending.append(record)
                     last_tick = max(last_tick, record.tick)
                     continue
                 msg = decode(data)
@@ -107,14 +128,11 @@ def main(argv: list[str] | None = None) -> int:
             if isinstance(msg, m.Start) and not started:
                 sink.on_message(msg)
                 started = True
+                catch_up()
             elif isinstance(msg, m.End):
                 ended, ticks = time.monotonic(), msg.tick
             else:
                 sink.on_message(msg)
-            if started and pending:
-                for r in pending:
-                    sink.on_record(r)
-                pending = []
     except KeyboardInterrupt:
         pass
     finally:

@@ -110,10 +110,13 @@ class RerunSink:
         g, emit, t = self.grid, self._emit, rec.tick
         xy = {a.agent: self._p(a.x, a.y) for a in rec.agents}
         n = len(rec.agents)
-        emit("world/agents", rr.Points2D, t,
-             positions=[xy[a.agent] for a in rec.agents], radii=[0.34] * n,
-             colors=[STATUS_COLOURS.get(a.status, (0, 0, 0)) for a in rec.agents],
-             labels=[str(a.agent) for a in rec.agents], show_labels=[True] * n, draw_order=[3.0] * n)
+        colours = [STATUS_COLOURS.get(a.status, (0, 0, 0)) for a in rec.agents]
+        emit("world/agents", rr.Boxes2D, t,
+             centers=[xy[a.agent] for a in rec.agents], half_sizes=[(0.38, 0.38)] * n, colors=colours,
+             radii=[0.04] * n, labels=[str(a.agent) for a in rec.agents], show_labels=[True] * n,
+             draw_order=[3.0] * n)
+        emit("world/agents/body", rr.Points2D, t, positions=[xy[a.agent] for a in rec.agents],
+             radii=[0.3] * n, colors=colours, draw_order=[2.9] * n)
         emit("world/agents/heading", rr.Arrows2D, t,
              origins=[xy[a.agent] for a in rec.agents],
              vectors=[(DIRS[a.heading][0] * 0.34, -DIRS[a.heading][1] * 0.34) for a in rec.agents],
@@ -152,14 +155,15 @@ class RerunSink:
                                       "picked": False, "min": 0}
             task = self.tasks.get(e.task)
             if task is None:
-                continue
+                continue  # spawned before this viewer joined
             if e.kind == "assigned":
                 task["agent"], task["assigned"], task["min"] = e.agent, t, task["min"] + e.a
             elif e.kind == "picked":
                 task["picked"], task["min"] = True, task["min"] + e.a
             elif e.kind == "delivered":
-                delay = t - task["assigned"] - task["min"]
-                self.delays[e.agent] = self.delays.get(e.agent, 0.0) + delay
+                if task["assigned"] is not None:  # a viewer that joined late may not know when
+                    delay = t - task["assigned"] - task["min"]
+                    self.delays[e.agent] = self.delays.get(e.agent, 0.0) + delay
                 self.completed += 1
                 del self.tasks[e.task]
         pick = [self._p(g.xs[k["pickup"]], g.ys[k["pickup"]]) for k in self.tasks.values() if not k["picked"]]
