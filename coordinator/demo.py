@@ -135,6 +135,8 @@ def _run_world(config_args, agents, world, hub, port, json_out, events_out, prog
     except subprocess.TimeoutExpired:
         sys.stderr.write(f"karma-demo: the run took longer than {timeout:.0f} s; stopping it\n")
         return 1
+    except PortTaken:
+        raise
     except RuntimeError as exc:
         sys.stderr.write(f"karma-demo: {exc}\n")
         return 1
