@@ -14,6 +14,9 @@ from engine.config import add_config_arguments, config_from_args
 from engine.metrics import METRIC_KEYS, summarize
 from protocol.transport import add_zenoh_arguments, zenoh_config
 
+#: Exit code when the Zenoh session cannot be opened (for example, the port is taken).
+SESSION_FAILED = 3
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:
@@ -68,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"cannot write {args.events}: {exc.strerror or exc}")
     except Exception as exc:
         sys.stderr.write(f"karma-coordinator: cannot open the zenoh session: {exc}\n")
-        return 1
+        return SESSION_FAILED
     try:
         result = rt.run()
     except StuckError as exc:
@@ -106,7 +109,7 @@ def hub_main(argv: list[str] | None = None) -> int:
         session = zenoh.open(zconf)
     except Exception as exc:
         sys.stderr.write(f"karma-hub: cannot open the zenoh router: {exc}\n")
-        return 1
+        return SESSION_FAILED
     print(f"karma-hub: routing on {', '.join(args.listen)}", flush=True)
     try:
         while True:

@@ -41,12 +41,19 @@ def wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> N
 
 
 def _listening(port: int, proc: subprocess.Popen) -> None:
+    # Something listening on the port is not enough: it must be this process (which exits
+    # with code 3 when its session cannot bind).
     try:
         wait_for_port(port, proc)
-    except RuntimeError as exc:
-        if proc.poll() is not None:
-            raise PortTaken(f"port {port}: {exc}") from None
-        raise
+        proc.wait(timeout=0.3)
+    except subprocess.TimeoutExpired:
+        return  # still running: it is the one listening
+    except RuntimeError:
+        pass
+    if proc.poll() == 3:
+        raise PortTaken(f"port {port} is taken")
+    if proc.poll() is not None:
+        raise RuntimeError(f"{proc.args[0]} exited with code {proc.returncode} at start")
 
 
 def _bin(name: str) -> list[str]:
@@ -97,13 +104,18 @@ def run_world(config_args: list[str], agents: int, world: str = "demo", hub: boo
     With no port given, a free one is chosen; if another process takes it first (a race no
     choice can exclude), the world is started again on another one.
     """
-    for attempt in range(3 if port is None else 1):
+    rc = 1
+    for _ in range(3 if port is None else 1):
         try:
-            return _run_world(config_args, agents, world, hub, port or free_port(), json_out, events_out,
-                              progress, timeout, extra_agent_args)
+            rc = _run_world(config_args, agents, world, hub, port or free_port(), json_out, events_out,
+                            progress, timeout, extra_agent_args)
         except PortTaken as exc:
             sys.stderr.write(f"karma-demo: {exc}; trying another port\n")
-    return 1
+            continue
+        if rc != 3:  # 3: the coordinator could not open its session (its port was taken)
+            return rc
+        sys.stderr.write("karma-demo: the coordinator could not listen; trying another port\n")
+    return rc
 
 
 def _run_world(config_args, agents, world, hub, port, json_out, events_out, progress, timeout,
