@@ -80,6 +80,8 @@ class AgentBrain:
         # until they arrive (over a network nothing orders messages of different senders).
         self._waiting: list[m.Message] = []
         self._got: Counter[int] = Counter()  # per tick: orders and outcomes received
+        self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
+        self.reported = False  # the final Report went out: the run is over for this agent
 
     # ------------------------------------------------------------------ helpers
     def _msg(self, cls, **kw) -> m.Message:
@@ -152,9 +154,11 @@ class AgentBrain:
             return not self.missing(msg.versions)
         if kind is m.Tick:
             return self._got[msg.tick - 1] >= self._owed(msg)
+        if kind is m.End:
+            return self._got[msg.tick] >= self._owed(msg)
         return True
 
-    def _owed(self, tick: m.Tick) -> int:
+    def _owed(self, tick: m.Tick | m.End) -> int:
         for a, n in tick.expect:
             if a == self.id:
                 return n
@@ -162,8 +166,9 @@ class AgentBrain:
 
     def missing(self, versions) -> list[int]:
         """Agents whose trajectory this agent holds in an older version than ``versions``."""
-        trajs = self.view.trajectories
-        return [a for a, v in versions if a != self.id and (a not in trajs or trajs[a].version < v)]
+        trajs, ghosts = self.view.trajectories, self.view.ghosts
+        return [a for a, v in versions
+                if a != self.id and a not in ghosts and (a not in trajs or trajs[a].version < v)]
 
     def wanted(self) -> list[int]:
         """Agents whose newer trajectory a waiting Turn or Offer needs (for the runtime to fetch)."""
@@ -208,7 +213,7 @@ class AgentBrain:
         return []
 
     def _on_trajectory(self, msg: m.Trajectory) -> None:
-        if msg.agent == self.id:
+        if msg.agent == self.id or msg.agent in self.view.ghosts:
             return
         known = self.view.trajectories.get(msg.agent)
         if known is not None and known.version >= msg.version:
@@ -256,6 +261,7 @@ class AgentBrain:
 
     def _on_end(self, msg: m.End) -> list[Envelope]:
         self.tick = msg.tick
+        self.reported = True
         return [(m.COORDINATOR, self._msg(m.Report, astar_calls=self.planner.calls,
                                            balance=self.balance))]
 
@@ -302,9 +308,39 @@ class AgentBrain:
         return self._drive(None)
 
     def _on_bid(self, msg: m.Bid) -> list[Envelope]:
-        if self._turn is None:
-            return []
+        if self._turn is None or self._asking != (msg.sender, msg.round):
+            return []  # a Bid that came too late: its negotiation was already settled without it
+        self._asking = None
         return self._drive(msg)
+
+    def bid_timed_out(self) -> list[Envelope]:
+        """The agent asked did not answer in time: it is a fixed obstacle for this decision."""
+        if self._turn is None or self._asking is None:
+            return []
+        j, rnd = self._asking
+        self._asking = None
+        log.warning("agent %d: no bid from agent %d in round %d; treating it as an obstacle", self.id, j, rnd)
+        return self._drive(m.Bid(run=self.run, tick=self.tick, sender=j, seq=0, to=self.id, round=rnd,
+                                 delta_j=None, has_alternative=False, alternative=[], idle=False, balance=0.0))
+
+    @property
+    def asking(self) -> tuple[int, int] | None:
+        """(agent, round) of the Offer whose Bid this agent is waiting for, if any."""
+        return self._asking
+
+    def _on_gone(self, msg: m.Gone) -> list[Envelope]:
+        self.view.make_ghost(msg.agent, [self.grid.cell(x, y) for x, y in msg.cells])
+        out = []
+        if self._asking is not None and self._asking[0] == msg.agent:
+            out.extend(self.bid_timed_out())
+        if self._waiting:
+            out.extend(self._resume_waiting())
+        return out
+
+    def _on_freeze(self, msg: m.Freeze) -> list[Envelope]:
+        if self.view.remaining(self.id):
+            return [self._commit(())]
+        return []
 
     def _drive(self, value) -> list[Envelope]:
         out: list[Envelope] = []
@@ -317,6 +353,7 @@ class AgentBrain:
                 return out
             out.append(env)
             if kind == _ASK:
+                self._asking = (env[0], env[1].round)
                 return out
             value = None
 
@@ -422,4 +459,6 @@ class AgentBrain:
         m.Levy: _on_levy,
         m.Turn: _on_turn,
         m.Bid: _on_bid,
+        m.Gone: _on_gone,
+        m.Freeze: _on_freeze,
     }

@@ -22,6 +22,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--id", type=int, required=True, help="agent id, 1..n")
     p.add_argument("--orphan-timeout", type=float, default=60.0,
                    help="seconds without a coordinator before the agent leaves")
+    p.add_argument("--bid-timeout", type=float, default=2.0,
+                   help="seconds to wait for a Bid; an agent that does not answer is an obstacle for that decision")
+    p.add_argument("--mute", action="store_true",
+                   help="for fault tests: never answer negotiations (every other duty as usual)")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
@@ -36,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        rt = AgentRuntime(args.id, args.world, zconf, orphan_timeout=args.orphan_timeout)
+        rt = AgentRuntime(args.id, args.world, zconf, orphan_timeout=args.orphan_timeout,
+                          bid_timeout=args.bid_timeout, mute=args.mute)
     except ValueError as exc:
         p.error(str(exc))
     except Exception as exc:  # a zenoh error opening the session: say it in one line

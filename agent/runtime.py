@@ -20,7 +20,10 @@ class AgentRuntime:
     """Moves one agent brain's messages over Zenoh until the run ends."""
 
     def __init__(self, agent_id: int, world: str, zconf, fetch_after: float = 0.05,
-                 orphan_timeout: float = 60.0) -> None:
+                 orphan_timeout: float = 60.0, bid_timeout: float = 2.0, mute: bool = False) -> None:
+        self.bid_timeout = bid_timeout
+        self.mute = mute
+        self._asked_since: float | None = None
         self.id = agent_id
         self.world = world
         self.fetch_after = fetch_after
@@ -63,8 +66,13 @@ class AgentRuntime:
             return False
         if log.isEnabledFor(logging.DEBUG):
             log.debug("handle %s t=%d from %d seq %d", type(msg).__name__, msg.tick, msg.sender, msg.seq)
+        if self.mute and isinstance(msg, m.Offer):
+            return False  # a fault test: this agent never answers a negotiation
+        if isinstance(msg, m.Gone) and msg.agent == self.id:
+            log.error("agent %d was declared stopped by the coordinator; leaving", self.id)
+            return True
         self.link.send_all(self.brain.handle(msg))
-        return isinstance(msg, m.End)
+        return self.brain.reported
 
     def _fetch_missing(self) -> None:
         for aid in self.brain.wanted():
@@ -105,6 +113,14 @@ class AgentRuntime:
                 if kind is None:
                     self._ask_for_start()
                 continue
+            if self.brain.asking is not None:
+                if self._asked_since is None:
+                    self._asked_since = now
+                elif now - self._asked_since > self.bid_timeout:
+                    self.link.send_all(self.brain.bid_timed_out())
+                    self._asked_since = None
+            else:
+                self._asked_since = None
             if self.brain.wanted():
                 if self._waiting_since is None:
                     self._waiting_since = now

@@ -15,7 +15,8 @@ from engine.astar import min_time
 from engine.config import Layout, SimConfig
 from engine.grid import grid_of
 from engine.metrics import run_metrics
-from engine.safety import check_tick, starving
+from engine.reservations import Trajectory
+from engine.safety import Violation, check_tick, starving
 from engine.streams import make_streams
 from engine.tasks import TaskRecord, spawn_agents, spawn_task
 from engine.types import Status
@@ -68,6 +69,14 @@ class CoordinatorBrain:
         self.grid = grid_of(config.size)
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
         self.ids = list(range(1, config.agents + 1))
+        self.live: set[int] = set(self.ids)  # agents still in the run
+        self.ghost_cells: dict[int, int] = {}  # cell -> the stopped agent blocking it
+        self.trajectories: dict[int, m.Trajectory] = {}  # latest committed, for a stopped agent's next cell
+        self._freeze = False
+        self._pose_tick = 0
+        #: fault injection for the in-process simulator: {tick: [agent, ...]} stop for good
+        #: just before that tick begins (as a process killed between two ticks)
+        self.scheduled_stops: dict[int, list[int]] = {}
         self.tick = 0
         self.seq = 0
         self.phase = "new"
@@ -81,6 +90,8 @@ class CoordinatorBrain:
         self.versions: dict[int, int] = {}
         self.reports: dict[int, m.Report] = {}
         self.cases: Counter[str] = Counter()
+        self.lost: list[TaskRecord] = []
+        self._last_calls: dict[int, int] = {}
         self.violations: list[m.ViolationRecord] = []
         self.records: list[m.TickRecord] = []
         self.result: RunResult | None = None
@@ -100,6 +111,13 @@ class CoordinatorBrain:
     def _msg(self, cls, **kw) -> m.Message:
         self.seq += 1
         return cls(run=self.run, tick=self.tick, sender=m.COORDINATOR, seq=self.seq, **kw)
+
+    @property
+    def current_planner(self) -> int | None:
+        """The agent whose planning turn is under way, if any."""
+        if self.phase == "planning" and 0 < self._turn <= len(self._order):
+            return self._order[self._turn - 1]
+        return None
 
     @property
     def done(self) -> bool:
@@ -133,7 +151,8 @@ class CoordinatorBrain:
     def _spawn_task(self, t: int) -> bool:
         if self._task_rng is None:
             self._task_rng = self.streams.task_spawn(t)
-        blocked = {self.grid.cell(x, y) for x, y, _ in self.poses.values()}
+        blocked = {self.grid.cell(x, y) for a, (x, y, _) in self.poses.items() if a in self.live}
+        blocked.update(self.ghost_cells)
         for task in self.tasks:
             blocked.add(task.pickup)
             blocked.add(task.delivery)
@@ -163,8 +182,9 @@ class CoordinatorBrain:
         """React to one message; returns the messages to send."""
         kind = type(msg)
         if kind is m.Trajectory:
-            if msg.agent in self.status and msg.version > self.versions.get(msg.agent, 0):
+            if msg.agent in self.live and msg.version > self.versions.get(msg.agent, 0):
                 self.versions[msg.agent] = msg.version
+                self.trajectories[msg.agent] = msg
             if self.phase == "starting" and len(self.versions) == len(self.ids):
                 return self._begin_tick(1)
             return []
@@ -182,7 +202,9 @@ class CoordinatorBrain:
         if t > self.config.ticks:
             self.phase = "ending"
             self.tick = t - 1
-            return [(ALL, self._msg(m.End))]
+            expect = sorted(self._owed.items())
+            self._owed = Counter()
+            return [(ALL, self._msg(m.End, expect=expect))]
         self.tick = t
         self.phase = "states"
         self.states = {}
@@ -192,30 +214,49 @@ class CoordinatorBrain:
         self._negotiations, self._restores, self._tick_violations = [], [], []
         expect = sorted(self._owed.items())
         self._owed = Counter()
-        return [(ALL, self._msg(m.Tick, expect=expect))]
+        out = []
+        for aid in self.scheduled_stops.pop(t, []):
+            out.extend(self.agent_gone(aid))
+        if self._freeze:
+            # after a robot stopped, nobody moves until everyone has planned around it
+            self._freeze = False
+            out.append((ALL, self._msg(m.Freeze)))
+        out.append((ALL, self._msg(m.Tick, expect=expect)))
+        return out
 
     def _on_state(self, msg: m.State) -> list[Envelope]:
-        if self.phase != "states" or msg.tick != self.tick or msg.sender not in self.status:
+        if self.phase != "states" or msg.tick != self.tick or msg.sender not in self.live:
             return []
         self.states[msg.sender] = msg
-        if len(self.states) < len(self.ids):
+        return self._states_complete()
+
+    def _states_complete(self) -> list[Envelope]:
+        if not self.live <= set(self.states):
             return []
         return self._after_states()
 
     # ------------------------------------------------------------------ one tick
     def _after_states(self) -> list[Envelope]:
         t, grid = self.tick, self.grid
+        self.states = {a: s for a, s in self.states.items() if a in self.live}
         now = {a: (s.x, s.y, s.heading) for a, s in self.states.items()}
-        for v in check_tick(grid.size, t, self.poses, now):
+        found = check_tick(grid.size, t, {a: p for a, p in self.poses.items() if a in self.live}, now)
+        for a, (x, y, _) in sorted(now.items()):
+            blocker = self.ghost_cells.get(grid.cell(x, y)) if grid.in_bounds(x, y) else None
+            if blocker is not None:  # ran into a stopped robot
+                found.append(Violation(t, "vertex", (blocker, a), (x, y)))
+        for v in found:
             x, y = v.cell if v.cell else (-1, -1)
             rec = m.ViolationRecord(v.kind, list(v.agents), x, y)
             self._tick_violations.append(rec)
             self.violations.append(rec)
             log.warning("safety violation: %s", v.describe())
-        self.poses = now
-        for a in self.ids:
+        self.poses.update(now)
+        self._pose_tick = t
+        for a in sorted(self.live):
             s = self.states[a]
             self.status[a] = s.status
+            self._last_calls[a] = s.astar_calls
             if s.picked is not None:
                 rec = self.by_id.get(s.picked)
                 if rec is not None and rec.picked is None:
@@ -249,7 +290,7 @@ class CoordinatorBrain:
         t = self.tick
         self._pending_acks = 0
         cands = []
-        for a in self.ids:
+        for a in sorted(self.live):
             st = self.status[a]
             if st == Status.IDLE or st == Status.CARRY:
                 s = self.states[a]
@@ -282,6 +323,9 @@ class CoordinatorBrain:
         self._acks[msg.task] = msg
         if len(self._acks) < self._pending_acks:
             return []
+        return self._acks_complete()
+
+    def _acks_complete(self) -> list[Envelope]:
         # book them in assignment order, whatever order they arrived in
         for tid in self._assigned:
             ack = self._acks[tid]
@@ -295,7 +339,7 @@ class CoordinatorBrain:
         return self._start_planning()
 
     def _start_planning(self) -> list[Envelope]:
-        planners = [a for a in self.ids
+        planners = [a for a in sorted(self.live)
                     if self.status[a] != Status.IDLE and self.states[a].remaining == 0]
         if self.config.negotiates:
             self.streams.planning_order(self.tick).shuffle(planners)
@@ -305,6 +349,8 @@ class CoordinatorBrain:
         return self._next_turn()
 
     def _next_turn(self) -> list[Envelope]:
+        while self._turn < len(self._order) and self._order[self._turn] not in self.live:
+            self._turn += 1  # a planner that stopped loses its turn
         if self._turn < len(self._order):
             a = self._order[self._turn]
             self._turn += 1
@@ -340,17 +386,94 @@ class CoordinatorBrain:
             self.on_record(record)
         return self._begin_tick(self.tick + 1)
 
+    # ------------------------------------------------------------------ faults
+    def agent_gone(self, aid: int) -> list[Envelope]:
+        """An agent stopped for good (crash, kill, lost link, or a turn that never ended).
+
+        Its last reported cell and the next cell of its committed route become obstacles for
+        everyone; a task it was driving to goes back to the pool, one it carried is lost; the
+        barriers stop waiting for it, and at the next tick everybody holds still and replans.
+        """
+        if aid not in self.live or self.phase in ("new", "done"):
+            return []
+        if self.phase == "ending":  # nothing moves any more: just stop waiting for its report
+            self.live.discard(aid)
+            if self.live <= set(self.reports):
+                self._finish()
+            return []
+        self.live.discard(aid)
+        grid = self.grid
+        last = self.states.get(aid)
+        x, y, _ = (last.x, last.y, last.heading) if last is not None else self.poses[aid]
+        seen = last.tick if last is not None else self._pose_tick
+        cells = [grid.cell(x, y)]
+        traj = self.trajectories.get(aid)
+        if traj is not None:
+            tr = Trajectory.build(grid, aid, traj.version, traj.t0, grid.cell(traj.x, traj.y), traj.heading,
+                                  traj.actions)
+            k = tr.offset(seen)
+            if k + 1 < len(tr.cells) and tr.cells[k + 1] not in cells:
+                cells.append(tr.cells[k + 1])
+        taken = {grid.cell(p[0], p[1]) for a, p in self.poses.items() if a in self.live}
+        cells = [c for c in cells if c not in taken or c == cells[0]]
+        for c in cells:
+            self.ghost_cells[c] = aid
+        for task in list(self.tasks):
+            if task.agent != aid:
+                continue
+            if task.picked is None:
+                task.agent, task.assigned, task.min_pickup = None, None, 0
+                self._events.append(m.TaskEvent("returned", task.id, aid))
+            else:
+                task.lost = True
+                self.tasks.remove(task)
+                self.lost.append(task)
+                self._events.append(m.TaskEvent("lost", task.id, aid))
+        out: list[Envelope] = []
+        # tasks whose pickup or delivery a stopped robot now blocks can never be done
+        for task in list(self.tasks):
+            if task.pickup in self.ghost_cells or task.delivery in self.ghost_cells:
+                self.tasks.remove(task)
+                carried = task.picked is not None
+                task.lost = carried
+                if carried:
+                    self.lost.append(task)
+                self._events.append(m.TaskEvent("lost" if carried else "cancelled", task.id, task.agent))
+                if task.agent is not None and task.agent in self.live:
+                    self.status[task.agent] = Status.IDLE
+                    out.append(self._to(task.agent, m.Release, agent=task.agent, task=task.id))
+        self._freeze = True
+        log.warning("agent %d stopped at tick %d; cells %s blocked", aid, self.tick,
+                    [grid.xy(c) for c in cells])
+        out.insert(0, (ALL, self._msg(m.Gone, agent=aid, cells=[grid.xy(c) for c in cells])))
+        # release whatever was waiting for it
+        if self.phase == "states":
+            out.extend(self._states_complete())
+        elif self.phase == "acks":
+            # its task went back to the pool above: stop waiting for its acknowledgement
+            self._assigned = [t for t in self._assigned if self.by_id[t].agent in self.live]
+            self._acks = {t: a for t, a in self._acks.items() if t in self._assigned}
+            self._pending_acks = len(self._assigned)
+            if len(self._acks) >= self._pending_acks:
+                out.extend(self._acks_complete())
+        elif self.phase == "planning" and self._turn > 0 and self._order[self._turn - 1] == aid:
+            out.extend(self._next_turn())
+        elif self.phase == "ending" and self.live <= set(self.reports):
+            self._finish()
+        return out
+
     # ------------------------------------------------------------------ the end
     def _on_report(self, msg: m.Report) -> list[Envelope]:
         if self.phase != "ending" or msg.sender not in self.status:
             return []
         self.reports[msg.sender] = msg
-        if len(self.reports) == len(self.ids):
+        if self.live <= set(self.reports):
             self._finish()
         return []
 
     def _finish(self) -> None:
-        calls = sum(r.astar_calls for r in self.reports.values())
+        calls = sum(r.astar_calls for r in self.reports.values()) + sum(
+            self._last_calls.get(a, 0) for a in self.ids if a not in self.reports)
         holders = []
         for task in self.tasks:
             if task.agent is None:
@@ -361,11 +484,14 @@ class CoordinatorBrain:
         self.result = RunResult(
             config=self.config,
             metrics=run_metrics(self.completed, calls),
-            karma_balances=[self.reports[a].balance for a in self.ids],
+            karma_balances=[self.reports[a].balance if a in self.reports else
+                            (self.states[a].balance if a in self.states else self.config.initial_karma)
+                            for a in self.ids],
             negotiation_cases=dict(self.cases),
             violations=list(self.violations),
             starving=starving(self.grid, self.tick, holders),
             records=self.records,
             completed=self.completed,
+            lost_tasks=len(self.lost),
         )
         self.phase = "done"

@@ -48,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--events", metavar="FILE", help="journal the per-tick event record as JSON Lines")
     p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for the agents")
     p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without progress before giving up")
+    p.add_argument("--turn-timeout", type=float, default=10.0,
+                   help="seconds a planner may take; one that takes longer is stopped where it stands")
     p.add_argument("--progress", action="store_true", help="show the tick on stderr")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
@@ -64,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rt = CoordinatorRuntime(config, args.world, zconf, args.run_id or uuid.uuid4().hex[:12],
                                 join_timeout=args.join_timeout, step_timeout=args.step_timeout,
-                                events_path=args.events, progress=args.progress)
+                                events_path=args.events, progress=args.progress, turn_timeout=args.turn_timeout)
     except ValueError as exc:
         p.error(str(exc))
     except OSError as exc:

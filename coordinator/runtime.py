@@ -28,7 +28,9 @@ class CoordinatorRuntime:
     """Runs one world's clock over Zenoh and returns the same result as the simulator."""
 
     def __init__(self, config: SimConfig, world: str, zconf, run_id: str, join_timeout: float = 60.0,
-                 step_timeout: float = 30.0, events_path: str | None = None, progress: bool = False) -> None:
+                 step_timeout: float = 30.0, events_path: str | None = None, progress: bool = False,
+                 turn_timeout: float = 10.0) -> None:
+        self.turn_timeout = turn_timeout
         self.config = config
         self.world = world
         self.run_id = run_id
@@ -60,8 +62,12 @@ class CoordinatorRuntime:
         else:
             self.alive.discard(aid)
             running = self._start_bytes is not None and self.brain.phase not in ("ending", "done")
-            if running and aid in self.brain.status:
+            if running and aid in self.brain.live:
+                # An agent leaves after its final Report, which may still be on its way: at the
+                # end of the run only a missing Report counts (see the grace period in run()).
                 log.error("agent %d left the run at tick %d", aid, self.brain.tick)
+                self.link.send_all(self.brain.agent_gone(aid))
+                self._journal()
 
     def _journal(self) -> None:
         # the event record, one line per finished tick, written as the run goes
@@ -98,16 +104,35 @@ class CoordinatorRuntime:
         self._start_bytes = encode(out[0][1])
         self.link.send_all(out)
         last = time.monotonic()
+        turn_of, turn_since = None, time.monotonic()
         while not self.brain.done:
+            planner = self.brain.current_planner
+            if planner != turn_of:
+                turn_of, turn_since = planner, time.monotonic()
+            elif planner is not None and time.monotonic() - turn_since > self.turn_timeout:
+                # a planner that never finishes its turn is stopped where it stands
+                log.error("agent %d did not finish its turn within %.0f s; it is stopped", planner,
+                          self.turn_timeout)
+                self.link.send_all(self.brain.agent_gone(planner))
+                self._journal()
+                last = time.monotonic()
+                continue
             try:
                 kind, key, data = self.link.inbox.get(timeout=0.1)
             except queue.Empty:
+                if self.brain.phase == "ending" and time.monotonic() - last > self.step_timeout / 2:
+                    for aid in sorted(self.brain.live - set(self.brain.reports) - self.alive):
+                        log.error("agent %d left without its final report", aid)
+                        self.brain.agent_gone(aid)
+                    if self.brain.done:
+                        break
                 if time.monotonic() - last > self.step_timeout:
                     raise StuckError(f"no progress for {self.step_timeout:.0f} s at tick {self.brain.tick} "
                                      f"in phase {self.brain.phase!r}") from None
                 continue
             if kind != "msg":
                 self._presence(kind, key)
+                last = time.monotonic()
                 continue
             msg = self.link.decode(data, self.run_id)
             if msg is None or msg.sender == m.COORDINATOR:
@@ -116,7 +141,7 @@ class CoordinatorRuntime:
                 self.link.counters.duplicates += 1
                 continue
             replies = self.brain.handle(msg)
-            if replies or self.brain.done:
+            if replies or self.brain.done or self.brain.phase == "ending":
                 last = time.monotonic()
             self.link.send_all(replies)
             self._journal()

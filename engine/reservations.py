@@ -141,6 +141,8 @@ class TrajectoryView:
         # (index) -> every id that stands there, only where two or more do.
         self.overlap: dict[int, list[int]] = {}
         self.stamp = 0  # changes whenever the table changes (a cache key)
+        # Agents that stopped for good (a crash, a lost link): cells they block forever.
+        self.ghosts: dict[int, tuple[int, ...]] = {}
 
     # ----------------------------------------------------------------- maintenance
     def set_tick(self, tick: int) -> None:
@@ -165,11 +167,24 @@ class TrajectoryView:
         self.overlap = {}
         for aid in self.ids:
             self._add(aid, self.trajectories[aid].cells_from(self.tick))
+        for aid, cells in self.ghosts.items():
+            for c in cells:
+                self._add(aid, (c,))
+
+    def make_ghost(self, aid: int, cells) -> None:
+        """An agent that stopped: it leaves the list of agents and its cells stay blocked."""
+        if aid in self.ghosts:
+            return
+        self.remove_agent(aid)
+        self.ghosts[aid] = tuple(cells)
+        for c in cells:
+            self._add(aid, (c,))
+        self.stamp += 1
 
     def update(self, traj: Trajectory) -> None:
         """Adopt an agent's newer trajectory (older or equal versions are ignored)."""
         old = self.trajectories.get(traj.agent)
-        if old is not None and traj.version <= old.version:
+        if (old is not None and traj.version <= old.version) or traj.agent in self.ghosts:
             return
         if len(traj.actions) > self.depth:
             raise ValueError(f"trajectory of agent {traj.agent} is longer than the table depth {self.depth}")
@@ -297,6 +312,9 @@ class TrajectoryView:
     def table_of(self, agents: list[int]) -> Table:
         """Reservation of just the listed agents, written in list order (later ones win)."""
         table = Table.empty(self.grid.cells, self.depth)
+        for aid, cells in self.ghosts.items():  # a stopped robot is an obstacle for every plan
+            for c in cells:
+                table.write_path((c,), aid, only_free=False)
         for aid in agents:
             table.write_path(self.cells_now(aid), aid, only_free=False)
         return table
@@ -335,4 +353,5 @@ class TrajectoryView:
                     if k in after:
                         found.add(k)
         found.discard(me)
+        found.difference_update(self.ghosts)
         return sorted(found)

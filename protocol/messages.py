@@ -189,8 +189,22 @@ class Levy(Message, tag=True):
     round: int
 
 
+class Gone(Message, tag=True):
+    """Coordinator → all: an agent stopped for good; its cells are obstacles from now on."""
+
+    agent: int
+    cells: list[tuple[int, int]]
+
+
+class Freeze(Message, tag=True):
+    """Coordinator → all: drop your route and hold still; plan again in the next phase."""
+
+
 class End(Message, tag=True):
-    """Coordinator → all: the run is over; report your totals."""
+    """Coordinator → all: the run is over; report your totals once the messages owed from the
+    last tick are in (as for a Tick)."""
+
+    expect: list[tuple[int, int]] = []
 
 
 class Report(Message, tag=True):
@@ -201,7 +215,7 @@ class Report(Message, tag=True):
 
 
 AnyMessage = (Start | Tick | State | Trajectory | Release | Assign | AssignAck | Turn | PlanDone
-              | Offer | Bid | Decision | Restore | Levy | End | Report)
+              | Offer | Bid | Decision | Restore | Levy | Gone | Freeze | End | Report)
 
 
 class AgentRecord(msgspec.Struct, frozen=True, array_like=True):

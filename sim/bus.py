@@ -26,6 +26,7 @@ class Bus:
         self.wire = wire
         self.counts: Counter[str] = Counter()
         self.observer = observer  # sees every message once, as a subscriber to all keys would
+        self.live = coordinator.live  # a stopped agent gets nothing more
         self.bytes = 0
 
     def run(self, first: list) -> None:
@@ -34,6 +35,8 @@ class Bus:
         agents, coord, order = self.agents, self.coordinator, self.order
         while queue:
             sender, (dest, msg) = queue.popleft()
+            if sender != m.COORDINATOR and sender not in self.live:
+                continue  # what a stopped agent had sent but not yet handed over is lost
             self.counts[type(msg).__name__] += 1
             if self.observer is not None:
                 self.observer(msg)
@@ -43,7 +46,7 @@ class Bus:
                 msg = decode(data)
             if dest == ALL:
                 for aid in order:
-                    if aid != sender:
+                    if aid != sender and aid in self.live:
                         for env in agents[aid].handle(msg):
                             queue.append((aid, env))
                 if sender != m.COORDINATOR:
@@ -53,7 +56,7 @@ class Bus:
                 for env in coord.handle(msg):
                     queue.append((m.COORDINATOR, env))
             else:
-                brain = agents.get(dest)
+                brain = agents.get(dest) if dest in self.live else None
                 if brain is not None:
                     for env in brain.handle(msg):
                         queue.append((dest, env))

@@ -13,11 +13,13 @@ from engine.streams import make_streams
 from sim.bus import Bus
 
 
-def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None, sink=None) -> RunResult:
+def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None, sink=None,
+             stops: dict[int, list[int]] | None = None) -> RunResult:
     """Run a whole simulation in this process and return its result.
 
     ``sink`` (for example a :class:`viz.sink.RerunSink`) sees every message through its
-    ``on_message`` and every tick's event record through its ``on_record``.
+    ``on_message`` and every tick's event record through its ``on_record``. ``stops`` injects
+    faults: ``{tick: [agent, ...]}`` stop for good just before that tick, as killed processes would.
     """
     t0 = time.perf_counter()
     # Over a synchronous bus every agent would hold an identical cache of the committed
@@ -29,6 +31,7 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     streams = make_streams(config.streams, config.seed)
     coordinator = CoordinatorBrain(config, streams=streams, layout=layout)
     agents = {a: AgentBrain(a, config, view=view, streams=streams) for a in coordinator.ids}
+    coordinator.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
     bus = Bus(coordinator, agents, wire=wire, observer=sink.on_message if sink is not None else None)
     if sink is not None:
         coordinator.on_record = sink.on_record

@@ -55,7 +55,7 @@ def assert_same(run: dict, records: list[dict], cfg: SimConfig) -> None:
 @pytest.mark.parametrize("policy", POLICIES)
 def test_processes_over_zenoh_equal_the_simulator(policy, seed, tmp_path):
     cfg = SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=seed)
-    run, records = processes(cfg, tmp_path, hub=(seed == 42))
+    run, records = processes(cfg, tmp_path, world=f"{policy}-{seed}", hub=(seed == 42))
     assert_same(run, records, cfg)
     negotiations = [n for r in records for n in r["negotiations"]]
     if policy != "token_passing":
@@ -115,7 +115,7 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
             listen, connect = ["tcp/127.0.0.1:0"], [f"tcp/127.0.0.1:{port}"]
         s = zenoh.open(zenoh_config(A()))
         try:
-            targets = [keys.everyone("w"), keys.coordinator("w")] + [keys.agent("w", i) for i in range(1, 7)]
+            targets = [keys.everyone("junk"), keys.coordinator("junk")] + [keys.agent("junk", i) for i in range(1, 7)]
             junk = [b"", b"\xff\x00garbage", msgspec.msgpack.encode({"type": "Tick", "tick": "x", "sender": 0}),
                     msgspec.msgpack.encode({"type": "State", "tick": 3, "sender": 2, "v": 1}),
                     msgspec.msgpack.encode({"type": "Tick", "tick": 1, "sender": 0, "v": 7})]
@@ -130,7 +130,7 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
     t = threading.Thread(target=inject)
     t.start()
     try:
-        run, records = processes(cfg, tmp_path, port=port)
+        run, records = processes(cfg, tmp_path, world="junk", port=port)
     finally:
         stop.set()
         t.join()
