@@ -26,6 +26,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds to wait for a Bid; an agent that does not answer is an obstacle for that decision")
     p.add_argument("--mute", action="store_true",
                    help="for fault tests: never answer negotiations (every other duty as usual)")
+    p.add_argument("--hang-at", type=int, default=0, metavar="TICK",
+                   help="for fault tests: hang (stay alive, answer nothing) at the first planning turn from TICK on")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         rt = AgentRuntime(args.id, args.world, zconf, orphan_timeout=args.orphan_timeout,
-                          bid_timeout=args.bid_timeout, mute=args.mute)
+                          bid_timeout=args.bid_timeout, mute=args.mute, hang_at=args.hang_at)
     except ValueError as exc:
         p.error(str(exc))
     except Exception as exc:  # a zenoh error opening the session: say it in one line

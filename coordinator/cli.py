@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--turn-timeout", type=float, default=10.0,
                    help="seconds a planner may take; one that takes longer is stopped where it stands")
     p.add_argument("--progress", action="store_true", help="show the tick on stderr")
+    p.add_argument("--rate", type=float, default=0.0,
+                   help="ticks per second for live demos (default: as fast as possible)")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
@@ -66,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rt = CoordinatorRuntime(config, args.world, zconf, args.run_id or uuid.uuid4().hex[:12],
                                 join_timeout=args.join_timeout, step_timeout=args.step_timeout,
-                                events_path=args.events, progress=args.progress, turn_timeout=args.turn_timeout)
+                                events_path=args.events, progress=args.progress, turn_timeout=args.turn_timeout,
+                                rate=args.rate)
     except ValueError as exc:
         p.error(str(exc))
     except OSError as exc:

@@ -29,8 +29,10 @@ class CoordinatorRuntime:
 
     def __init__(self, config: SimConfig, world: str, zconf, run_id: str, join_timeout: float = 60.0,
                  step_timeout: float = 30.0, events_path: str | None = None, progress: bool = False,
-                 turn_timeout: float = 10.0) -> None:
+                 turn_timeout: float = 10.0, rate: float = 0.0) -> None:
         self.turn_timeout = turn_timeout
+        self.rate = rate  # ticks per second for live demos (0: as fast as possible)
+        self._tick_started = time.monotonic()
         self.config = config
         self.world = world
         self.run_id = run_id
@@ -140,9 +142,16 @@ class CoordinatorRuntime:
             if not self._dedup.first_time(msg.sender, msg.seq):
                 self.link.counters.duplicates += 1
                 continue
+            before = self.brain.tick
             replies = self.brain.handle(msg)
             if replies or self.brain.done or self.brain.phase == "ending":
                 last = time.monotonic()
+            if self.rate > 0 and self.brain.tick != before:
+                # a fixed rate: the next tick starts no sooner than 1/rate after the last one
+                wait = self._tick_started + 1.0 / self.rate - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                self._tick_started = time.monotonic()
             self.link.send_all(replies)
             self._journal()
         if self.progress and sys.stderr.isatty():

@@ -77,9 +77,24 @@ def main(argv: list[str] | None = None) -> int:
     def log_records(records) -> None:
         # in tick order, each tick once: live records and the history may overlap
         for r in sorted(records, key=lambda r: r.tick):
-            if r.tick not in logged:
-                logged.add(r.tick)
-                sink.on_record(r)
+            if r.tick in logged:
+                continue
+            if r.tick > (max(logged) if logged else 0) + 1:
+                fill_gap(r.tick)  # a record went by before this viewer was subscribed
+            logged.add(r.tick)
+            sink.on_record(r)
+
+    def fill_gap(upto: int) -> None:
+        for data in link.fetch(keys.history(args.world), timeout=1.0):
+            try:
+                past = decode_records(data)
+            except ProtocolError as exc:
+                log.warning("ignored the history: %s", exc)
+                continue
+            for r in sorted(past, key=lambda r: r.tick):
+                if r.tick < upto and r.tick not in logged:
+                    logged.add(r.tick)
+                    sink.on_record(r)
 
     def catch_up() -> None:
         past = []

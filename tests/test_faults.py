@@ -1,0 +1,129 @@
+"""Faults: stopped agents, silent partners, hung planners — and never a collision."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from coordinator.demo import World, _bin, free_port, wait_for_port
+from engine.config import SimConfig
+from sim.run import simulate
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    logging.disable(logging.WARNING)
+    yield
+    logging.disable(logging.NOTSET)
+
+
+def kinds(records, kind):
+    return [(r.tick if hasattr(r, "tick") else r["tick"], e) for r in records
+            for e in (r.tasks if hasattr(r, "tasks") else r["tasks"])
+            if (e.kind if hasattr(e, "kind") else e[0]) == kind]
+
+
+@pytest.mark.parametrize("policy", ["token_passing", "egoistic", "utilitarian", "karma"])
+@pytest.mark.parametrize("seed", [41, 42, 43, 44, 45])
+def test_stopped_agents_block_their_cells_and_the_rest_goes_on(policy, seed):
+    cfg = SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=seed)
+    r = simulate(cfg, stops={30: [3], 60: [7]})
+    assert r.violations == [] and r.starving == []
+    after = [e for t, e in kinds(r.records, "delivered") if t > 60]
+    assert after, "deliveries must go on after the faults"
+    # only the stopped agents' tasks go back to the pool (others may lose a task whose cell a
+    # stopped robot now blocks: "lost" or "cancelled")
+    assert {e.agent for _, e in kinds(r.records, "returned")} <= {3, 7}
+    assert all(a.agent not in (3, 7) for rec in r.records if rec.tick >= 60 for a in rec.agents)
+    assert r.lost_tasks == len(kinds(r.records, "lost"))
+
+
+def _start_world(tmp_path: Path, cfg: SimConfig, world: str, coord_extra=(), agent_extra=None):
+    port = free_port()
+    w = World()
+    args = []
+    for k, v in cfg.to_dict().items():
+        if k != "agents" and v is not None:
+            args += ["--" + k.replace("_", "-"), str(v)]
+    js, ev = tmp_path / "run.json", tmp_path / "run.jsonl"
+    coord = w.start(_bin("karma-coordinator") + args + ["--agents", str(cfg.agents), "--world", world,
+                                                         "--listen", f"tcp/127.0.0.1:{port}", "--json", str(js),
+                                                         "--events", str(ev), *coord_extra])
+    wait_for_port(port, coord)
+    agents = {}
+    for aid in range(1, cfg.agents + 1):
+        extra = (agent_extra or {}).get(aid, [])
+        agents[aid] = w.start(_bin("karma-agent") + ["--id", str(aid), "--world", world, "--connect",
+                                                     f"tcp/127.0.0.1:{port}", "--orphan-timeout", "5", *extra])
+    return w, coord, agents, js, ev
+
+
+def _result(js: Path, ev: Path):
+    run = json.loads(js.read_text())["runs"][0]
+    records = [json.loads(line)["record"] for line in ev.read_text().splitlines()]
+    return run, records
+
+
+def test_an_agent_killed_with_sigkill_around_tick_30(tmp_path):
+    cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=100, seed=41)
+    w, coord, agents, js, ev = _start_world(tmp_path, cfg, "kill", coord_extra=["--rate", "60"])
+    victim = None
+    try:
+        deadline = time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            lines = ev.read_text().splitlines() if ev.exists() else []
+            if len(lines) >= 30:
+                rec = json.loads(lines[-1])["record"]
+                busy = [a for a in rec["agents"] if a[4] != 0 and a[7] > 0]  # status, remaining actions
+                if busy:
+                    victim = busy[0][0]
+                    agents[victim].send_signal(signal.SIGKILL)
+                    killed_at = rec["tick"]
+            time.sleep(0.005)
+        assert victim is not None
+        assert coord.wait(timeout=120) == 0
+    finally:
+        w.stop()
+    run, records = _result(js, ev)
+    assert run["violations"] == 0
+    later = [r for r in records if r["tick"] > killed_at + 3]
+    assert later and all(a[0] != victim for r in later for a in r["agents"])
+    assert any(e[0] == "delivered" for r in later for e in r["tasks"]), "completions go on after the kill"
+    assert any(e[0] in ("returned", "lost", "cancelled") and e[2] == victim for r in records for e in r["tasks"]) \
+        or all(e[2] != victim for r in records for e in r["tasks"] if e[0] == "assigned" and r["tick"] > 25)
+
+
+def test_an_agent_that_never_answers_is_an_obstacle_for_the_decision(tmp_path):
+    cfg = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=60, seed=7)
+    w, coord, agents, js, ev = _start_world(tmp_path, cfg, "mute",
+                                            agent_extra={i: ["--bid-timeout", "0.3"] for i in range(1, 9)} |
+                                            {4: ["--mute", "--bid-timeout", "0.3"]})
+    try:
+        assert coord.wait(timeout=180) == 0
+    finally:
+        w.stop()
+    run, records = _result(js, ev)
+    assert run["violations"] == 0 and run["Completed Tasks"] > 0
+    asked = [n for r in records for n in r["negotiations"] if n[1] == 4]
+    assert asked and not any(n[5] for n in asked)  # never an alternative from the silent agent
+    assert any(n[5] for r in records for n in r["negotiations"] if n[1] != 4)
+
+
+def test_a_planner_that_never_finishes_is_stopped_and_the_run_goes_on(tmp_path):
+    cfg = SimConfig(policy="karma", grid=5, agents=8, ticks=60, seed=8)
+    w, coord, agents, js, ev = _start_world(tmp_path, cfg, "hang", coord_extra=["--turn-timeout", "1"],
+                                            agent_extra={5: ["--hang-at", "20"]})
+    try:
+        assert coord.wait(timeout=180) == 0
+    finally:
+        w.stop()
+    run, records = _result(js, ev)
+    assert run["violations"] == 0
+    assert any(a[0] == 5 for a in records[10]["agents"])
+    assert not any(a[0] == 5 for a in records[-1]["agents"])
+    assert any(e[0] == "delivered" for r in records[-20:] for e in r["tasks"])
