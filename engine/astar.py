@@ -326,28 +326,35 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
     for t in range(eff, -1, -1):
         acc &= free[t]
         rest[t] = acc
-    # blocked[t][h]: cells whose forward move along h from t to t+1 would swap with someone
-    blocked = []
+    # blocked(t)[h]: cells whose forward move along h from t to t+1 would swap with someone;
+    # worked out only for the layers the search reaches
     none = (0, 0, 0, 0)
-    for t in range(eff):
+    blocked_cache: dict[int, tuple] = {}
+
+    def blocked(t: int):
+        row = blocked_cache.get(t)
+        if row is not None:
+            return row
         base0, base1 = t * n, (t + 1) * n
         if masks[t] == masks[t + 1] and occ[base0:base1] == occ[base1:base1 + n]:
-            blocked.append(none)  # nobody moves between these layers
-            continue
-        row = [0, 0, 0, 0]
-        m = masks[t + 1]
-        while m:
-            low = m & -m
-            c = low.bit_length() - 1
-            m ^= low
-            aid = occ[base1 + c]
-            if occ[base0 + c] == aid:
-                continue  # it stood here already: no swap through this cell
-            for h in range(4):
-                nc = fwd[c * 4 + h]
-                if nc >= 0 and occ[base0 + nc] == aid:
-                    row[h] |= low
-        blocked.append(row)
+            row = none  # nobody moves between these layers
+        else:
+            row = [0, 0, 0, 0]
+            m = masks[t + 1]
+            while m:
+                low = m & -m
+                c = low.bit_length() - 1
+                m ^= low
+                aid = occ[base1 + c]
+                if occ[base0 + c] == aid:
+                    continue  # it stood here already: no swap through this cell
+                for h in range(4):
+                    nc = fwd[c * 4 + h]
+                    if nc >= 0 and occ[base0 + nc] == aid:
+                        row[h] |= low
+        blocked_cache[t] = row
+        return row
+
     layers = []
     cur = [[0, 0, 0, 0], [0, 0, 0, 0]]  # [goal reached][heading] -> cells
     cur[1 if start == goal else 0][heading] = sbit
@@ -360,7 +367,7 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
         if t == eff:
             break
         f = free[t + 1]
-        blk = blocked[t]
+        blk = blocked(t)
         nxt = [[0, 0, 0, 0], [0, 0, 0, 0]]
         for g in (0, 1):
             s0, s1, s2, s3 = cur[g]
@@ -395,7 +402,7 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
                 if prev[pg][ph] >> c & 1:
                     step = (pg, ph, c)
                     break
-            if step is None and back >= 0 and prev[pg][h] >> back & 1 and not blocked[t - 1][h] >> back & 1:
+            if step is None and back >= 0 and prev[pg][h] >> back & 1 and not blocked(t - 1)[h] >> back & 1:
                 step = (pg, h, back)
             if step is not None:
                 break
