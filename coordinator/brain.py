@@ -299,7 +299,9 @@ class CoordinatorBrain:
         open_tasks = [OpenTask(task.id, task.pickup, task.spawned) for task in self.tasks if task.agent is None]
         if not cands or not open_tasks:
             return []
-        pairs = assign(self.grid, cands, open_tasks, t, self.config.alpha, self.streams.assignment(t))
+        # a shuffle of one candidate draws nothing: no generator is needed for it
+        shuffle = self.streams.assignment(t) if len(cands) > 1 else None
+        pairs = assign(self.grid, cands, open_tasks, t, self.config.alpha, shuffle)
         out = []
         for a, tid in pairs:
             task = self.by_id[tid]
@@ -341,7 +343,7 @@ class CoordinatorBrain:
     def _start_planning(self) -> list[Envelope]:
         planners = [a for a in sorted(self.live)
                     if self.status[a] != Status.IDLE and self.states[a].remaining == 0]
-        if self.config.negotiates:
+        if self.config.negotiates and len(planners) > 1:
             self.streams.planning_order(self.tick).shuffle(planners)
         self._order = planners
         self._turn = 0

@@ -214,14 +214,24 @@ class TrajectoryView:
         return idx
 
     def _add(self, aid: int, cells) -> None:
-        occ, masks, n = self.occ, self.masks, self.grid.cells
+        occ, masks, n, depth = self.occ, self.masks, self.grid.cells, self.depth
+        last = len(cells) - 1
+        if last <= depth:
+            # the common case, nobody else on these cells: a few list writes and one slice
+            head = [t * n + cells[t] for t in range(last)]
+            start = last * n + cells[-1]
+            if all(occ[i] == -1 for i in head) and max(occ[start::n]) == -1:
+                for t, i in enumerate(head):
+                    occ[i] = aid
+                    masks[t] |= 1 << cells[t]
+                occ[start::n] = [aid] * (depth + 1 - last)
+                bit = 1 << cells[-1]
+                for t in range(last, depth + 1):
+                    masks[t] |= bit
+                return
         idx = self._indices(cells)
         for i in idx:
             masks[i // n] |= 1 << (i % n)
-        if all(occ[i] == -1 for i in idx):
-            for i in idx:
-                occ[i] = aid
-            return
         for i in idx:
             cur = occ[i]
             if cur == -1:
@@ -232,6 +242,21 @@ class TrajectoryView:
                 occ[i] = max(lst)
 
     def _remove(self, aid: int, cells) -> None:
+        if not self.overlap and len(cells) - 1 <= self.depth:
+            occ, masks, n, depth = self.occ, self.masks, self.grid.cells, self.depth
+            last = len(cells) - 1
+            for t in range(last):
+                c = cells[t]
+                i = t * n + c
+                if occ[i] == aid:
+                    occ[i] = -1
+                    masks[t] &= ~(1 << c)
+            c = cells[-1]
+            occ[last * n + c::n] = [-1] * (depth + 1 - last)
+            keep = ~(1 << c)
+            for t in range(last, depth + 1):
+                masks[t] &= keep
+            return
         self._erase(self.occ, self.masks, aid, cells, (aid,), keep_overlap=False)
 
     def _erase(self, occ: list[int], masks: list[int], aid: int, cells, excluded: tuple[int, ...],
