@@ -126,6 +126,22 @@ class Table:
                     masks[t] |= bit
 
 
+def _clear_path(occ: list[int], masks: list[int], n: int, depth: int, cells, aid: int) -> None:
+    """Take a path that shares no (t, cell) with anyone out of a table (the fast common case)."""
+    last = len(cells) - 1
+    for t in range(last):
+        c = cells[t]
+        i = t * n + c
+        if occ[i] == aid:
+            occ[i] = -1
+            masks[t] &= ~(1 << c)
+    c = cells[-1]
+    occ[last * n + c::n] = [-1] * (depth + 1 - last)
+    keep = ~(1 << c)
+    for t in range(last, depth + 1):
+        masks[t] &= keep
+
+
 class TrajectoryView:
     """Latest committed trajectory of every agent, and the occupancy they imply from ``tick`` on."""
 
@@ -243,19 +259,7 @@ class TrajectoryView:
 
     def _remove(self, aid: int, cells) -> None:
         if not self.overlap and len(cells) - 1 <= self.depth:
-            occ, masks, n, depth = self.occ, self.masks, self.grid.cells, self.depth
-            last = len(cells) - 1
-            for t in range(last):
-                c = cells[t]
-                i = t * n + c
-                if occ[i] == aid:
-                    occ[i] = -1
-                    masks[t] &= ~(1 << c)
-            c = cells[-1]
-            occ[last * n + c::n] = [-1] * (depth + 1 - last)
-            keep = ~(1 << c)
-            for t in range(last, depth + 1):
-                masks[t] &= keep
+            _clear_path(self.occ, self.masks, self.grid.cells, self.depth, cells, aid)
             return
         self._erase(self.occ, self.masks, aid, cells, (aid,), keep_overlap=False)
 
@@ -316,20 +320,8 @@ class TrajectoryView:
             if aid not in self.trajectories:
                 continue
             cells = self.cells_now(aid)
-            if not overlap:
-                last = len(cells) - 1
-                for t in range(min(last, depth + 1)):
-                    c = cells[t]
-                    i = t * n + c
-                    if occ[i] == aid:
-                        occ[i] = -1
-                        masks[t] &= ~(1 << c)
-                if last <= depth:
-                    c = cells[-1]
-                    occ[last * n + c::n] = [-1] * (depth + 1 - last)
-                    keep = ~(1 << c)
-                    for t in range(last, depth + 1):
-                        masks[t] &= keep
+            if not overlap and len(cells) - 1 <= depth:
+                _clear_path(occ, masks, n, depth, cells, aid)
                 continue
             self._erase(occ, masks, aid, cells, excluded, keep_overlap=True)
         return Table(occ, masks, n)

@@ -97,13 +97,18 @@ def _header(exp: Experiment, records: list[dict], figures: list[Path], out: Path
     return lines
 
 
+def _scenarios(exp: Experiment, records: list[dict]):
+    """(label, its records) for every scenario that has runs, in definition order."""
+    for label in exp.labels:
+        recs = [r for r in records if r["label"] == label]
+        if recs:
+            yield label, recs
+
+
 def efficiency(exp: Experiment, records: list[dict]) -> list[str]:
     """Tables of completed tasks and A* calls per agent count, beside the paper's values."""
     lines = []
-    for label in exp.labels:
-        recs = [r for r in records if r["label"] == label]
-        if not recs:
-            continue
+    for label, recs in _scenarios(exp, records):
         grid, ticks = recs[0]["config"]["grid"], recs[0]["config"]["ticks"]
         pols = ordered(r["config"]["policy"] for r in recs)
         comparable = paper.EFFICIENCY_TICKS.get(grid) == ticks
@@ -132,10 +137,7 @@ def efficiency(exp: Experiment, records: list[dict]) -> list[str]:
 def distribution(exp: Experiment, records: list[dict]) -> list[str]:
     """Median and IQR of task and service times per policy, beside the paper's."""
     lines = []
-    for label in exp.labels:
-        recs = [r for r in records if r["label"] == label]
-        if not recs:
-            continue
+    for label, recs in _scenarios(exp, records):
         grid, agents = recs[0]["config"]["grid"], recs[0]["config"]["agents"]
         rows = []
         for p in ordered(r["config"]["policy"] for r in recs):
@@ -157,10 +159,7 @@ def tau(exp: Experiment, records: list[dict]) -> list[str]:
     """The service-time increase against τ, beside the paper's sweep."""
     metric = "Avg Service Time Increase (%) (all agents)"
     lines = []
-    for label in exp.labels:
-        recs = [r for r in records if r["label"] == label]
-        if not recs:
-            continue
+    for label, recs in _scenarios(exp, records):
         grid, agents = recs[0]["config"]["grid"], recs[0]["config"]["agents"]
         karma_pols = [p for p in ordered(r["config"]["policy"] for r in recs) if p in ("karma", "trip_karma")]
         others = [p for p in ordered(r["config"]["policy"] for r in recs) if p not in karma_pols]
