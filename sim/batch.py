@@ -20,6 +20,10 @@ def expand(base: SimConfig, policies: Iterable[str], seeds: Iterable[int]) -> li
     return [replace(base, policy=p, seed=s) for p in policies for s in seeds]
 
 
+#: live recordings (served or streamed) are kept open until the process ends
+LIVE_RECORDINGS: list = []
+
+
 def _run_one(args: tuple) -> RunResult:
     config, keep_records, view = args
     sink = None
@@ -31,6 +35,8 @@ def _run_one(args: tuple) -> RunResult:
         rec = open_recording(name, record=target if kind == "record" else None, spawn=kind == "spawn",
                              serve=kind == "serve", connect=target if kind == "connect" else None)
         sink = RerunSink(rec, batch=kind == "record")
+        if kind != "record":
+            LIVE_RECORDINGS.append(rec)
     result = simulate(config, sink=sink)
     if not keep_records:
         result.records = []

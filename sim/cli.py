@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from dataclasses import fields
 
 import msgspec
@@ -224,6 +225,13 @@ def main(argv: list[str] | None = None) -> int:
     bad = sum(len(r.violations) for r in results)
     if bad:
         sys.stderr.write(f"karma-sim: {bad} safety violation(s) recorded\n")
+    if args.serve:
+        sys.stderr.write("karma-sim: serving the recording(s); press Ctrl-C to stop\n")
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
     return 0
 
 
