@@ -17,7 +17,7 @@ class Trajectory:
     """A committed route: the pose at tick ``t0`` and the actions that follow it, with the states
     they visit. Treated as immutable (a plain slotted class: these are made on hot paths)."""
 
-    __slots__ = ("agent", "version", "t0", "cell", "heading", "actions", "cells", "heads")
+    __slots__ = ("agent", "version", "t0", "cell", "heading", "actions", "cells", "heads", "n")
 
     def __init__(self, agent: int, version: int, t0: int, cell: int, heading: int,
                  actions: tuple[int, ...], cells: tuple[int, ...], heads: tuple[int, ...]) -> None:
@@ -29,6 +29,7 @@ class Trajectory:
         self.actions = actions
         self.cells = cells
         self.heads = heads
+        self.n = len(actions)
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Trajectory) and (
@@ -48,7 +49,8 @@ class Trajectory:
 
     def offset(self, tick: int) -> int:
         """Index of the state at ``tick``, held at the end."""
-        return min(max(tick - self.t0, 0), len(self.actions))
+        k = tick - self.t0
+        return 0 if k < 0 else (k if k < self.n else self.n)
 
     def remaining(self, tick: int) -> tuple[int, ...]:
         """Actions still to execute after ``tick``."""
@@ -287,23 +289,27 @@ class TrajectoryView:
     # ----------------------------------------------------------------- queries
     def cell(self, aid: int) -> int:
         """Current cell of an agent."""
-        traj = self.trajectories[aid]
-        k = self.tick - traj.t0
-        n = len(traj.actions)
-        return traj.cells[k if 0 <= k <= n else (n if k > n else 0)]
+        tr = self.trajectories[aid]
+        k = self.tick - tr.t0
+        return tr.cells[0 if k < 0 else (k if k < tr.n else tr.n)]
 
     def heading(self, aid: int) -> int:
         """Current heading of an agent."""
-        traj = self.trajectories[aid]
-        return traj.heads[traj.offset(self.tick)]
+        tr = self.trajectories[aid]
+        k = self.tick - tr.t0
+        return tr.heads[0 if k < 0 else (k if k < tr.n else tr.n)]
 
     def remaining(self, aid: int) -> tuple[int, ...]:
         """Actions an agent still has to execute."""
-        return self.trajectories[aid].remaining(self.tick)
+        tr = self.trajectories[aid]
+        k = self.tick - tr.t0
+        return tr.actions[0 if k < 0 else (k if k < tr.n else tr.n):]
 
     def cells_now(self, aid: int) -> tuple[int, ...]:
         """An agent's cells from now on (relative time 0..)."""
-        return self.trajectories[aid].cells_from(self.tick)
+        tr = self.trajectories[aid]
+        k = self.tick - tr.t0
+        return tr.cells[0 if k < 0 else (k if k < tr.n else tr.n):]
 
     def owns_all_cells(self, aid: int) -> bool:
         """Whether the table shows ``aid`` at every (t, cell) of its path (no one overlaps it)."""
