@@ -64,6 +64,15 @@ def test_processes_over_zenoh_equal_the_simulator(policy, seed, tmp_path):
         assert any(n[7] is not None for n in negotiations), "no coin was tossed"
 
 
+@pytest.mark.heavy
+@pytest.mark.parametrize("policy", POLICIES)
+def test_processes_equal_the_simulator_on_10x10(policy, tmp_path):
+    # for the benchmark run (pytest -m heavy): 30 agent processes
+    cfg = SimConfig(policy=policy, grid=10, agents=30, ticks=100, seed=41)
+    run, records = processes(cfg, tmp_path, world=f"big-{policy}", hub=True)
+    assert_same(run, records, cfg)
+
+
 def test_two_worlds_on_one_hub_never_see_each_other(tmp_path):
     port = free_port()
     a = SimConfig(policy="karma", grid=5, agents=6, ticks=40, seed=5)
