@@ -108,13 +108,16 @@ class Table:
                 if occ[i] == -1:
                     occ[i] = aid
                     masks[t] |= 1 << c
-            c = cells[-1]
-            bit = 1 << c
-            for t in range(last + 1, depth + 1):
-                i = t * n + c
-                if occ[i] == -1:
-                    occ[i] = aid
-                    masks[t] |= bit
+            if last < depth:
+                c = cells[-1]
+                bit = 1 << c
+                start = (last + 1) * n + c
+                seg = occ[start::n]
+                if -1 in seg:
+                    occ[start::n] = [aid if v == -1 else v for v in seg]
+                    for k, v in enumerate(seg):
+                        if v == -1:
+                            masks[last + 1 + k] |= bit
         else:
             for t in range(min(last, depth + 1)):
                 c = cells[t]
@@ -356,15 +359,23 @@ class TrajectoryView:
             a = occ[i]
             return [a] if a != -1 else []
 
-        for t in range(depth + 1):
-            c = cells[t] if t <= last else cells[last]
-            i = t * n + c
+        for t in range(min(last, depth) + 1):
+            i = t * n + cells[t]
             a = occ[i]
             if a != -1:
                 if overlap and i in overlap:
                     found.update(overlap[i])
                 else:
                     found.add(a)
+        if last < depth:
+            # the path rests on its last cell: everyone who is ever there from then on
+            start = (last + 1) * n + cells[last]
+            found.update(occ[start::n])
+            found.discard(-1)
+            if overlap:
+                for i in range(start, (depth + 1) * n, n):
+                    if i in overlap:
+                        found.update(overlap[i])
         for t in range(1, min(last, depth) + 1):
             a_cell, b_cell = cells[t - 1], cells[t]
             if a_cell == b_cell:
