@@ -81,6 +81,23 @@ class RerunSink:
         lines = [[(k, 0), (k, n)] for k in range(n + 1)] + [[(0, k), (n, k)] for k in range(n + 1)]
         self.rec.log("world/floor/cells", rr.LineStrips2D(lines, radii=0.015, colors=[(150, 150, 150)] * len(lines),
                                                           draw_order=-9.0), static=True)
+        # Styles that are the same for every instance and tick are logged once, statically (one
+        # value serves all instances); each tick then carries only what changes, and the
+        # component that fixes the instance count (positions, centres and sizes, strips).
+        static = self.rec.log
+        static("world/agents", rr.Boxes2D.from_fields(radii=[0.04], show_labels=True, draw_order=3.0), static=True)
+        static("world/agents/body", rr.Points2D.from_fields(radii=[0.3], draw_order=2.9), static=True)
+        static("world/agents/heading", rr.Arrows2D.from_fields(colors=[(255, 255, 255)], draw_order=4.0), static=True)
+        static("world/paths", rr.LineStrips2D.from_fields(radii=[0.05], draw_order=2.0), static=True)
+        static("world/tasks/pickups", rr.Points2D.from_fields(radii=[0.16], colors=[PICKUP_COLOUR], draw_order=1.0),
+               static=True)
+        static("world/tasks/deliveries", rr.Points2D.from_fields(radii=[0.10], colors=[DELIVERY_COLOUR],
+                                                                 draw_order=1.0), static=True)
+        static("world/tasks/links", rr.LineStrips2D.from_fields(radii=[0.03], colors=[DELIVERY_COLOUR], draw_order=1.5),
+               static=True)
+        static("world/negotiations", rr.LineStrips2D.from_fields(radii=[0.06], draw_order=2.5), static=True)
+        static("world/violations", rr.Points2D.from_fields(radii=[0.45], colors=[(255, 0, 0)], draw_order=5.0),
+               static=True)
         self.rec.log("run", rr.TextDocument(
             f"{config.policy} on {config.grid}x{config.grid} ({config.size}x{config.size} with border), "
             f"{config.agents} agents, T = {config.ticks}, seed {config.seed}, tau = {config.tau}"), static=True)
@@ -89,7 +106,7 @@ class RerunSink:
         """Log now (live), or keep the row to send as columns at the end (a file: much faster)."""
         if not self.batch:
             self.rec.set_time("tick", sequence=t)
-            self.rec.log(entity, cls(**components))
+            self.rec.log(entity, cls.from_fields(**components))
             return
         row = self._rows.get(entity)
         if row is None:
@@ -109,18 +126,13 @@ class RerunSink:
             return
         g, emit, t = self.grid, self._emit, rec.tick
         xy = {a.agent: self._p(a.x, a.y) for a in rec.agents}
-        n = len(rec.agents)
         colours = [STATUS_COLOURS.get(a.status, (0, 0, 0)) for a in rec.agents]
-        emit("world/agents", rr.Boxes2D, t,
-             centers=[xy[a.agent] for a in rec.agents], half_sizes=[(0.38, 0.38)] * n, colors=colours,
-             radii=[0.04] * n, labels=[str(a.agent) for a in rec.agents], show_labels=[True] * n,
-             draw_order=[3.0] * n)
-        emit("world/agents/body", rr.Points2D, t, positions=[xy[a.agent] for a in rec.agents],
-             radii=[0.3] * n, colors=colours, draw_order=[2.9] * n)
-        emit("world/agents/heading", rr.Arrows2D, t,
-             origins=[xy[a.agent] for a in rec.agents],
-             vectors=[(DIRS[a.heading][0] * 0.34, -DIRS[a.heading][1] * 0.34) for a in rec.agents],
-             colors=[(255, 255, 255)] * n, draw_order=[4.0] * n)
+        centres = [xy[a.agent] for a in rec.agents]
+        emit("world/agents", rr.Boxes2D, t, centers=centres, half_sizes=[(0.38, 0.38)] * len(centres),
+             colors=colours, labels=[str(a.agent) for a in rec.agents])
+        emit("world/agents/body", rr.Points2D, t, positions=centres, colors=colours)
+        emit("world/agents/heading", rr.Arrows2D, t, origins=centres,
+             vectors=[(DIRS[a.heading][0] * 0.34, -DIRS[a.heading][1] * 0.34) for a in rec.agents])
         strips, colours = [], []
         for a in rec.agents:
             traj = self.trajs.get(a.agent)
@@ -129,13 +141,10 @@ class RerunSink:
                 if len(cells) > 1:
                     strips.append([self._p(g.xs[c], g.ys[c]) for c in cells])
                     colours.append(STATUS_COLOURS.get(a.status, (0, 0, 0)))
-        emit("world/paths", rr.LineStrips2D, t, strips=strips, colors=colours, radii=[0.05] * len(strips),
-             draw_order=[2.0] * len(strips))
+        emit("world/paths", rr.LineStrips2D, t, strips=strips, colors=colours)
         self._tasks(rec, xy)
         self._negotiations(rec, xy)
-        emit("world/violations", rr.Points2D, t, positions=[self._p(v.x, v.y) for v in rec.violations],
-             radii=[0.45] * len(rec.violations), colors=[(255, 0, 0)] * len(rec.violations),
-             draw_order=[5.0] * len(rec.violations))
+        emit("world/violations", rr.Points2D, t, positions=[self._p(v.x, v.y) for v in rec.violations])
         for v in rec.violations:
             emit("events/violations", rr.TextLog, t, text=f"t={t}: {v.kind} of agents {v.agents} at ({v.x}, {v.y})",
                  level="ERROR")
@@ -168,14 +177,11 @@ class RerunSink:
                 del self.tasks[e.task]
         pick = [self._p(g.xs[k["pickup"]], g.ys[k["pickup"]]) for k in self.tasks.values() if not k["picked"]]
         drop = [self._p(g.xs[k["delivery"]], g.ys[k["delivery"]]) for k in self.tasks.values()]
-        emit("world/tasks/pickups", rr.Points2D, t, positions=pick, radii=[0.16] * len(pick),
-             colors=[PICKUP_COLOUR] * len(pick), draw_order=[1.0] * len(pick))
-        emit("world/tasks/deliveries", rr.Points2D, t, positions=drop, radii=[0.10] * len(drop),
-             colors=[DELIVERY_COLOUR] * len(drop), draw_order=[1.0] * len(drop))
+        emit("world/tasks/pickups", rr.Points2D, t, positions=pick)
+        emit("world/tasks/deliveries", rr.Points2D, t, positions=drop)
         links = [[xy[k["agent"]], self._p(g.xs[k["delivery"]], g.ys[k["delivery"]])]
                  for k in self.tasks.values() if k["picked"] and k["agent"] in xy]
-        emit("world/tasks/links", rr.LineStrips2D, t, strips=links, radii=[0.03] * len(links),
-             colors=[DELIVERY_COLOUR] * len(links), draw_order=[1.5] * len(links))
+        emit("world/tasks/links", rr.LineStrips2D, t, strips=links)
 
     def _negotiations(self, rec: m.TickRecord, xy) -> None:
         emit, t = self._emit, rec.tick
@@ -194,8 +200,7 @@ class RerunSink:
             if n.planner in xy and n.other in xy:
                 lines.append([xy[n.planner], xy[n.other]])
                 colours.append((204, 121, 167) if n.other_yields else (86, 180, 233))
-        emit("world/negotiations", rr.LineStrips2D, t, strips=lines, radii=[0.06] * len(lines), colors=colours,
-             draw_order=[2.5] * len(lines))
+        emit("world/negotiations", rr.LineStrips2D, t, strips=lines, colors=colours)
 
     def finish(self) -> None:
         """Send the kept rows as columns and flush."""
