@@ -27,6 +27,7 @@ def main() -> int:
     ap.add_argument("--policy", default="karma")
     ap.add_argument("--grid", type=int, default=10)
     ap.add_argument("--agents", type=int, default=30)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each kind per seed, alternating; the fastest counts")
     args = ap.parse_args()
     from viz.sink import RerunSink, open_recording
 
@@ -36,13 +37,17 @@ def main() -> int:
     size = 0
     for seed in parse_seeds(args.seeds):
         cfg = SimConfig(policy=args.policy, grid=args.grid, agents=args.agents, ticks=100, seed=seed)
-        t = time.perf_counter()
-        simulate(cfg)
-        plain += time.perf_counter() - t
-        path = out / f"{seed}.rrd"
-        t = time.perf_counter()
-        simulate(cfg, sink=RerunSink(open_recording(str(seed), record=str(path))))
-        recorded += time.perf_counter() - t
+        best_plain = best_rec = float("inf")
+        for k in range(args.repeat):  # alternate, so a busy moment of the machine hits both
+            t = time.perf_counter()
+            simulate(cfg)
+            best_plain = min(best_plain, time.perf_counter() - t)
+            path = out / f"{seed}-{k}.rrd"
+            t = time.perf_counter()
+            simulate(cfg, sink=RerunSink(open_recording(f"{seed}-{k}", record=str(path))))
+            best_rec = min(best_rec, time.perf_counter() - t)
+        plain += best_plain
+        recorded += best_rec
         size += path.stat().st_size
     extra = (recorded - plain) / plain * 100
     print(f"{args.policy} {args.grid}x{args.grid}/{args.agents}, T = 100, seeds {args.seeds}: "

@@ -46,6 +46,7 @@ class RerunSink:
         self.rec = rec
         self.batch = batch
         self._rows: dict[str, dict] = {}
+        self._balances: list[tuple[int, list[tuple[int, float]]]] = []
         self.grid = None
         self.trajs: dict[int, Trajectory] = {}
         self.tasks: dict[int, dict] = {}
@@ -153,8 +154,12 @@ class RerunSink:
         emit("metrics/mean_task_delay", rr.Scalars, t,
              scalars=(sum(cums) / max(1, self.completed)) if cums else math.nan)
         emit("metrics/std_cumulative_delay", rr.Scalars, t, scalars=float(np.std(cums)) if cums else math.nan)
-        for a in rec.agents:
-            emit(f"karma/balance/{a.agent}", rr.Scalars, t, scalars=float(a.balance))
+        if self.batch:
+            # one row of every balance per tick, split into per-agent series at the end
+            self._balances.append((t, [(a.agent, float(a.balance)) for a in rec.agents]))
+        else:
+            for a in rec.agents:
+                emit(f"karma/balance/{a.agent}", rr.Scalars, t, scalars=float(a.balance))
 
     def _tasks(self, rec: m.TickRecord, xy) -> None:
         g, emit, t = self.grid, self._emit, rec.tick
@@ -210,6 +215,16 @@ class RerunSink:
                 cols = cols.partition(row["lengths"])
             self.rec.send_columns(entity, indexes=[rr.TimeColumn("tick", sequence=row["ticks"])], columns=cols)
         self._rows = {}
+        series: dict[int, tuple[list[int], list[float]]] = {}
+        for t, row in self._balances:
+            for aid, b in row:
+                ticks, values = series.setdefault(aid, ([], []))
+                ticks.append(t)
+                values.append(b)
+        for aid, (ticks, values) in sorted(series.items()):
+            self.rec.send_columns(f"karma/balance/{aid}", indexes=[rr.TimeColumn("tick", sequence=ticks)],
+                                  columns=rr.Scalars.columns(scalars=values))
+        self._balances = []
         self.rec.flush()
 
 
