@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from coordinator.demo import run_world  # noqa: E402
-from engine.config import SimConfig  # noqa: E402
+from engine.config import SimConfig, config_to_args  # noqa: E402
 from sim.run import simulate  # noqa: E402
 
 GRID = {10: 5, 30: 10, 80: 15}
@@ -42,10 +42,7 @@ def main() -> int:
         sim_rate = cfg.ticks / sim.wall_seconds
         for mode in args.modes.split(","):
             out = Path(tempfile.mkdtemp()) / "run.json"
-            cli = []
-            for k, v in cfg.to_dict().items():
-                if k != "agents" and v is not None:
-                    cli += ["--" + k.replace("_", "-"), str(v)]
+            cli = config_to_args(cfg)
             t0 = time.perf_counter()
             rc = run_world(cli, n, world=f"bench{n}{mode}", hub=mode == "hub", json_out=str(out),
                            timeout=1800)

@@ -16,7 +16,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from engine.config import add_config_arguments, config_from_args
+from engine.config import add_config_arguments, config_from_args, config_to_args
 
 
 def free_port() -> int:
@@ -172,12 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     except (TypeError, ValueError) as exc:
         sys.stderr.write(f"karma-demo: error: {exc}\n")
         return 2
-    passed = []
-    for f, v in cfg.to_dict().items():
-        if f != "agents" and v is not None:
-            passed += ["--" + f.replace("_", "-"), str(v)]
     try:
-        return run_world(passed, cfg.agents, world=args.world, hub=args.hub, port=args.port,
+        return run_world(config_to_args(cfg), cfg.agents, world=args.world, hub=args.hub, port=args.port,
                          json_out=args.json, events_out=args.events, progress=True, timeout=args.timeout)
     except KeyboardInterrupt:
         sys.stderr.write("karma-demo: interrupted; every process was stopped\n")

@@ -198,3 +198,12 @@ def config_from_args(args) -> SimConfig:
     given = {f.name: getattr(args, f.name) for f in fields(SimConfig)
              if getattr(args, f.name, None) is not None}
     return SimConfig(**given)
+
+
+def config_to_args(config: SimConfig, skip: tuple[str, ...] = ("agents",)) -> list[str]:
+    """The command-line options that give ``config`` back (the inverse of config_from_args)."""
+    out: list[str] = []
+    for k, v in config.to_dict().items():
+        if k not in skip and v is not None:
+            out += ["--" + k.replace("_", "-"), str(v)]
+    return out

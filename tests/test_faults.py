@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from coordinator.demo import World, _bin, free_port, wait_for_port
-from engine.config import SimConfig
+from engine.config import SimConfig, config_to_args
 from sim.run import simulate
 
 
@@ -46,10 +46,7 @@ def test_stopped_agents_block_their_cells_and_the_rest_goes_on(policy, seed):
 def _start_world(tmp_path: Path, cfg: SimConfig, world: str, coord_extra=(), agent_extra=None):
     port = free_port()
     w = World()
-    args = []
-    for k, v in cfg.to_dict().items():
-        if k != "agents" and v is not None:
-            args += ["--" + k.replace("_", "-"), str(v)]
+    args = config_to_args(cfg)
     js, ev = tmp_path / "run.json", tmp_path / "run.jsonl"
     coord = w.start(_bin("karma-coordinator") + args + ["--agents", str(cfg.agents), "--world", world,
                                                          "--listen", f"tcp/127.0.0.1:{port}", "--json", str(js),

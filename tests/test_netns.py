@@ -18,7 +18,7 @@ import uuid
 import pytest
 
 from coordinator.demo import World, _bin
-from engine.config import SimConfig
+from engine.config import SimConfig, config_to_args
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                 reason="needs root and iproute2 for network namespaces")
@@ -71,10 +71,7 @@ def test_a_cut_link_stops_one_agent_and_nothing_collides(namespaces, tmp_path):
     hub = "tcp/10.213.7.1:7447"
     lease = ["--lease-ms", "1000"]
     js, ev = tmp_path / "run.json", tmp_path / "run.jsonl"
-    args = []
-    for k, v in cfg.to_dict().items():
-        if k != "agents" and v is not None:
-            args += ["--" + k.replace("_", "-"), str(v)]
+    args = config_to_args(cfg)
     w = World()
     victim = 8
     try:

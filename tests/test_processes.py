@@ -14,18 +14,14 @@ import msgspec
 import pytest
 
 from coordinator.demo import free_port, run_world
-from engine.config import SimConfig
+from engine.config import SimConfig, config_to_args
 from sim.run import simulate
 
 POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
 
 
 def _args(cfg: SimConfig) -> list[str]:
-    out = []
-    for k, v in cfg.to_dict().items():
-        if k != "agents" and v is not None:
-            out += ["--" + k.replace("_", "-"), str(v)]
-    return out
+    return config_to_args(cfg)
 
 
 def processes(cfg: SimConfig, tmp_path, world: str = "w", hub: bool = False, port: int | None = None):

@@ -7,7 +7,7 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from engine.config import SimConfig  # noqa: E402
+from engine.config import SimConfig, config_to_args  # noqa: E402
 from sim.cli import main as sim_main  # noqa: E402
 from sim.run import simulate  # noqa: E402
 from viz.sink import RerunSink, open_recording  # noqa: E402
@@ -111,10 +111,7 @@ def test_karma_viz_from_processes_equals_karma_sim(tmp_path):
         wait_for_port(port, w.start(_bin("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"]))
         viewer = w.start([str(__import__("pathlib").Path(sys.executable).parent / "karma-viz"), "--record",
                           str(viz_rrd), "--mode", "client"] + net)
-        args = []
-        for k, v in cfg.to_dict().items():
-            if k != "agents" and v is not None:
-                args += ["--" + k.replace("_", "-"), str(v)]
+        args = config_to_args(cfg)
         coord = w.start(_bin("karma-coordinator") + args + ["--agents", str(cfg.agents)] + net)
         for aid in range(1, cfg.agents + 1):
             w.start(_bin("karma-agent") + ["--id", str(aid), "--mode", "client"] + net)
