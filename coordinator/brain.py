@@ -388,6 +388,16 @@ class CoordinatorBrain:
             self.on_record(record)
         return self._begin_tick(self.tick + 1)
 
+    def freeze_before(self, out: list[Envelope]) -> list[Envelope]:
+        """``out`` with a Freeze put before its Tick, if an agent stopped after the Tick was made."""
+        if not self._freeze:
+            return out
+        for k, (_dest, msg) in enumerate(out):
+            if type(msg) is m.Tick:
+                self._freeze = False
+                return out[:k] + [(ALL, self._msg(m.Freeze))] + out[k:]
+        return out
+
     # ------------------------------------------------------------------ faults
     def agent_gone(self, aid: int) -> list[Envelope]:
         """An agent stopped for good (crash, kill, lost link, or a turn that never ended).

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import queue
@@ -48,6 +49,7 @@ class CoordinatorRuntime:
         self._enc = msgspec.json.Encoder()
         self._dedup = Dedup()
         self.wire: dict[str, int] = {}
+        self._held: collections.deque = collections.deque()  # inbox items read ahead of their turn
         self.link.subscribe(keys.coordinator(world))
         self.link.subscribe(keys.everyone(world))
         self.link.watch_liveliness(keys.alive_agents(world))
@@ -70,6 +72,21 @@ class CoordinatorRuntime:
                 log.error("agent %d left the run at tick %d", aid, self.brain.tick)
                 self.link.send_all(self.brain.agent_gone(aid))
                 self._journal()
+
+    def _presence_first(self, replies):
+        held = []
+        while True:
+            try:
+                item = self.link.inbox.get_nowait()
+            except queue.Empty:
+                break
+            if item[0] in ("alive", "gone"):
+                self._presence(item[0], item[1])
+            else:
+                held.append(item)
+        for item in held:  # everything else keeps its order, ahead of what arrives next
+            self._held.append(item)
+        return self.brain.freeze_before(replies)
 
     def _journal(self) -> None:
         # the event record, one line per finished tick, written as the run goes
@@ -120,7 +137,7 @@ class CoordinatorRuntime:
                 last = time.monotonic()
                 continue
             try:
-                kind, key, data = self.link.inbox.get(timeout=0.1)
+                kind, key, data = self._held.popleft() if self._held else self.link.inbox.get(timeout=0.1)
             except queue.Empty:
                 if self.brain.phase == "ending" and time.monotonic() - last > self.step_timeout / 2:
                     for aid in sorted(self.brain.live - set(self.brain.reports) - self.alive):
@@ -146,12 +163,16 @@ class CoordinatorRuntime:
             replies = self.brain.handle(msg)
             if replies or self.brain.done or self.brain.phase == "ending":
                 last = time.monotonic()
-            if self.rate > 0 and self.brain.tick != before:
-                # a fixed rate: the next tick starts no sooner than 1/rate after the last one
-                wait = self._tick_started + 1.0 / self.rate - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
-                self._tick_started = time.monotonic()
+            if self.brain.tick != before:
+                if self.rate > 0:
+                    # a fixed rate: the next tick starts no sooner than 1/rate after the last one
+                    wait = self._tick_started + 1.0 / self.rate - time.monotonic()
+                    if wait > 0:
+                        time.sleep(wait)
+                    self._tick_started = time.monotonic()
+                # An agent that vanished while this tick was being prepared must be an obstacle
+                # before anyone moves: look at presence news first.
+                replies = self._presence_first(replies)
             self.link.send_all(replies)
             self._journal()
         if self.progress and sys.stderr.isatty():

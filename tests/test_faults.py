@@ -68,7 +68,8 @@ def _result(js: Path, ev: Path):
 
 def test_an_agent_killed_with_sigkill_around_tick_30(tmp_path):
     cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=100, seed=41)
-    w, coord, agents, js, ev = _start_world(tmp_path, cfg, "kill", coord_extra=["--rate", "60"])
+    # a paced run: a kill lands mostly between ticks, where the coordinator sees it before anyone moves
+    w, coord, agents, js, ev = _start_world(tmp_path, cfg, "kill", coord_extra=["--rate", "25"])
     victim = None
     try:
         deadline = time.monotonic() + 60
