@@ -113,10 +113,13 @@ class AgentBrain:
         self.view.update(traj)
         return ALL, self._traj_msg(traj)
 
-    def _traj_msg(self, traj: Traj) -> m.Trajectory:
+    def _traj_msg(self, traj: Traj, sequenced: bool = True) -> m.Trajectory:
         x, y = self.grid.xy(traj.cell)
-        return self._msg(m.Trajectory, agent=traj.agent, version=traj.version, t0=traj.t0,
-                         x=x, y=y, heading=traj.heading, actions=list(traj.actions))
+        fields = dict(agent=traj.agent, version=traj.version, t0=traj.t0, x=x, y=y, heading=traj.heading,
+                      actions=list(traj.actions))
+        if sequenced:
+            return self._msg(m.Trajectory, **fields)
+        return m.Trajectory(run=self.run, tick=self.tick, sender=self.id, seq=0, **fields)
 
     def _versions(self) -> list[tuple[int, int]]:
         return [(a, self.view.trajectories[a].version) for a in self.view.ids]
@@ -195,12 +198,7 @@ class AgentBrain:
         """This agent's current trajectory as a message (what its queryable serves). It carries
         no sequence number: it may be asked for from another thread, at any time."""
         traj = self.view.trajectories.get(self.id)
-        if traj is None:
-            return None
-        x, y = self.grid.xy(traj.cell)
-        return m.Trajectory(run=self.run, tick=self.tick, sender=self.id, seq=0, agent=traj.agent,
-                            version=traj.version, t0=traj.t0, x=x, y=y, heading=traj.heading,
-                            actions=list(traj.actions))
+        return None if traj is None else self._traj_msg(traj, sequenced=False)
 
     def _on_start(self, msg: m.Start) -> list[Envelope]:
         for p in msg.poses:

@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import signal
 import sys
 
+from engine.config import OneLineParser
 from protocol.transport import add_zenoh_arguments, zenoh_config
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-agent``."""
-    p = _Parser(prog="karma-agent", description="One robot: plans, negotiates and drives over Zenoh.")
+    p = OneLineParser(prog="karma-agent", description="One robot: plans, negotiates and drives over Zenoh.")
     p.add_argument("--id", type=int, required=True, help="agent id, 1..n")
     p.add_argument("--orphan-timeout", type=float, default=60.0,
                    help="seconds without a coordinator before the agent leaves")

@@ -97,8 +97,7 @@ class CoordinatorBrain:
         self.result: RunResult | None = None
         self.on_record = None  # called with each finished tick's event record
         self._task_rng = None
-        self._pending_acks = 0
-        self._assigned: list[int] = []
+        self._assigned: list[int] = []  # tasks handed out this tick, awaiting their AssignAcks
         self._acks: dict[int, m.AssignAck] = {}
         self._order: list[int] = []
         self._turn = 0
@@ -202,9 +201,7 @@ class CoordinatorBrain:
         if t > self.config.ticks:
             self.phase = "ending"
             self.tick = t - 1
-            expect = sorted(self._owed.items())
-            self._owed = Counter()
-            return [(ALL, self._msg(m.End, expect=expect))]
+            return [(ALL, self._msg(m.End, expect=self._take_owed()))]
         self.tick = t
         self.phase = "states"
         self.states = {}
@@ -212,17 +209,18 @@ class CoordinatorBrain:
         if t > 1 or self.config.loop != "benchmark":
             self._events = []
         self._negotiations, self._restores, self._tick_violations = [], [], []
-        expect = sorted(self._owed.items())
-        self._owed = Counter()
+        expect = self._take_owed()
         out = []
         for aid in self.scheduled_stops.pop(t, []):
             out.extend(self.agent_gone(aid))
-        if self._freeze:
-            # after a robot stopped, nobody moves until everyone has planned around it
-            self._freeze = False
-            out.append((ALL, self._msg(m.Freeze)))
         out.append((ALL, self._msg(m.Tick, expect=expect)))
-        return out
+        return self.freeze_before(out)
+
+    def _take_owed(self) -> list[tuple[int, int]]:
+        """What each agent must have received before the next Tick or End; starts a new count."""
+        expect = sorted(self._owed.items())
+        self._owed = Counter()
+        return expect
 
     def _on_state(self, msg: m.State) -> list[Envelope]:
         if self.phase != "states" or msg.tick != self.tick or msg.sender not in self.live:
@@ -280,7 +278,7 @@ class CoordinatorBrain:
             if not self._spawn_task(t):
                 break
         out.extend(self._assign())
-        if self._pending_acks == 0:
+        if not self._assigned:
             out.extend(self._start_planning())
         else:
             self.phase = "acks"
@@ -288,7 +286,7 @@ class CoordinatorBrain:
 
     def _assign(self) -> list[Envelope]:
         t = self.tick
-        self._pending_acks = 0
+        self._assigned = []
         cands = []
         for a in sorted(self.live):
             st = self.status[a]
@@ -311,7 +309,6 @@ class CoordinatorBrain:
             dx, dy = self.grid.xy(task.delivery)
             out.append(self._to(a, m.Assign, agent=a, task=tid, pickup_x=px, pickup_y=py,
                                 delivery_x=dx, delivery_y=dy))
-        self._pending_acks = len(out)
         self._assigned = [tid for _, tid in pairs]
         self._acks = {}
         return out
@@ -323,7 +320,7 @@ class CoordinatorBrain:
         if task is None or task.agent != msg.sender or msg.task in self._acks:
             return []
         self._acks[msg.task] = msg
-        if len(self._acks) < self._pending_acks:
+        if len(self._acks) < len(self._assigned):
             return []
         return self._acks_complete()
 
@@ -389,7 +386,8 @@ class CoordinatorBrain:
         return self._begin_tick(self.tick + 1)
 
     def freeze_before(self, out: list[Envelope]) -> list[Envelope]:
-        """``out`` with a Freeze put before its Tick, if an agent stopped after the Tick was made."""
+        """``out`` with a Freeze put before its Tick if an agent stopped since the last one:
+        nobody moves until everyone has planned around the stopped robot."""
         if not self._freeze:
             return out
         for k, (_dest, msg) in enumerate(out):
@@ -437,23 +435,16 @@ class CoordinatorBrain:
                 task.agent, task.assigned, task.min_pickup = None, None, 0
                 self._events.append(m.TaskEvent("returned", task.id, aid))
             else:
-                task.lost = True
-                self.tasks.remove(task)
-                self.lost.append(task)
-                self._events.append(m.TaskEvent("lost", task.id, aid))
+                self._drop(task)
         out: list[Envelope] = []
         # tasks whose pickup or delivery a stopped robot now blocks can never be done
         for task in list(self.tasks):
             if task.pickup in self.ghost_cells or task.delivery in self.ghost_cells:
-                self.tasks.remove(task)
-                carried = task.picked is not None
-                task.lost = carried
-                if carried:
-                    self.lost.append(task)
-                self._events.append(m.TaskEvent("lost" if carried else "cancelled", task.id, task.agent))
-                if task.agent is not None and task.agent in self.live:
-                    self.status[task.agent] = Status.IDLE
-                    out.append(self._to(task.agent, m.Release, agent=task.agent, task=task.id))
+                holder = task.agent
+                self._drop(task)
+                if holder is not None and holder in self.live:
+                    self.status[holder] = Status.IDLE
+                    out.append(self._to(holder, m.Release, agent=holder, task=task.id))
         self._freeze = True
         log.warning("agent %d stopped at tick %d; cells %s blocked", aid, self.tick,
                     [grid.xy(c) for c in cells])
@@ -465,14 +456,19 @@ class CoordinatorBrain:
             # its task went back to the pool above: stop waiting for its acknowledgement
             self._assigned = [t for t in self._assigned if self.by_id[t].agent in self.live]
             self._acks = {t: a for t, a in self._acks.items() if t in self._assigned}
-            self._pending_acks = len(self._assigned)
-            if len(self._acks) >= self._pending_acks:
+            if len(self._acks) >= len(self._assigned):
                 out.extend(self._acks_complete())
         elif self.phase == "planning" and self._turn > 0 and self._order[self._turn - 1] == aid:
             out.extend(self._next_turn())
-        elif self.phase == "ending" and self.live <= set(self.reports):
-            self._finish()
         return out
+
+    def _drop(self, task: TaskRecord) -> None:
+        """Take a task out of the pool for good: lost if it was carried, else cancelled."""
+        self.tasks.remove(task)
+        task.lost = task.picked is not None
+        if task.lost:
+            self.lost.append(task)
+        self._events.append(m.TaskEvent("lost" if task.lost else "cancelled", task.id, task.agent))
 
     # ------------------------------------------------------------------ the end
     def _on_report(self, msg: m.Report) -> list[Envelope]:

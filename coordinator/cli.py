@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import signal
@@ -10,18 +9,12 @@ import sys
 import time
 import uuid
 
-from engine.config import add_config_arguments, config_from_args
+from engine.config import OneLineParser, add_config_arguments, config_from_args
 from engine.metrics import METRIC_KEYS, summarize
 from protocol.transport import add_zenoh_arguments, zenoh_config
 
 #: Exit code when the Zenoh session cannot be opened (for example, the port is taken).
 SESSION_FAILED = 3
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
 
 
 def _sigterm_is_interrupt() -> None:
@@ -41,7 +34,7 @@ def write_result(path: str, result, wire: dict | None = None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-coordinator``."""
-    p = _Parser(prog="karma-coordinator", description="The clock, task pool and assignment of one world.")
+    p = OneLineParser(prog="karma-coordinator", description="The clock, task pool and assignment of one world.")
     add_config_arguments(p)
     p.add_argument("--run-id", help="run id carried by every message (default: random)")
     p.add_argument("--json", metavar="FILE", help="write the run's metrics as JSON (as karma-sim does)")
@@ -98,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def hub_main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-hub``: a Zenoh session in router mode that forwards between peers."""
-    p = _Parser(prog="karma-hub", description="A Zenoh router for worlds that should not mesh, and for containers.")
+    p = OneLineParser(prog="karma-hub",
+                      description="A Zenoh router for worlds that should not mesh, and for containers.")
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
     if not args.listen:

@@ -7,7 +7,6 @@ or on an error, so nothing is left behind.
 
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import socket
@@ -16,7 +15,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from engine.config import add_config_arguments, config_from_args, config_to_args
+from engine.config import OneLineParser, add_config_arguments, config_from_args, config_to_args
 
 
 def free_port() -> int:
@@ -158,7 +157,7 @@ def _run_world(config_args, agents, world, hub, port, json_out, events_out, prog
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-demo``."""
-    p = argparse.ArgumentParser(prog="karma-demo", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="karma-demo", description=__doc__.splitlines()[0])
     add_config_arguments(p)
     p.add_argument("--world", default="demo")
     p.add_argument("--hub", action="store_true", help="route through a karma-hub instead of a peer mesh")
@@ -170,8 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
     except (TypeError, ValueError) as exc:
-        sys.stderr.write(f"karma-demo: error: {exc}\n")
-        return 2
+        p.error(str(exc))
     try:
         return run_world(config_to_args(cfg), cfg.agents, world=args.world, hub=args.hub, port=args.port,
                          json_out=args.json, events_out=args.events, progress=True, timeout=args.timeout)

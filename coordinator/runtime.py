@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import collections
-import json
 import logging
 import queue
 import sys
 import time
 
-import msgspec
-
 from coordinator.brain import CoordinatorBrain, RunResult
 from engine.config import SimConfig
 from protocol import keys
 from protocol import messages as m
-from protocol.codec import encode, encode_record
+from protocol.codec import encode, encode_record, record_line
 from protocol.transport import Dedup, Link
 
 log = logging.getLogger(__name__)
@@ -46,7 +43,6 @@ class CoordinatorRuntime:
         self._start_bytes: bytes | None = None
         self._events = open(events_path, "w", encoding="utf-8") if events_path else None
         self._journaled = 0
-        self._enc = msgspec.json.Encoder()
         self._dedup = Dedup()
         self.wire: dict[str, int] = {}
         self._held: collections.deque = collections.deque()  # inbox items read ahead of their turn
@@ -95,8 +91,7 @@ class CoordinatorRuntime:
             self._journaled += 1
             self.link.session.put(keys.events(self.world), encode_record(rec))
             if self._events is not None:
-                head = {"policy": self.config.policy, "seed": self.config.seed}
-                self._events.write(json.dumps({**head, "record": json.loads(self._enc.encode(rec))}) + "\n")
+                self._events.write(record_line(self.config.policy, self.config.seed, rec))
                 self._events.flush()
             if self.progress and (sys.stderr.isatty() or rec.tick % 25 == 0 or rec.tick == self.config.ticks):
                 end = "" if sys.stderr.isatty() else "\n"

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
@@ -175,6 +177,24 @@ class SimConfig:
         if unknown:
             raise ValueError(f"unknown setting(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
         return cls(**data)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """The parser of every karma command: a bad option is one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> None:  # no usage dump, no traceback
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def add_viewer_arguments(parser, record_metavar: str = "FILE.rrd", record_help: str = "write a recording") -> None:
+    """Where a Rerun view goes (karma-sim and karma-viz; the viewer itself is imported only when used)."""
+    g = parser.add_argument_group("Rerun viewer (needs the viz extra: pip install 'karma-dmapf[viz]')")
+    out = g.add_mutually_exclusive_group()
+    out.add_argument("--record", metavar=record_metavar, help=record_help)
+    out.add_argument("--spawn", action="store_true", help="stream live to a newly started viewer")
+    out.add_argument("--serve", action="store_true", help="serve live over gRPC for viewers to connect")
+    out.add_argument("--connect-viewer", metavar="URL", help="stream live to a viewer at this gRPC URL")
 
 
 def add_config_arguments(parser, skip: tuple[str, ...] = ()) -> None:

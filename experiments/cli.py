@@ -6,18 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from engine.config import OneLineParser
 from experiments import figures, report
 from experiments.runner import run_experiment
 from experiments.spec import ExperimentError, load, with_seeds
 from sim.scenario import ScenarioError, parse_seeds
 
 ANALYSES = Path(__file__).resolve().parent.parent / "analyses"
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
 
 
 def make_figures(exp, records, out: Path) -> list[Path]:
@@ -34,7 +29,7 @@ def make_figures(exp, records, out: Path) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-experiments``."""
-    p = _Parser(prog="karma-experiments", description="Run an experiment file; write runs, figures, report.")
+    p = OneLineParser(prog="karma-experiments", description="Run an experiment file; write runs, figures, report.")
     sub = p.add_subparsers(dest="cmd", required=True)
     run = sub.add_parser("run", help="run (or resume) an experiment, then write figures and report")
     run.add_argument("file", help="experiment TOML, or the name of a shipped analysis")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import msgspec
 
 from protocol.messages import PROTOCOL_VERSION, AnyMessage, Message, TickRecord
@@ -54,3 +56,11 @@ def decode_records(data: bytes) -> list[TickRecord]:
         return _records_decoder.decode(data)
     except msgspec.DecodeError as exc:
         raise ProtocolError(f"malformed event history: {exc}") from None
+
+
+_json = msgspec.json.Encoder()
+
+
+def record_line(policy: str, seed: int, record: TickRecord) -> str:
+    """One line of an event-record file (JSON Lines), as karma-sim and the coordinator write it."""
+    return json.dumps({"policy": policy, "seed": seed, "record": json.loads(_json.encode(record))}) + "\n"

@@ -9,10 +9,9 @@ import sys
 import time
 from dataclasses import fields
 
-import msgspec
-
-from engine.config import FIELD_HELP, SimConfig
+from engine.config import FIELD_HELP, OneLineParser, SimConfig, add_viewer_arguments
 from engine.negotiation import PAYMENT_RULES, POLICIES
+from protocol.codec import record_line
 from sim.batch import expand, run_many, summary_by_policy
 from sim.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario, load_scenario_file, parse_policies, parse_seeds
 
@@ -31,15 +30,9 @@ TABLE = (
 )
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
-    p = _Parser(prog="karma-sim", description=(
+    p = OneLineParser(prog="karma-sim", description=(
         "Run the in-process Karma-MAPF warehouse simulator. With no options it runs the embedded "
         "default scenario (10x10 grid, 30 robots, 100 steps, four policies, seeds 41-45)."))
     p.add_argument("--scenario", metavar="FILE", help="TOML scenario file (keys as the options below)")
@@ -65,13 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true", help="print no table")
-    g = p.add_argument_group("Rerun viewer (needs the viz extra: pip install 'karma-dmapf[viz]')")
-    out = g.add_mutually_exclusive_group()
-    out.add_argument("--record", metavar="PATH", help="write a recording: a .rrd file for one run, "
-                     "else a folder with one <policy>-seed<seed>.rrd per run")
-    out.add_argument("--spawn", action="store_true", help="stream live to a newly started viewer")
-    out.add_argument("--serve", action="store_true", help="serve live over gRPC for viewers to connect")
-    out.add_argument("--connect-viewer", metavar="URL", help="stream live to a viewer at this gRPC URL")
+    add_viewer_arguments(p, "PATH", "write a recording: a .rrd file for one run, "
+                         "else a folder with one <policy>-seed<seed>.rrd per run")
     return p
 
 
@@ -188,15 +176,13 @@ def main(argv: list[str] | None = None) -> int:
             open(args.json, "a", encoding="utf-8").close()
         except OSError as exc:
             parser.error(f"cannot write {args.json}: {exc.strerror or exc}")
-    enc = msgspec.json.Encoder()
 
     def write_events(result) -> None:
         # written as each run finishes, so an interrupted batch keeps what it recorded
         if events_fh is None:
             return
-        head = {"policy": result.config.policy, "seed": result.config.seed}
         for rec in result.records:
-            events_fh.write(json.dumps({**head, "record": json.loads(enc.encode(rec))}) + "\n")
+            events_fh.write(record_line(result.config.policy, result.config.seed, rec))
         events_fh.flush()
 
     try:

@@ -2,32 +2,16 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import queue
 import signal
 import sys
 import time
 
+from engine.config import OneLineParser, add_viewer_arguments
 from protocol.transport import add_zenoh_arguments, zenoh_config
 
 log = logging.getLogger(__name__)
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def add_viewer_arguments(p: argparse.ArgumentParser) -> None:
-    """Where a recording goes (shared by karma-sim and karma-viz)."""
-    g = p.add_argument_group("Rerun viewer (needs the viz extra: pip install 'karma-dmapf[viz]')")
-    out = g.add_mutually_exclusive_group()
-    out.add_argument("--record", metavar="FILE.rrd", help="write a recording")
-    out.add_argument("--spawn", action="store_true", help="stream live to a newly started viewer")
-    out.add_argument("--serve", action="store_true", help="serve live over gRPC for viewers to connect")
-    out.add_argument("--connect-viewer", metavar="URL", help="stream live to a viewer at this gRPC URL")
 
 
 def import_viz():
@@ -45,7 +29,7 @@ def import_viz():
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-viz``."""
-    p = _Parser(prog="karma-viz", description="Subscribe to a world's keys and log them to Rerun.")
+    p = OneLineParser(prog="karma-viz", description="Subscribe to a world's keys and log them to Rerun.")
     add_viewer_arguments(p)
     p.add_argument("--timeout", type=float, default=0.0, help="stop after this many seconds (0: at the run's end)")
     add_zenoh_arguments(p)
@@ -166,7 +150,7 @@ def snapshot_main(argv: list[str] | None = None) -> int:
     Needs a Vulkan driver; a software one works (Debian: mesa-vulkan-drivers libvulkan1
     libegl1 libgl1-mesa-dri).
     """
-    p = _Parser(prog="karma-snapshot", description="Render a recording to a PNG with Rerun's headless viewer.")
+    p = OneLineParser(prog="karma-snapshot", description="Render a recording to a PNG with Rerun's headless viewer.")
     p.add_argument("recording", help="an .rrd file")
     p.add_argument("png", help="where the picture goes")
     p.add_argument("--tick", type=int, default=None, help="the tick to show (default: the last)")
