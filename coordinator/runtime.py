@@ -89,7 +89,7 @@ class CoordinatorRuntime:
         while self._journaled < len(self.brain.records):
             rec = self.brain.records[self._journaled]
             self._journaled += 1
-            self.link.session.put(keys.events(self.world), encode_record(rec))
+            self.link.put(keys.events(self.world), encode_record(rec))  # reliable: viewers get every tick
             if self._events is not None:
                 self._events.write(record_line(self.config.policy, self.config.seed, rec))
                 self._events.flush()

@@ -164,13 +164,15 @@ class Link:
 
     def send(self, dest: int, msg: Message) -> None:
         """Publish one message (reliable, blocking when the network is congested)."""
-        key = self.key_of(dest)
+        self.put(self.key_of(dest), encode(msg))
+
+    def put(self, key: str, data: bytes) -> None:
+        """Publish bytes on a key with the same guarantees (nothing dropped under load)."""
         pub = self._pubs.get(key)
         if pub is None:
             pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                                  reliability=zenoh.Reliability.RELIABLE, express=True)
             self._pubs[key] = pub
-        data = encode(msg)
         self.counters.sent += 1
         self.counters.bytes_sent += len(data)
         pub.put(data)
