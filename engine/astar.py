@@ -28,7 +28,7 @@ MAX_ITERATIONS = 100_000
 #: Pops after which a search first asks whether it can succeed at all (see :func:`hopeless`).
 PROOF_AFTER = 48
 #: Pops after which a search settles the question exactly, layer by layer (see :func:`layered`).
-LAYERED_AFTER = 256
+LAYERED_AFTER = 64
 
 _NAN = float("nan")
 
@@ -316,7 +316,7 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
     swap rule, reach-then-rest); returns an optimal route, or None when none exists."""
     n, size, occ, masks = grid.cells, grid.size, table.occ, table.masks
     full, not_ymax, not_ymin = _consts(grid)
-    fwd = grid.fwd
+    nbrs = _neighbours(grid)
     free = [full & ~masks[t] for t in range(eff + 1)]
     sbit, gbit = 1 << start, 1 << goal
     if not free[0] & sbit:
@@ -326,71 +326,82 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
     for t in range(eff, -1, -1):
         acc &= free[t]
         rest[t] = acc
-    # blocked(t)[h]: cells whose forward move along h from t to t+1 would swap with someone;
-    # worked out only for the layers the search reaches
-    none = (0, 0, 0, 0)
-    blocked_cache: dict[int, tuple] = {}
+    # allowed(t): per heading, the cells from which a forward move from t to t + 1 neither leaves
+    # the grid sideways nor swaps with someone, worked out only for the layers the search reaches.
+    # A search state stands on a cell free at t, so only the cells taken at t + 1 and free at t
+    # (the arrivals) can be swap-blocked: the one whose arriving agent came from the cell ahead.
+    open_row = (not_ymax, full, not_ymin, full)
+    allowed_cache: dict[int, tuple] = {}
 
-    def blocked(t: int):
-        row = blocked_cache.get(t)
+    def allowed(t: int):
+        row = allowed_cache.get(t)
         if row is not None:
             return row
-        base0, base1 = t * n, (t + 1) * n
-        if masks[t] == masks[t + 1] and occ[base0:base1] == occ[base1:base1 + n]:
-            row = none  # nobody moves between these layers
+        m = masks[t + 1] & ~masks[t]
+        if not m:
+            row = open_row
         else:
-            row = [0, 0, 0, 0]
-            m = masks[t + 1]
+            base0, base1 = t * n, (t + 1) * n
+            blk = [0, 0, 0, 0]
             while m:
                 low = m & -m
                 c = low.bit_length() - 1
                 m ^= low
                 aid = occ[base1 + c]
-                if occ[base0 + c] == aid:
-                    continue  # it stood here already: no swap through this cell
-                for h in range(4):
-                    nc = fwd[c * 4 + h]
-                    if nc >= 0 and occ[base0 + nc] == aid:
-                        row[h] |= low
-        blocked_cache[t] = row
+                for h, nc in nbrs[c]:
+                    if occ[base0 + nc] == aid:
+                        blk[h] |= low
+                        break
+            row = (not_ymax & ~blk[0], full & ~blk[1], not_ymin & ~blk[2], full & ~blk[3])
+        allowed_cache[t] = row
         return row
 
+    # Reachable cells per heading: a* before the goal was reached, b* after (the goal reached).
+    a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = 0
+    if start == goal:
+        b0, b1, b2, b3 = (sbit if h == heading else 0 for h in range(4))
+    else:
+        a0, a1, a2, a3 = (sbit if h == heading else 0 for h in range(4))
+    not_goal = ~gbit
     layers = []
-    cur = [[0, 0, 0, 0], [0, 0, 0, 0]]  # [goal reached][heading] -> cells
-    cur[1 if start == goal else 0][heading] = sbit
     found = -1
     for t in range(eff + 1):
-        layers.append(cur)
-        if any(m & rest[t] for m in cur[1]):
+        layers.append((a0, a1, a2, a3, b0, b1, b2, b3))
+        if (b0 | b1 | b2 | b3) & rest[t]:
             found = t
             break
         if t == eff:
             break
         f = free[t + 1]
-        blk = blocked(t)
-        nxt = [[0, 0, 0, 0], [0, 0, 0, 0]]
-        for g in (0, 1):
-            s0, s1, s2, s3 = cur[g]
-            mv = (((s0 & ~blk[0] & not_ymax) << 1), ((s1 & ~blk[1]) << size) & full,
-                  (s2 & ~blk[2] & not_ymin) >> 1, (s3 & ~blk[3]) >> size)
-            st = (s0, s1, s2, s3)
-            for h in range(4):
-                nxt[g][h] = (st[h] | st[(h + 1) & 3] | st[(h - 1) & 3] | mv[h]) & f
-        for h in range(4):
-            arrived = nxt[0][h] & gbit
-            if arrived:
-                nxt[1][h] |= arrived
-                nxt[0][h] &= ~gbit
-        if not any(nxt[0]) and not any(nxt[1]):
+        k0, k1, k2, k3 = allowed(t)
+        n0 = (a0 | a1 | a3 | ((a0 & k0) << 1)) & f
+        n1 = (a1 | a2 | a0 | (((a1 & k1) << size) & full)) & f
+        n2 = (a2 | a3 | a1 | ((a2 & k2) >> 1)) & f
+        n3 = (a3 | a0 | a2 | ((a3 & k3) >> size)) & f
+        if b0 | b1 | b2 | b3:
+            b0, b1, b2, b3 = ((b0 | b1 | b3 | ((b0 & k0) << 1)) & f,
+                              (b1 | b2 | b0 | (((b1 & k1) << size) & full)) & f,
+                              (b2 | b3 | b1 | ((b2 & k2) >> 1)) & f,
+                              (b3 | b0 | b2 | ((b3 & k3) >> size)) & f)
+        if (n0 | n1 | n2 | n3) & gbit:
+            b0 |= n0 & gbit
+            b1 |= n1 & gbit
+            b2 |= n2 & gbit
+            b3 |= n3 & gbit
+            n0 &= not_goal
+            n1 &= not_goal
+            n2 &= not_goal
+            n3 &= not_goal
+        a0, a1, a2, a3 = n0, n1, n2, n3
+        if not (a0 | a1 | a2 | a3 | b0 | b1 | b2 | b3):
             break
-        cur = nxt
     if found < 0:
         return None
     # Walk back from a resting goal-reached state to the start, one layer at a time.
     t = found
     g = 1
-    h = next(h for h in range(4) if layers[t][1][h] & rest[t])
-    m = layers[t][1][h] & rest[t]
+    h = next(h for h in range(4) if layers[t][4 + h] & rest[t])
+    m = layers[t][4 + h] & rest[t]
     c = (m & -m).bit_length() - 1
     cells, heads = [c], [h]
     while t > 0:
@@ -399,10 +410,10 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
         step = None
         for pg in ((1, 0) if c == goal else (g,)):
             for ph in (h, (h + 1) & 3, (h - 1) & 3):  # wait, or the turn that ends in h
-                if prev[pg][ph] >> c & 1:
+                if prev[pg * 4 + ph] >> c & 1:
                     step = (pg, ph, c)
                     break
-            if step is None and back >= 0 and prev[pg][h] >> back & 1 and not blocked(t - 1)[h] >> back & 1:
+            if step is None and back >= 0 and prev[pg * 4 + h] >> back & 1 and allowed(t - 1)[h] >> back & 1:
                 step = (pg, h, back)
             if step is not None:
                 break
@@ -429,6 +440,19 @@ def _consts(grid: Grid) -> tuple[int, int, int]:
         not_ymin = sum(1 << c for c in range(grid.cells) if grid.ys[c] != 0)
         consts = _MASKS[n] = (full, not_ymax, not_ymin)
     return consts
+
+
+_NEIGHBOURS: dict[int, list[tuple[tuple[int, int], ...]]] = {}
+
+
+def _neighbours(grid: Grid) -> list[tuple[tuple[int, int], ...]]:
+    """Per cell, the (heading, cell ahead) pairs that stay on the grid."""
+    nb = _NEIGHBOURS.get(grid.size)
+    if nb is None:
+        fwd = grid.fwd
+        nb = _NEIGHBOURS[grid.size] = [tuple((h, fwd[c * 4 + h]) for h in range(4) if fwd[c * 4 + h] >= 0)
+                                       for c in range(grid.cells)]
+    return nb
 
 
 _DIST_CACHE: dict[tuple[int, int], list[int]] = {}
