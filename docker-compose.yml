@@ -19,9 +19,12 @@ services:
   coordinator:
     image: karma-dmapf:latest
     depends_on: [hub]
+    # journaled: if the coordinator dies, Docker starts it again and it resumes the run
+    restart: on-failure
     command: ["karma-coordinator", "--world", "demo", "--connect", "tcp/hub:7447",
               "--policy", "karma", "--grid", "5", "--agents", "10", "--ticks", "100", "--seed", "41",
-              "--json", "/results/result.json", "--events", "/results/events.jsonl", "--progress"]
+              "--json", "/results/result.json", "--events", "/results/events.jsonl",
+              "--journal", "/results/journal.jsonl", "--resume", "--progress"]
     volumes: ["./results/compose:/results"]
 
   agent-1:

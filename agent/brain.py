@@ -11,6 +11,8 @@ import logging
 from collections import Counter
 from collections.abc import Generator
 
+import msgspec
+
 from engine.astar import min_time
 from engine.config import SimConfig
 from engine.grid import grid_of
@@ -81,7 +83,14 @@ class AgentBrain:
         self._waiting: list[m.Message] = []
         self._got: Counter[int] = Counter()  # per tick: orders and outcomes received
         self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
-        self.reported = False  # the final Report went out: the run is over for this agent
+        self.reported = False  # the final Report went out
+        self.finished = False  # the coordinator has the result: the agent may leave
+        # Requests of the coordinator seen so far, and the answers given to them: a restarted
+        # coordinator runs the interrupted tick again, and a request seen before is answered
+        # as it was then (never executed twice, never counted twice for ``expect``).
+        self._seen: set[tuple] = set()
+        self._answers: dict[tuple, list[Envelope]] = {}
+        self._turn_key: tuple | None = None
 
     # ------------------------------------------------------------------ helpers
     def _msg(self, cls, **kw) -> m.Message:
@@ -141,6 +150,11 @@ class AgentBrain:
         handler = self._HANDLERS.get(kind)
         if handler is None:
             return []
+        key = _request_key(msg)
+        if key is not None:
+            if key in self._seen:
+                return self._replay(key)
+            self._seen.add(key)
         if kind in _COUNTED:
             self._got[msg.tick] += 1
         if not self._ready(msg):
@@ -149,6 +163,19 @@ class AgentBrain:
         out = handler(self, msg)
         if self._waiting and kind in _COUNTED:
             out.extend(self._resume_waiting())
+        return out
+
+    def _replay(self, key: tuple) -> list[Envelope]:
+        """The answers given to a request seen before, numbered anew (the receiver may have seen
+        the old numbers); nothing while the first one is still being worked on."""
+        out = []
+        for dest, msg in self._answers.get(key, ()):
+            self.seq += 1
+            out.append((dest, msgspec.structs.replace(msg, seq=self.seq)))
+        return out
+
+    def _answered(self, key: tuple, out: list[Envelope]) -> list[Envelope]:
+        self._answers[key] = list(out)
         return out
 
     def _ready(self, msg: m.Message) -> bool:
@@ -207,7 +234,7 @@ class AgentBrain:
                 self.version = 1
                 traj = Traj.build(self.grid, self.id, 1, msg.tick, self.grid.cell(p.x, p.y), p.heading, ())
                 self.view.update(traj)
-                return [(ALL, self._traj_msg(traj))]
+                return self._answered(("start",), [(ALL, self._traj_msg(traj))])
         return []
 
     def _on_trajectory(self, msg: m.Trajectory) -> None:
@@ -222,6 +249,9 @@ class AgentBrain:
     def _on_tick(self, msg: m.Tick) -> list[Envelope]:
         self.tick = msg.tick
         self.view.set_tick(msg.tick)
+        for key in [k for k in self._answers if k[0] != "start" and k[1] < msg.tick - 1]:
+            del self._answers[key]  # a resumed run goes back one tick at most
+        self._seen = {k for k in self._seen if k[0] == "start" or k[1] >= msg.tick - 1}
         picked, min_task = None, 0
         remaining = len(self.view.remaining(self.id))
         if self.status != Status.IDLE:
@@ -231,11 +261,11 @@ class AgentBrain:
                     picked, min_task = self.task, self._pick_up()
         at_delivery = self.status == Status.CARRY and self.cell() == self.delivery
         x, y = self.grid.xy(self.cell())
-        return [(m.COORDINATOR, self._msg(
+        return self._answered(("tick", msg.tick), [(m.COORDINATOR, self._msg(
             m.State, x=x, y=y, heading=self.heading(), status=int(self.status), task=self.task,
             remaining=remaining, balance=self.balance, version=self.version,
             at_delivery=at_delivery, picked=picked, min_task=min_task,
-            astar_calls=self.planner.calls))]
+            astar_calls=self.planner.calls))])
 
     def _on_release(self, msg: m.Release) -> list[Envelope]:
         if msg.task == self.task:
@@ -255,13 +285,17 @@ class AgentBrain:
             ack = self._msg(m.AssignAck, task=msg.task, status=int(self.status),
                             min_pickup=min_time(self.grid, self.cell(), self.heading(), self.pickup),
                             picked=False, min_task=0)
-        return [(m.COORDINATOR, ack)]
+        return self._answered(("assign", msg.tick, msg.task), [(m.COORDINATOR, ack)])
 
     def _on_end(self, msg: m.End) -> list[Envelope]:
         self.tick = msg.tick
         self.reported = True
-        return [(m.COORDINATOR, self._msg(m.Report, astar_calls=self.planner.calls,
-                                           balance=self.balance))]
+        return self._answered(("end", msg.tick), [(m.COORDINATOR, self._msg(
+            m.Report, astar_calls=self.planner.calls, balance=self.balance))])
+
+    def _on_finished(self, msg: m.Finished) -> list[Envelope]:
+        self.finished = True
+        return []
 
     # ------------------------------------------------------------------ the other side
     def _on_offer(self, msg: m.Offer) -> list[Envelope]:
@@ -302,6 +336,7 @@ class AgentBrain:
     # ------------------------------------------------------------------ the planner's side
     def _on_turn(self, msg: m.Turn) -> list[Envelope]:
         self.tick = msg.tick
+        self._turn_key = ("turn", msg.tick, msg.index)
         self._turn = self._plan_turn(msg.tick)
         return self._drive(None)
 
@@ -442,8 +477,10 @@ class AgentBrain:
 
     def _done(self, route_len, negotiations, restores, cases) -> m.PlanDone:
         self.cases.update(cases)
-        return self._msg(m.PlanDone, agent=self.id, route_len=route_len, versions=self._versions(),
+        done = self._msg(m.PlanDone, agent=self.id, route_len=route_len, versions=self._versions(),
                          negotiations=negotiations, restores=restores, cases=dict(cases))
+        self._answered(self._turn_key, [(m.COORDINATOR, done)])
+        return done
 
     _HANDLERS: dict = {
         m.Start: _on_start,
@@ -459,4 +496,25 @@ class AgentBrain:
         m.Bid: _on_bid,
         m.Gone: _on_gone,
         m.Freeze: _on_freeze,
+        m.Finished: _on_finished,
     }
+
+
+def _request_key(msg: m.Message) -> tuple | None:
+    """What identifies a coordinator's request across its restarts (None: not a request)."""
+    kind = type(msg)
+    if kind is m.Tick:
+        return ("tick", msg.tick)
+    if kind is m.Turn:
+        return ("turn", msg.tick, msg.index)
+    if kind is m.Assign:
+        return ("assign", msg.tick, msg.task)
+    if kind is m.Release:
+        return ("release", msg.tick, msg.task)
+    if kind is m.End:
+        return ("end", msg.tick)
+    if kind is m.Freeze:
+        return ("freeze", msg.tick)
+    if kind is m.Start:
+        return ("start",)
+    return None

@@ -78,7 +78,7 @@ class AgentRuntime:
             log.error("agent %d was declared stopped by the coordinator; leaving", self.id)
             return True
         self.link.send_all(self.brain.handle(msg))
-        return self.brain.reported
+        return self.brain.finished
 
     def _fetch_missing(self) -> None:
         for aid in self.brain.wanted():

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+from coordinator.journal import EPOCH_SEQ, Checkpoint, Entry
 from engine.assignment import Candidate, OpenTask, assign
 from engine.astar import min_time
 from engine.config import Layout, SimConfig
@@ -106,6 +107,11 @@ class CoordinatorBrain:
         self._restores: list[tuple[int, int]] = []
         self._tick_violations: list[m.ViolationRecord] = []
         self._owed: Counter[int] = Counter()  # messages each agent must get before the next Tick
+        #: journaling (the process runtime): each finished tick's entry waits here to be written
+        self.journaling = False
+        self.entries: list[Entry] = []
+        self._tick_delivered: list[TaskRecord] = []
+        self._tick_lost: list[TaskRecord] = []
 
     def _msg(self, cls, **kw) -> m.Message:
         self.seq += 1
@@ -184,7 +190,7 @@ class CoordinatorBrain:
             if msg.agent in self.live and msg.version > self.versions.get(msg.agent, 0):
                 self.versions[msg.agent] = msg.version
                 self.trajectories[msg.agent] = msg
-            if self.phase == "starting" and len(self.versions) == len(self.ids):
+            if self.phase == "starting" and self.live <= set(self.versions):
                 return self._begin_tick(1)
             return []
         if kind is m.State:
@@ -209,6 +215,7 @@ class CoordinatorBrain:
         if t > 1 or self.config.loop != "benchmark":
             self._events = []
         self._negotiations, self._restores, self._tick_violations = [], [], []
+        self._tick_delivered, self._tick_lost = [], []
         expect = self._take_owed()
         out = []
         for aid in self.scheduled_stops.pop(t, []):
@@ -268,6 +275,7 @@ class CoordinatorBrain:
             task.completed = t
             self.tasks.remove(task)
             self.completed.setdefault(task.agent, []).append(task)
+            self._tick_delivered.append(task)
             self.status[task.agent] = Status.IDLE
             self._events.append(m.TaskEvent("delivered", task.id, task.agent))
             out.append(self._to(task.agent, m.Release, agent=task.agent, task=task.id))
@@ -383,6 +391,64 @@ class CoordinatorBrain:
         self.records.append(record)
         if self.on_record is not None:
             self.on_record(record)
+        if self.journaling:
+            self.entries.append(Entry(record, [replace(t) for t in self._tick_delivered],
+                                      [replace(t) for t in self._tick_lost], self.checkpoint()))
+        return self._begin_tick(self.tick + 1)
+
+    # ------------------------------------------------------------------ journal
+    def checkpoint(self) -> Checkpoint:
+        """The state a resumed coordinator needs, taken between two ticks."""
+        return Checkpoint(
+            tick=self.tick, live=sorted(self.live), ghost_cells=dict(self.ghost_cells),
+            trajectories=[self.trajectories[a] for a in sorted(self.trajectories)],
+            freeze=self._freeze, pose_tick=self._pose_tick, last_task_id=self._last_task_id,
+            tasks=[replace(task) for task in self.tasks], states=[self.states[a] for a in sorted(self.states)],
+            status=dict(self.status), poses=dict(self.poses), versions=dict(self.versions),
+            cases=dict(self.cases), last_calls=dict(self._last_calls), owed=dict(self._owed))
+
+    @classmethod
+    def resume(cls, config: SimConfig, run: str, entries: list[Entry], epoch: int) -> CoordinatorBrain:
+        """A brain in the state the journal's last entry left the run in, numbering its messages
+        from a fresh epoch; :meth:`resume_tick` then starts the tick after it again."""
+        brain = cls(config, run=run)
+        brain.seq = epoch * EPOCH_SEQ
+        if not entries:
+            return brain
+        for e in entries:
+            brain.records.append(e.record)
+            brain.violations.extend(e.record.violations)
+            for task in e.delivered:
+                brain.completed.setdefault(task.agent, []).append(task)
+                brain.by_id[task.id] = task
+            for task in e.lost:
+                brain.lost.append(task)
+                brain.by_id[task.id] = task
+        c = entries[-1].checkpoint
+        brain.tick = c.tick
+        brain.live = set(c.live)
+        brain.ghost_cells = dict(c.ghost_cells)
+        brain.trajectories = {tr.agent: tr for tr in c.trajectories}
+        brain._freeze = c.freeze
+        brain._pose_tick = c.pose_tick
+        brain._last_task_id = c.last_task_id
+        brain.tasks = list(c.tasks)
+        brain.by_id.update((task.id, task) for task in c.tasks)
+        brain.states = {s.sender: s for s in c.states}
+        brain.status = dict(c.status)
+        brain.poses = {a: tuple(p) for a, p in c.poses.items()}
+        brain.versions = dict(c.versions)
+        brain.cases = Counter(c.cases)
+        brain._last_calls = dict(c.last_calls)
+        brain._owed = Counter(c.owed)
+        brain.phase = "resumed"
+        return brain
+
+    def resume_tick(self) -> list[Envelope]:
+        """Start the run again where the journal ends: the Start if no tick was finished, else the
+        tick after the last finished one (agents answer what they already answered as before)."""
+        if self.phase != "resumed":
+            return self.start()
         return self._begin_tick(self.tick + 1)
 
     def freeze_before(self, out: list[Envelope]) -> list[Envelope]:
@@ -409,7 +475,7 @@ class CoordinatorBrain:
         if self.phase == "ending":  # nothing moves any more: just stop waiting for its report
             self.live.discard(aid)
             if self.live <= set(self.reports):
-                self._finish()
+                return self._finish()
             return []
         self.live.discard(aid)
         grid = self.grid
@@ -460,6 +526,8 @@ class CoordinatorBrain:
                 out.extend(self._acks_complete())
         elif self.phase == "planning" and self._turn > 0 and self._order[self._turn - 1] == aid:
             out.extend(self._next_turn())
+        elif self.phase == "starting" and self.live <= set(self.versions):
+            out.extend(self._begin_tick(1))
         return out
 
     def _drop(self, task: TaskRecord) -> None:
@@ -468,6 +536,7 @@ class CoordinatorBrain:
         task.lost = task.picked is not None
         if task.lost:
             self.lost.append(task)
+            self._tick_lost.append(task)
         self._events.append(m.TaskEvent("lost" if task.lost else "cancelled", task.id, task.agent))
 
     # ------------------------------------------------------------------ the end
@@ -476,10 +545,11 @@ class CoordinatorBrain:
             return []
         self.reports[msg.sender] = msg
         if self.live <= set(self.reports):
-            self._finish()
+            return self._finish()
         return []
 
-    def _finish(self) -> None:
+    def _finish(self) -> list[Envelope]:
+        """Close the books; the Finished message lets the agents leave."""
         calls = sum(r.astar_calls for r in self.reports.values()) + sum(
             self._last_calls.get(a, 0) for a in self.ids if a not in self.reports)
         holders = []
@@ -503,3 +573,4 @@ class CoordinatorBrain:
             lost_tasks=len(self.lost),
         )
         self.phase = "done"
+        return [(ALL, self._msg(m.Finished))]

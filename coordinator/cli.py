@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 import time
 import uuid
 
-from engine.config import OneLineParser, add_config_arguments, config_from_args
+from engine.config import OneLineParser, SimConfig, add_config_arguments, config_from_args
 from engine.metrics import METRIC_KEYS, summarize
 from protocol.transport import add_zenoh_arguments, zenoh_config
+
+log = logging.getLogger("karma-coordinator")
 
 #: Exit code when the Zenoh session cannot be opened (for example, the port is taken).
 SESSION_FAILED = 3
@@ -32,13 +35,43 @@ def write_result(path: str, result, wire: dict | None = None) -> None:
         json.dump({"runs": [row], "summary": summary}, fh, indent=1)
 
 
+def _take_over(args, config: SimConfig):
+    """The journal's unfinished run, to resume (its own world and run id replace the command
+    line's); None when its run is over and the file may be journaled into afresh."""
+    from coordinator.journal import load
+
+    resume = load(args.journal)
+    if resume.sealed:
+        return None  # a finished run: overwritten, as --json and --events are
+    if not args.resume:
+        raise ValueError(f"{args.journal} holds the journal of an unfinished run (tick {len(resume.entries)}): "
+                         "take it over with --resume, or journal into another file")
+    theirs = SimConfig.from_dict(resume.header.config)
+    differ = [k for k, v in theirs.to_dict().items() if config.to_dict().get(k) != v]
+    if differ:
+        log.warning("resuming the journal's run: its %s differ from the command line's, which are ignored",
+                    ", ".join(differ))
+    if args.world not in ("default", resume.header.world):
+        raise ValueError(f"the journal belongs to world {resume.header.world!r}, not {args.world!r}")
+    if args.run_id and args.run_id != resume.header.run:
+        raise ValueError(f"the journal belongs to run {resume.header.run!r}, not {args.run_id!r}")
+    args.world, args.run_id = resume.header.world, resume.header.run
+    return resume
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-coordinator``."""
     p = OneLineParser(prog="karma-coordinator", description="The clock, task pool and assignment of one world.")
     add_config_arguments(p)
     p.add_argument("--run-id", help="run id carried by every message (default: random)")
     p.add_argument("--json", metavar="FILE", help="write the run's metrics as JSON (as karma-sim does)")
-    p.add_argument("--events", metavar="FILE", help="journal the per-tick event record as JSON Lines")
+    p.add_argument("--events", metavar="FILE", help="write the per-tick event record as JSON Lines")
+    p.add_argument("--journal", metavar="FILE",
+                   help="journal the run (event record and checkpoints, flushed every tick) so that a "
+                        "restarted coordinator can resume it; an existing journal is never overwritten")
+    p.add_argument("--resume", action="store_true",
+                   help="if the --journal file holds a run, take it over where it ends (its configuration, "
+                        "run id and world; the agents hold still meanwhile); otherwise start one")
     p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for the agents")
     p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without progress before giving up")
     p.add_argument("--turn-timeout", type=float, default=10.0,
@@ -50,8 +83,15 @@ def main(argv: list[str] | None = None) -> int:
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log.upper(), format="coordinator: %(levelname)s %(message)s")
+    resume = None
     try:
         config = config_from_args(args)
+        if args.resume and not args.journal:
+            raise ValueError("--resume needs the --journal to resume from")
+        if args.journal and os.path.exists(args.journal) and os.path.getsize(args.journal) > 0:
+            resume = _take_over(args, config)
+            if resume is not None:
+                config = SimConfig.from_dict(resume.header.config)
         zconf = zenoh_config(args)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
@@ -62,26 +102,31 @@ def main(argv: list[str] | None = None) -> int:
         rt = CoordinatorRuntime(config, args.world, zconf, args.run_id or uuid.uuid4().hex[:12],
                                 join_timeout=args.join_timeout, step_timeout=args.step_timeout,
                                 events_path=args.events, progress=args.progress, turn_timeout=args.turn_timeout,
-                                rate=args.rate)
+                                rate=args.rate, journal_path=args.journal, resume=resume)
     except ValueError as exc:
         p.error(str(exc))
     except OSError as exc:
-        p.error(f"cannot write {args.events}: {exc.strerror or exc}")
+        p.error(f"cannot write {exc.filename or args.events}: {exc.strerror or exc}")
     except Exception as exc:
         sys.stderr.write(f"karma-coordinator: cannot open the zenoh session: {exc}\n")
         return SESSION_FAILED
     try:
         result = rt.run()
+        if args.json:
+            write_result(args.json, result, rt.wire)
+        rt.seal()  # only now: a coordinator stopped before this point can be resumed
     except StuckError as exc:
         sys.stderr.write(f"karma-coordinator: {exc}\n")
         return 1
     except KeyboardInterrupt:
-        sys.stderr.write(f"karma-coordinator: interrupted at tick {rt.brain.tick}\n")
+        sys.stderr.write(f"karma-coordinator: interrupted at tick {rt.brain.tick}"
+                         f"{'; resume it with --resume' if args.journal else ''}\n")
         return 130
+    except OSError as exc:
+        sys.stderr.write(f"karma-coordinator: cannot write {exc.filename or args.json}: {exc.strerror or exc}\n")
+        return 1
     finally:
         rt.close()
-    if args.json:
-        write_result(args.json, result, rt.wire)
     r = result.metrics
     print(f"{config.policy} {config.grid}x{config.grid}/{config.agents} T={config.ticks} seed {config.seed}: "
           f"{r['Completed Tasks']:.0f} tasks, {r['A* Calls']:.0f} A* calls, {len(result.violations)} violations, "

@@ -9,10 +9,11 @@ import sys
 import time
 
 from coordinator.brain import CoordinatorBrain, RunResult
+from coordinator.journal import Header, Incarnation, JournalWriter, Resumed, Sealed
 from engine.config import SimConfig
 from protocol import keys
 from protocol import messages as m
-from protocol.codec import encode, encode_record, record_line
+from protocol.codec import ProtocolError, decode, encode, encode_record, record_line
 from protocol.transport import Dedup, Link
 
 log = logging.getLogger(__name__)
@@ -27,7 +28,8 @@ class CoordinatorRuntime:
 
     def __init__(self, config: SimConfig, world: str, zconf, run_id: str, join_timeout: float = 60.0,
                  step_timeout: float = 30.0, events_path: str | None = None, progress: bool = False,
-                 turn_timeout: float = 10.0, rate: float = 0.0) -> None:
+                 turn_timeout: float = 10.0, rate: float = 0.0, journal_path: str | None = None,
+                 resume: Resumed | None = None) -> None:
         self.turn_timeout = turn_timeout
         self.rate = rate  # ticks per second for live demos (0: as fast as possible)
         self._tick_started = time.monotonic()
@@ -37,12 +39,31 @@ class CoordinatorRuntime:
         self.join_timeout = join_timeout
         self.step_timeout = step_timeout
         self.progress = progress
-        self.brain = CoordinatorBrain(config, run=run_id)
+        self.resumed = resume is not None
+        if resume is None:
+            self.brain = CoordinatorBrain(config, run=run_id)
+        else:
+            self.brain = CoordinatorBrain.resume(config, run_id, resume.entries, resume.epoch)
+        self.brain.journaling = journal_path is not None
+        self._journal_file: JournalWriter | None = None
+        if journal_path is not None:
+            if resume is None:
+                self._journal_file = JournalWriter(journal_path)
+                self._journal_file.write(Header(run_id, world, config.to_dict()))
+            else:
+                self._journal_file = JournalWriter(journal_path, truncate_to=resume.good_bytes)
+                self._journal_file.write(Incarnation(resume.epoch))
+        self._events = open(events_path, "w", encoding="utf-8") if events_path else None
+        if self._events is not None:
+            # a resumed run's event record starts again from the journal: nothing recorded is lost
+            for rec in self.brain.records:
+                self._events.write(record_line(config.policy, config.seed, rec))
+            self._events.flush()
+        self._journaled = len(self.brain.records)
         self.link = Link(world, m.COORDINATOR, zconf)
         self.alive: set[int] = set()
+        self._running = False
         self._start_bytes: bytes | None = None
-        self._events = open(events_path, "w", encoding="utf-8") if events_path else None
-        self._journaled = 0
         self._dedup = Dedup()
         self.wire: dict[str, int] = {}
         self._held: collections.deque = collections.deque()  # inbox items read ahead of their turn
@@ -61,13 +82,12 @@ class CoordinatorRuntime:
             self.alive.add(aid)
         else:
             self.alive.discard(aid)
-            running = self._start_bytes is not None and self.brain.phase not in ("ending", "done")
+            running = self._running and self.brain.phase not in ("ending", "done")
             if running and aid in self.brain.live:
                 # An agent leaves after its final Report, which may still be on its way: at the
                 # end of the run only a missing Report counts (see the grace period in run()).
                 log.error("agent %d left the run at tick %d", aid, self.brain.tick)
-                self.link.send_all(self.brain.agent_gone(aid))
-                self._journal()
+                self._send(self.brain.agent_gone(aid))
 
     def _presence_first(self, replies):
         held = []
@@ -84,7 +104,17 @@ class CoordinatorRuntime:
             self._held.append(item)
         return self.brain.freeze_before(replies)
 
+    def _send(self, out) -> None:
+        """Journal what is finished, then send: no Tick goes out before the tick before it is
+        journaled, so a restarted coordinator never lags behind what agents have executed."""
+        self._journal()
+        self.link.send_all(out)
+
     def _journal(self) -> None:
+        if self._journal_file is not None:
+            for entry in self.brain.entries:
+                self._journal_file.write(entry)
+        self.brain.entries.clear()
         # the event record, one line per finished tick, written as the run goes
         while self._journaled < len(self.brain.records):
             rec = self.brain.records[self._journaled]
@@ -100,13 +130,15 @@ class CoordinatorRuntime:
 
     def run(self) -> RunResult:
         """Wait for the agents, run every tick, and return the result."""
-        want = set(self.brain.ids)
+        want = set(self.brain.live)
         deadline = time.monotonic() + self.join_timeout
         while not want <= self.alive:
             try:
                 kind, key, _ = self.link.inbox.get(timeout=0.05)
             except queue.Empty:
                 if time.monotonic() > deadline:
+                    if self.resumed:
+                        break  # the ones still missing stopped while no coordinator was there
                     raise StuckError(f"only {len(want & self.alive)} of {len(want)} agents appeared "
                                      f"within {self.join_timeout:.0f} s (missing: "
                                      f"{sorted(want - self.alive)[:10]})") from None
@@ -114,9 +146,18 @@ class CoordinatorRuntime:
             if kind in ("alive", "gone"):
                 self._presence(kind, key)
         t0 = time.perf_counter()
-        out = self.brain.start()
-        self._start_bytes = encode(out[0][1])
-        self.link.send_all(out)
+        if self.resumed:
+            self._refresh_trajectories()
+            log.warning("resuming run %s after tick %d", self.run_id, self.brain.tick)
+        out = self.brain.resume_tick() if self.resumed else self.brain.start()
+        if type(out[0][1]) is m.Start:
+            self._start_bytes = encode(out[0][1])
+        self._running = True
+        gone = []
+        for aid in sorted(want - self.alive):
+            log.error("agent %d did not come back to the resumed run; it is stopped", aid)
+            gone.extend(self.brain.agent_gone(aid))
+        self._send(self.brain.freeze_before(gone + out))
         last = time.monotonic()
         turn_of, turn_since = None, time.monotonic()
         while not self.brain.done:
@@ -127,8 +168,7 @@ class CoordinatorRuntime:
                 # a planner that never finishes its turn is stopped where it stands
                 log.error("agent %d did not finish its turn within %.0f s; it is stopped", planner,
                           self.turn_timeout)
-                self.link.send_all(self.brain.agent_gone(planner))
-                self._journal()
+                self._send(self.brain.agent_gone(planner))
                 last = time.monotonic()
                 continue
             try:
@@ -137,7 +177,7 @@ class CoordinatorRuntime:
                 if self.brain.phase == "ending" and time.monotonic() - last > self.step_timeout / 2:
                     for aid in sorted(self.brain.live - set(self.brain.reports) - self.alive):
                         log.error("agent %d left without its final report", aid)
-                        self.brain.agent_gone(aid)
+                        self._send(self.brain.agent_gone(aid))
                     if self.brain.done:
                         break
                 if time.monotonic() - last > self.step_timeout:
@@ -168,8 +208,7 @@ class CoordinatorRuntime:
                 # An agent that vanished while this tick was being prepared must be an obstacle
                 # before anyone moves: look at presence news first.
                 replies = self._presence_first(replies)
-            self.link.send_all(replies)
-            self._journal()
+            self._send(replies)
         if self.progress and sys.stderr.isatty():
             sys.stderr.write("\n")
         result = self.brain.result
@@ -181,8 +220,29 @@ class CoordinatorRuntime:
                      "duplicates": c.duplicates}
         return result
 
+    def _refresh_trajectories(self) -> None:
+        # Routes committed while no coordinator listened: a robot that stops later must block
+        # the next cell of the route it really had.
+        for data in self.link.fetch(keys.trajectories(self.world), timeout=1.0):
+            try:
+                msg = decode(data)
+            except ProtocolError as exc:
+                log.warning("bad trajectory reply: %s", exc)
+                continue
+            if type(msg) is m.Trajectory and msg.run == self.run_id and msg.agent in self.brain.live:
+                known = self.brain.trajectories.get(msg.agent)
+                if known is None or msg.version > known.version:
+                    self.brain.trajectories[msg.agent] = msg
+
+    def seal(self) -> None:
+        """Mark the journal's run as over (call once its result is written)."""
+        if self._journal_file is not None:
+            self._journal_file.write(Sealed())
+
     def close(self) -> None:
-        """Close the journal and leave the Zenoh network."""
+        """Close the journal and the event record, and leave the Zenoh network."""
+        if self._journal_file is not None:
+            self._journal_file.close()
         if self._events is not None:
             self._events.close()
         self.link.close()

@@ -63,6 +63,11 @@ def trajectory(world: str, aid: int) -> str:
     return f"karma/{world}/traj/{aid}"
 
 
+def trajectories(world: str) -> str:
+    """Every agent's trajectory queryable (a pattern)."""
+    return f"karma/{world}/traj/*"
+
+
 def alive_agent(world: str, aid: int) -> str:
     """An agent's liveliness token."""
     return f"karma/{world}/alive/agent/{aid}"

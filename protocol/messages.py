@@ -214,8 +214,12 @@ class Report(Message, tag=True):
     balance: float
 
 
+class Finished(Message, tag=True):
+    """Coordinator → all: every report is in and the result is written; agents may leave."""
+
+
 AnyMessage = (Start | Tick | State | Trajectory | Release | Assign | AssignAck | Turn | PlanDone
-              | Offer | Bid | Decision | Restore | Levy | Gone | Freeze | End | Report)
+              | Offer | Bid | Decision | Restore | Levy | Gone | Freeze | End | Report | Finished)
 
 
 class AgentRecord(msgspec.Struct, frozen=True, array_like=True):

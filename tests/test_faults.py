@@ -125,3 +125,69 @@ def test_a_planner_that_never_finishes_is_stopped_and_the_run_goes_on(tmp_path):
     assert any(a[0] == 5 for a in records[10]["agents"])
     assert not any(a[0] == 5 for a in records[-1]["agents"])
     assert any(e[0] == "delivered" for r in records[-20:] for e in r["tasks"])
+
+
+@pytest.mark.parametrize("policy", ["egoistic", "karma"])
+def test_the_coordinator_killed_and_restarted_resumes_from_its_journal(tmp_path, policy):
+    from tests.test_processes import assert_same
+
+    cfg = SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=41)
+    port = free_port()
+    w = World()
+    hub_at = f"tcp/127.0.0.1:{port}"
+    net = ["--world", "phoenix", "--connect", hub_at]
+    journal, js, ev = tmp_path / "journal.jsonl", tmp_path / "run.json", tmp_path / "run.jsonl"
+    # one command for both incarnations, as a restart policy would run it: the first starts the
+    # run (no journal yet), the second takes it over
+    coord_cmd = (_bin("karma-coordinator") + net + config_to_args(cfg) +
+                 ["--agents", str(cfg.agents), "--json", str(js), "--events", str(ev),
+                  "--journal", str(journal), "--resume"])
+    try:
+        wait_for_port(port, w.start(_bin("karma-hub") + ["--listen", hub_at]))
+        first = w.start(coord_cmd)
+        for aid in range(1, cfg.agents + 1):
+            w.start(_bin("karma-agent") + ["--id", str(aid), "--mode", "client", "--orphan-timeout", "60"] + net)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and first.poll() is None:
+            if journal.exists() and journal.read_bytes().count(b'"type":"entry"') >= 30:
+                first.send_signal(signal.SIGKILL)
+                break
+            time.sleep(0.002)
+        assert first.wait(timeout=10) == -signal.SIGKILL, "the coordinator was to be killed mid-run"
+        killed_after = journal.read_bytes().count(b'"type":"entry"')
+        assert killed_after < cfg.ticks
+        second = w.start(coord_cmd)
+        assert second.wait(timeout=120) == 0
+    finally:
+        w.stop()
+    run, records = _result(js, ev)
+    # nothing delivered is lost, nobody collided: the run is the one the simulator runs
+    assert_same(run, records, cfg)
+    lines = journal.read_bytes().splitlines()
+    assert b'"type":"incarnation"' in lines[killed_after + 1]
+    assert len(lines) == 1 + cfg.ticks + 1 + 1 and lines[-1] == b'{"type":"sealed"}'
+
+
+def _coordinator_error(argv, capsys) -> str:
+    from coordinator.cli import main
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    return err
+
+
+def test_journal_options_are_checked_before_anything_starts(tmp_path, capsys):
+    from coordinator.journal import Header, JournalWriter
+    journal = tmp_path / "j.jsonl"
+    assert "--resume needs the --journal" in _coordinator_error(["--resume"], capsys)
+    w = JournalWriter(str(journal))
+    w.write(Header("r1", "alpha", SimConfig().to_dict()))
+    w.close()
+    assert "unfinished run" in _coordinator_error(["--journal", str(journal)], capsys)
+    assert "belongs to world 'alpha'" in _coordinator_error(
+        ["--journal", str(journal), "--resume", "--world", "beta"], capsys)
+    journal.write_bytes(b"precious data\n")
+    assert "line 1" in _coordinator_error(["--journal", str(journal), "--resume"], capsys)
+    assert journal.read_bytes() == b"precious data\n", "a file that is not a journal is never overwritten"

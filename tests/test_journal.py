@@ -1,0 +1,147 @@
+"""The coordinator's journal: a coordinator that dies anywhere in a tick is replaced by one that
+resumes from the journal, and the run ends exactly as if nothing had happened."""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+
+import msgspec
+import pytest
+
+from agent.brain import ALL, AgentBrain
+from coordinator.brain import CoordinatorBrain
+from coordinator.journal import Entry, Header, Incarnation, JournalError, JournalWriter, load
+from engine.config import SimConfig
+from engine.grid import grid_of
+from engine.reservations import TrajectoryView
+from engine.streams import make_streams
+from protocol import messages as m
+from sim.run import simulate
+
+
+def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]]):
+    """The simulator's loop, but the coordinator dies after handling ``n`` messages of tick ``t``
+    for each (t, n) (t = "ending": once n final reports are in): what it had sent and not yet
+    delivered is lost, what is sent to it while it is away too, and a new one takes over from
+    the journal (the agents keep their state)."""
+    view = TrajectoryView(grid_of(cfg.size), cfg.depth)
+    streams = make_streams(cfg.streams, cfg.seed)
+    coord = CoordinatorBrain(cfg, streams=streams)
+    coord.journaling = True
+    agents = {a: AgentBrain(a, cfg, view=view, streams=streams) for a in coord.ids}
+    journal: list[Entry] = []
+    pending = list(crashes)
+    epoch = 0
+    handled: Counter[int] = Counter()  # messages the coordinator handled, per tick
+    queue = deque((m.COORDINATOR, env) for env in coord.start())
+
+    def to_coordinator(msg):
+        handled[coord.tick] += 1
+        out = coord.handle(msg)
+        journal.extend(coord.entries)  # journaled before anything it made possible goes out
+        coord.entries.clear()
+        queue.extend((m.COORDINATOR, env) for env in out)
+
+    def crash_now(t, n) -> bool:
+        if t == "ending":  # n of the final reports are in
+            return coord.phase == "ending" and len(coord.reports) >= n
+        return coord.tick == t and handled[t] >= n
+
+    while queue or pending:
+        if pending and (not queue or crash_now(*pending[0])):
+            pending.pop(0)
+            epoch += 1
+            for item in list(queue):
+                if item[0] == m.COORDINATOR or item[1][0] == m.COORDINATOR:
+                    queue.remove(item)
+            # the new incarnation: the entries decoded back, as a restarted process reads them
+            entries = [msgspec.json.decode(msgspec.json.encode(e), type=Entry) for e in journal]
+            coord = CoordinatorBrain.resume(cfg, "", entries, epoch)
+            coord.journaling = True
+            handled.clear()
+            queue.extend((m.COORDINATOR, env) for env in coord.resume_tick())
+            continue
+        sender, (dest, msg) = queue.popleft()
+        if dest == ALL:
+            for aid in sorted(agents):
+                if aid != sender:
+                    queue.extend((aid, env) for env in agents[aid].handle(msg))
+            if sender != m.COORDINATOR:
+                to_coordinator(msg)
+        elif dest == m.COORDINATOR:
+            to_coordinator(msg)
+        else:
+            queue.extend((dest, env) for env in agents[dest].handle(msg))
+        if coord.done:
+            break
+    assert coord.result is not None, f"stuck in phase {coord.phase} at tick {coord.tick}"
+    return coord.result
+
+
+@pytest.mark.parametrize("policy", ["token_passing", "egoistic", "karma"])
+@pytest.mark.parametrize("crashes", [[(30, 0)], [(30, 5)], [(30, 12)], [(12, 25), (13, 3), (60, 40)],
+                                     [(100, 7)], [(0, 3)], [("ending", 4)]])
+def test_a_coordinator_resumed_from_its_journal_changes_nothing(policy, crashes):
+    cfg = SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=41)
+    want = simulate(cfg)
+    got = run_with_crashes(cfg, crashes)
+    assert got.metrics == want.metrics
+    assert got.karma_balances == want.karma_balances
+    assert got.negotiation_cases == want.negotiation_cases
+    assert got.records == want.records
+    assert got.violations == [] and got.starving == []
+
+
+def test_a_resumed_run_after_a_stopped_agent_loses_no_delivery():
+    cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=80, seed=42)
+    got = run_with_crashes(cfg, [(40, 9)])
+    want = simulate(cfg)
+    delivered = [e for r in got.records for e in r.tasks if e.kind == "delivered"]
+    assert len(delivered) == got.metrics["Completed Tasks"] == want.metrics["Completed Tasks"]
+
+
+def _write(path, *items):
+    w = JournalWriter(str(path))
+    for item in items:
+        w.write(item)
+    w.close()
+
+
+def test_journal_round_trip_and_a_torn_last_line(tmp_path):
+    cfg = SimConfig(policy="karma", grid=5, agents=4, ticks=5, seed=1)
+    coord = CoordinatorBrain(cfg)
+    coord.journaling = True
+    path = tmp_path / "j.jsonl"
+    w = JournalWriter(str(path))
+    w.write(Header("r1", "w", cfg.to_dict()))
+    w.write(Incarnation(1))
+    w.close()
+    got = load(str(path))
+    assert got.header.run == "r1" and got.epoch == 2 and got.entries == []
+    with open(path, "ab") as fh:
+        fh.write(b'{"type":"entry","record":{"tick":1,')  # a crash in the middle of a write
+    got = load(str(path))
+    assert got.entries == [] and got.good_bytes < path.stat().st_size
+    w = JournalWriter(str(path), truncate_to=got.good_bytes)
+    w.write(Incarnation(2))
+    w.close()
+    assert load(str(path)).epoch == 3
+
+
+@pytest.mark.parametrize("content, error", [
+    (b"", "no journal header"),
+    (b'{"type":"incarnation","epoch":1}\n', "does not start with its header"),
+    (b'{"type":"header","run":"r","world":"w","config":{}}\nnot json\n{"type":"incarnation","epoch":1}\n',
+     "line 2"),
+    (b'{"type":"header","run":"r","world":"w","config":{},"version":99}\n', "journal version 99"),
+])
+def test_damaged_journals_are_refused_with_a_reason(tmp_path, content, error):
+    path = tmp_path / "j.jsonl"
+    path.write_bytes(content)
+    with pytest.raises(JournalError, match=error):
+        load(str(path))
+
+
+def test_a_missing_journal_is_a_clear_error(tmp_path):
+    with pytest.raises(JournalError, match="cannot read the journal"):
+        load(str(tmp_path / "nope.jsonl"))
