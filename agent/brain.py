@@ -66,6 +66,7 @@ class AgentBrain:
         self.planner = Planner(self.grid, config.planning_horizon, config.max_iterations,
                                exact=config.exact_planner)
         self.limits = Limits(config.min_balance, config.max_balance)
+        self._v1 = config.step_order == "v1"
         self.n_agents = config.agents
         self.status = Status.IDLE
         self.task: int | None = None
@@ -85,6 +86,7 @@ class AgentBrain:
         self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
         self.reported = False  # the final Report went out
         self.finished = False  # the coordinator has the result: the agent may leave
+        self.wire_stats: dict[str, int] = {}  # transport counters for the final Report (runtime)
         # Requests of the coordinator seen so far, and the answers given to them: a restarted
         # coordinator runs the interrupted tick again, and a request seen before is answered
         # as it was then (never executed twice, never counted twice for ``expect``).
@@ -256,7 +258,8 @@ class AgentBrain:
         remaining = len(self.view.remaining(self.id))
         if self.status != Status.IDLE:
             cell = self.cell()
-            if remaining == 0 or cell == self.target:
+            # v2 also counts passing over the pickup mid-route; v1 only a route that ended there
+            if remaining == 0 or (cell == self.target and not self._v1):
                 if self.status == Status.PICKUP and cell == self.pickup:
                     picked, min_task = self.task, self._pick_up()
         at_delivery = self.status == Status.CARRY and self.cell() == self.delivery
@@ -276,7 +279,7 @@ class AgentBrain:
         self.task = msg.task
         self.pickup = self.grid.cell(msg.pickup_x, msg.pickup_y)
         self.delivery = self.grid.cell(msg.delivery_x, msg.delivery_y)
-        if self.cell() == self.pickup:
+        if self.cell() == self.pickup and not self._v1:  # v1 picks up at its next step
             min_task = self._pick_up()
             ack = self._msg(m.AssignAck, task=msg.task, status=int(self.status), min_pickup=0,
                             picked=True, min_task=min_task)
@@ -291,7 +294,7 @@ class AgentBrain:
         self.tick = msg.tick
         self.reported = True
         return self._answered(("end", msg.tick), [(m.COORDINATOR, self._msg(
-            m.Report, astar_calls=self.planner.calls, balance=self.balance))])
+            m.Report, astar_calls=self.planner.calls, balance=self.balance, wire=dict(self.wire_stats)))])
 
     def _on_finished(self, msg: m.Finished) -> list[Envelope]:
         self.finished = True

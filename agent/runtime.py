@@ -74,6 +74,8 @@ class AgentRuntime:
             log.error("agent %d hangs in its turn at tick %d (a fault test)", self.id, msg.tick)
             while True:  # alive (its liveliness token stays), but never answers again
                 time.sleep(3600)
+        if isinstance(msg, m.End):
+            self.brain.wire_stats = self.link.counters.totals()
         if isinstance(msg, m.Gone) and msg.agent == self.id:
             log.error("agent %d was declared stopped by the coordinator; leaving", self.id)
             return True

@@ -10,6 +10,8 @@ import logging
 from collections import Counter
 from dataclasses import dataclass, field, replace
 
+import msgspec
+
 from coordinator.journal import EPOCH_SEQ, Checkpoint, Entry
 from engine.assignment import Candidate, OpenTask, assign
 from engine.astar import min_time
@@ -112,6 +114,7 @@ class CoordinatorBrain:
         self.entries: list[Entry] = []
         self._tick_delivered: list[TaskRecord] = []
         self._tick_lost: list[TaskRecord] = []
+        self._resend: list[Envelope] = []
 
     def _msg(self, cls, **kw) -> m.Message:
         self.seq += 1
@@ -267,30 +270,56 @@ class CoordinatorBrain:
                 if rec is not None and rec.picked is None:
                     rec.picked, rec.min_task = t, s.min_task
                     self._events.append(m.TaskEvent("picked", rec.id, a, s.min_task))
-        out: list[Envelope] = []
-        # close finished tasks, in task-list order
+        if self.config.step_order == "v1":
+            # the paper's original order: plan first; top up, assign and close afterwards
+            return self._start_planning()
+        out = self._close()
+        self._top_up()
+        return out + self._assign_phase()
+
+    def _close(self) -> list[Envelope]:
+        """Book the deliveries, in task-list order, and release their agents."""
+        out = []
         finished = [task for task in self.tasks if task.agent is not None
                     and self.states[task.agent].at_delivery and self.states[task.agent].task == task.id]
         for task in finished:
-            task.completed = t
+            task.completed = self.tick
             self.tasks.remove(task)
             self.completed.setdefault(task.agent, []).append(task)
             self._tick_delivered.append(task)
             self.status[task.agent] = Status.IDLE
             self._events.append(m.TaskEvent("delivered", task.id, task.agent))
             out.append(self._to(task.agent, m.Release, agent=task.agent, task=task.id))
-        # top up the spare pool: ceil(n/2) unassigned tasks
-        spare = (len(self.ids) + 1) // 2
-        spawning = self.layout is None or self.layout.spawn_tasks
-        while spawning and sum(1 for task in self.tasks if task.agent is None) < spare:
-            if not self._spawn_task(t):
-                break
-        out.extend(self._assign())
-        if not self._assigned:
-            out.extend(self._start_planning())
-        else:
-            self.phase = "acks"
         return out
+
+    def _top_up(self) -> None:
+        """Spawn tasks: v2 keeps ceil(n/2) unassigned spares, v1 keeps n tasks in all."""
+        if self.layout is not None and not self.layout.spawn_tasks:
+            return
+        if self.config.step_order == "v1":
+            def short() -> bool:
+                return len(self.tasks) < len(self.ids)
+        else:
+            spare = (len(self.ids) + 1) // 2
+
+            def short() -> bool:
+                return sum(1 for task in self.tasks if task.agent is None) < spare
+        while short():
+            if not self._spawn_task(self.tick):
+                break
+
+    def _assign_phase(self) -> list[Envelope]:
+        """Hand out tasks; the tick goes on once every AssignAck is in."""
+        out = self._assign()
+        if not self._assigned:
+            return out + self._after_assignment()
+        self.phase = "acks"
+        return out
+
+    def _after_assignment(self) -> list[Envelope]:
+        if self.config.step_order == "v1":
+            return self._close() + self._end_tick()
+        return self._start_planning()
 
     def _assign(self) -> list[Envelope]:
         t = self.tick
@@ -343,7 +372,7 @@ class CoordinatorBrain:
             if ack.picked and task.picked is None:
                 task.picked, task.min_task = self.tick, ack.min_task
                 self._events.append(m.TaskEvent("picked", tid, ack.sender, ack.min_task))
-        return self._start_planning()
+        return self._after_assignment()
 
     def _start_planning(self) -> list[Envelope]:
         planners = [a for a in sorted(self.live)
@@ -363,6 +392,9 @@ class CoordinatorBrain:
             self._turn += 1
             versions = sorted(self.versions.items())
             return [self._to(a, m.Turn, agent=a, index=self._turn - 1, versions=versions)]
+        if self.config.step_order == "v1":
+            self._top_up()
+            return self._assign_phase()
         return self._end_tick()
 
     def _on_plan_done(self, msg: m.PlanDone) -> list[Envelope]:
@@ -425,6 +457,11 @@ class CoordinatorBrain:
                 brain.lost.append(task)
                 brain.by_id[task.id] = task
         c = entries[-1].checkpoint
+        known = set(brain.ids)
+        if (c.tick != len(entries) or c.tick > config.ticks or not set(c.live) <= known
+                or not set(c.status) <= known or any(s.sender not in known for s in c.states)):
+            raise ValueError(f"the journal's checkpoint of tick {c.tick} does not fit its run "
+                             f"({config.agents} agents, {config.ticks} ticks)")
         brain.tick = c.tick
         brain.live = set(c.live)
         brain.ghost_cells = dict(c.ghost_cells)
@@ -441,6 +478,7 @@ class CoordinatorBrain:
         brain.cases = Counter(c.cases)
         brain._last_calls = dict(c.last_calls)
         brain._owed = Counter(c.owed)
+        brain._resend = list(entries[-1].resend)
         brain.phase = "resumed"
         return brain
 
@@ -449,7 +487,17 @@ class CoordinatorBrain:
         tick after the last finished one (agents answer what they already answered as before)."""
         if self.phase != "resumed":
             return self.start()
-        return self._begin_tick(self.tick + 1)
+        again = []
+        for dest, msg in self._resend:  # agents tell a repeat from its key, not its number
+            self.seq += 1
+            again.append((dest, msgspec.structs.replace(msg, seq=self.seq)))
+        return again + self._begin_tick(self.tick + 1)
+
+    @staticmethod
+    def with_resend(entry: Entry, out: list[Envelope]) -> Entry:
+        """``entry`` with the orders of ``out`` that precede its next Tick (or End)."""
+        k = next((i for i, (_, msg) in enumerate(out) if type(msg) in (m.Tick, m.End)), len(out))
+        return msgspec.structs.replace(entry, resend=list(out[:k])) if k else entry
 
     def freeze_before(self, out: list[Envelope]) -> list[Envelope]:
         """``out`` with a Freeze put before its Tick if an agent stopped since the last one:
@@ -561,7 +609,7 @@ class CoordinatorBrain:
             holders.append((task.agent, self.tick - task.assigned, task.min_pickup + trip))
         self.result = RunResult(
             config=self.config,
-            metrics=run_metrics(self.completed, calls),
+            metrics=run_metrics(self.completed, calls, v1_task_time=self.config.step_order == "v1"),
             karma_balances=[self.reports[a].balance if a in self.reports else
                             (self.states[a].balance if a in self.states else self.config.initial_karma)
                             for a in self.ids],

@@ -7,7 +7,8 @@ possible go out (a Tick is never sent before the tick before it is journaled):
 * an ``incarnation`` each time a coordinator takes the run over (its epoch numbers its
   messages, so agents tell a restarted coordinator's orders from the old one's);
 * per finished tick an ``entry``: the tick's event record, the tasks delivered and lost in it,
-  and a checkpoint of the coordinator's state at the end of the tick;
+  a checkpoint of the coordinator's state at the end of the tick, and the orders that go out
+  in the same breath as the next Tick;
 * ``sealed``, once the run's result is written: there is nothing left to resume.
 
 A checkpoint holds only what is open (tasks in the pool, poses, statuses, the latest committed
@@ -71,12 +72,14 @@ class Checkpoint(msgspec.Struct):
 
 
 class Entry(msgspec.Struct, tag="entry"):
-    """One finished tick."""
+    """One finished tick. ``resend``: the tick's last orders, which went out with the next Tick
+    after this entry was written (a Release, a Gone): a successor sends them again."""
 
     record: m.TickRecord
     delivered: list[TaskRecord]
     lost: list[TaskRecord]
     checkpoint: Checkpoint
+    resend: list[tuple[int, m.AnyMessage]] = []
 
 
 Line = Header | Incarnation | Entry | Sealed

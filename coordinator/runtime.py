@@ -107,14 +107,21 @@ class CoordinatorRuntime:
     def _send(self, out) -> None:
         """Journal what is finished, then send: no Tick goes out before the tick before it is
         journaled, so a restarted coordinator never lags behind what agents have executed."""
+        self._write_entries(out)
         self._journal()
         self.link.send_all(out)
 
     def _journal(self) -> None:
+        self._write_entries([])
+
+    def _write_entries(self, out) -> None:
+        entries = self.brain.entries
+        if entries and out:
+            entries[-1] = self.brain.with_resend(entries[-1], out)
         if self._journal_file is not None:
-            for entry in self.brain.entries:
+            for entry in entries:
                 self._journal_file.write(entry)
-        self.brain.entries.clear()
+        entries.clear()
         # the event record, one line per finished tick, written as the run goes
         while self._journaled < len(self.brain.records):
             rec = self.brain.records[self._journaled]
@@ -160,7 +167,13 @@ class CoordinatorRuntime:
         self._send(self.brain.freeze_before(gone + out))
         last = time.monotonic()
         turn_of, turn_since = None, time.monotonic()
+        # where the time goes: wall seconds spent in each phase of the tick
+        phases: dict[str, float] = collections.defaultdict(float)
+        phase, mark = self.brain.phase, time.perf_counter()
         while not self.brain.done:
+            now = time.perf_counter()
+            phases[phase] += now - mark
+            phase, mark = self.brain.phase, now
             planner = self.brain.current_planner
             if planner != turn_of:
                 turn_of, turn_since = planner, time.monotonic()
@@ -214,10 +227,12 @@ class CoordinatorRuntime:
         result = self.brain.result
         result.wall_seconds = time.perf_counter() - t0
         result.message_counts = dict(self.link.counters.by_type)
-        c = self.link.counters
-        self.wire = {"received": c.received, "sent": c.sent, "bytes_received": c.bytes_received,
-                     "bytes_sent": c.bytes_sent, "rejected": c.rejected, "foreign": c.foreign,
-                     "duplicates": c.duplicates}
+        agents: collections.Counter = collections.Counter()
+        for report in self.brain.reports.values():
+            agents.update(report.wire)
+        self.wire = self.link.counters.totals() | {
+            "agents": dict(agents), "agents_reporting": sum(1 for r in self.brain.reports.values() if r.wire),
+            "phase_seconds": {k: round(v, 4) for k, v in sorted(phases.items())}}
         return result
 
     def _refresh_trajectories(self) -> None:

@@ -212,6 +212,7 @@ class Report(Message, tag=True):
 
     astar_calls: int
     balance: float
+    wire: dict[str, int] = {}  # the agent's transport counters (over Zenoh)
 
 
 class Finished(Message, tag=True):

@@ -78,7 +78,12 @@ class Counters:
     rejected: int = 0
     foreign: int = 0
     duplicates: int = 0
+    echoes: int = 0  # own broadcasts heard back (Zenoh delivers them to the local subscriber)
     by_type: dict[str, int] = field(default_factory=dict)
+
+    def totals(self) -> dict[str, int]:
+        """Every counter but the per-type table."""
+        return {k: v for k, v in vars(self).items() if k != "by_type"}
 
 
 class Dedup:
@@ -149,6 +154,9 @@ class Link:
         if run is not None and msg.run != run:
             self.counters.foreign += 1
             return None
+        if msg.sender == self.me:
+            self.counters.echoes += 1
+            return msg
         name = type(msg).__name__
         self.counters.by_type[name] = self.counters.by_type.get(name, 0) + 1
         return msg

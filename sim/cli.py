@@ -49,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-balance", type=float, help=FIELD_HELP["max_balance"])
     p.add_argument("--delta-threshold", type=float, help=FIELD_HELP["delta_threshold"])
     p.add_argument("--loop", choices=("benchmark", "delay"), help=FIELD_HELP["loop"])
+    p.add_argument("--step-order", choices=("v2", "v1"), help=FIELD_HELP["step_order"])
     p.add_argument("--streams", choices=("keyed", "reference"), help=FIELD_HELP["streams"])
     p.add_argument("--planning-horizon", type=int, help=FIELD_HELP["planning_horizon"])
     p.add_argument("--max-iterations", type=int, help=FIELD_HELP["max_iterations"])
@@ -143,7 +144,8 @@ def format_table(summary: dict, base: SimConfig, n_seeds: int) -> str:
         rows.append([policy] + [_fmt(s[key], d) for _, key, d in TABLE])
     widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
     lines = [f"{base.grid}x{base.grid} grid ({base.size}x{base.size} with border), {base.agents} agents, "
-             f"T = {base.ticks}, {n_seeds} seed(s), {base.loop} loop, {base.streams} streams"
+             f"T = {base.ticks}, {n_seeds} seed(s), {base.loop} loop, {base.step_order} step order, "
+             f"{base.streams} streams"
              + (f", tau = {base.tau}" if any(p in summary for p in ("karma", "trip_karma")) else "")]
     for k, r in enumerate(rows):
         lines.append("  ".join(x.rjust(w) if c else x.ljust(w) for c, (x, w) in enumerate(zip(r, widths))))

@@ -19,17 +19,21 @@ from protocol import messages as m
 from sim.run import simulate
 
 
-def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]]):
+def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]], journal: list[Entry] | None = None,
+                     stops: dict[int, list[int]] | None = None):
     """The simulator's loop, but the coordinator dies after handling ``n`` messages of tick ``t``
     for each (t, n) (t = "ending": once n final reports are in): what it had sent and not yet
     delivered is lost, what is sent to it while it is away too, and a new one takes over from
-    the journal (the agents keep their state)."""
+    the journal (the agents keep their state). ``stops`` kill agents as :func:`simulate` does;
+    a resumed coordinator finds them missing, as the runtime does when they do not come back."""
     view = TrajectoryView(grid_of(cfg.size), cfg.depth)
     streams = make_streams(cfg.streams, cfg.seed)
     coord = CoordinatorBrain(cfg, streams=streams)
     coord.journaling = True
+    coord.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
+    dead: set[int] = set()
     agents = {a: AgentBrain(a, cfg, view=view, streams=streams) for a in coord.ids}
-    journal: list[Entry] = []
+    journal = [] if journal is None else journal
     pending = list(crashes)
     epoch = 0
     handled: Counter[int] = Counter()  # messages the coordinator handled, per tick
@@ -38,7 +42,9 @@ def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]]):
     def to_coordinator(msg):
         handled[coord.tick] += 1
         out = coord.handle(msg)
-        journal.extend(coord.entries)  # journaled before anything it made possible goes out
+        if coord.entries:  # journaled before anything it made possible goes out
+            coord.entries[-1] = coord.with_resend(coord.entries[-1], out)
+        journal.extend(coord.entries)
         coord.entries.clear()
         queue.extend((m.COORDINATOR, env) for env in out)
 
@@ -51,6 +57,7 @@ def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]]):
         if pending and (not queue or crash_now(*pending[0])):
             pending.pop(0)
             epoch += 1
+            dead |= set(coord.ids) - coord.live
             for item in list(queue):
                 if item[0] == m.COORDINATOR or item[1][0] == m.COORDINATOR:
                     queue.remove(item)
@@ -59,18 +66,23 @@ def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]]):
             coord = CoordinatorBrain.resume(cfg, "", entries, epoch)
             coord.journaling = True
             handled.clear()
-            queue.extend((m.COORDINATOR, env) for env in coord.resume_tick())
+            out = coord.resume_tick()
+            gone = [env for a in sorted(dead & coord.live) for env in coord.agent_gone(a)]
+            queue.extend((m.COORDINATOR, env) for env in coord.freeze_before(gone + out))
             continue
         sender, (dest, msg) = queue.popleft()
+        dead |= set(coord.ids) - coord.live
+        if sender in dead:
+            continue  # what a stopped agent had not yet handed over is lost
         if dest == ALL:
             for aid in sorted(agents):
-                if aid != sender:
+                if aid != sender and aid not in dead:
                     queue.extend((aid, env) for env in agents[aid].handle(msg))
             if sender != m.COORDINATOR:
                 to_coordinator(msg)
         elif dest == m.COORDINATOR:
             to_coordinator(msg)
-        else:
+        elif dest not in dead:
             queue.extend((dest, env) for env in agents[dest].handle(msg))
         if coord.done:
             break
@@ -92,12 +104,25 @@ def test_a_coordinator_resumed_from_its_journal_changes_nothing(policy, crashes)
     assert got.violations == [] and got.starving == []
 
 
-def test_a_resumed_run_after_a_stopped_agent_loses_no_delivery():
+@pytest.mark.parametrize("crashes", [[(20, 0)], [(20, 9)], [(35, 14)]])
+def test_resuming_in_the_v1_step_order_changes_nothing(crashes):
+    cfg = SimConfig(policy="utilitarian", grid=5, agents=10, ticks=60, seed=44, step_order="v1")
+    want, got = simulate(cfg), run_with_crashes(cfg, crashes)
+    assert got.metrics == want.metrics and got.records == want.records
+
+
+@pytest.mark.parametrize("crashes", [[(40, 9)], [(30, 0)], [(30, 6)], [(29, 200)]])
+def test_a_run_with_a_stopped_agent_resumes_unchanged(crashes):
+    # the stop lands at the start of tick 30; the coordinator dies long after it, or in the
+    # same breath (its Gone went out with the Tick after the journal was written), or just
+    # before it (the stop was never journaled: the successor finds the agent missing)
     cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=80, seed=42)
-    got = run_with_crashes(cfg, [(40, 9)])
-    want = simulate(cfg)
+    want = simulate(cfg, stops={30: [4]})
+    got = run_with_crashes(cfg, crashes, stops={30: [4]})
+    assert got.records == want.records and got.metrics == want.metrics
+    assert got.violations == []
     delivered = [e for r in got.records for e in r.tasks if e.kind == "delivered"]
-    assert len(delivered) == got.metrics["Completed Tasks"] == want.metrics["Completed Tasks"]
+    assert len(delivered) == got.metrics["Completed Tasks"]
 
 
 def _write(path, *items):
@@ -145,3 +170,17 @@ def test_damaged_journals_are_refused_with_a_reason(tmp_path, content, error):
 def test_a_missing_journal_is_a_clear_error(tmp_path):
     with pytest.raises(JournalError, match="cannot read the journal"):
         load(str(tmp_path / "nope.jsonl"))
+
+
+def test_a_checkpoint_that_does_not_fit_its_run_is_refused():
+    cfg = SimConfig(policy="karma", grid=5, agents=6, ticks=20, seed=3)
+    journal: list[Entry] = []
+    run_with_crashes(cfg, [], journal)
+    assert len(journal) == cfg.ticks
+    last = journal[-1]
+    foreign = msgspec.structs.replace(last, checkpoint=msgspec.structs.replace(last.checkpoint, live=[1, 2, 99]))
+    with pytest.raises(ValueError, match="does not fit"):
+        CoordinatorBrain.resume(cfg, "", journal[:-1] + [foreign], 1)
+    shorter = SimConfig(policy="karma", grid=5, agents=6, ticks=5, seed=3)
+    with pytest.raises(ValueError, match="does not fit"):
+        CoordinatorBrain.resume(shorter, "", journal, 1)

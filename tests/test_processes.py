@@ -60,6 +60,12 @@ def test_processes_over_zenoh_equal_the_simulator(policy, seed, tmp_path):
         assert any(n[7] is not None for n in negotiations), "no coin was tossed"
 
 
+def test_processes_equal_the_simulator_in_the_v1_step_order(tmp_path):
+    cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=100, seed=43, step_order="v1")
+    run, records = processes(cfg, tmp_path, world="v1-order")
+    assert_same(run, records, cfg)
+
+
 @pytest.mark.heavy
 @pytest.mark.parametrize("policy", POLICIES)
 def test_processes_equal_the_simulator_on_10x10(policy, tmp_path):

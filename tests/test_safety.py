@@ -7,6 +7,7 @@ import pytest
 from engine.config import SimConfig
 from engine.safety import check_tick
 from sim.batch import expand, run_many
+from sim.run import simulate
 
 POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
 
@@ -34,3 +35,14 @@ def test_no_violation_and_no_starving_agent_on_the_largest_scenario():
     configs = expand(SimConfig(grid=15, agents=80, ticks=100), POLICIES, range(41, 44))
     results = run_many(configs, progress=False)
     assert [(r.config.policy, r.config.seed) for r in results if r.violations or r.starving] == []
+
+
+@pytest.mark.parametrize("policy", ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"])
+def test_the_v1_step_order_is_safe_and_completes_fewer_tasks(policy):
+    # the paper's original order: a newly assigned agent idles a step, a delivering one another
+    v1 = [simulate(SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=s, step_order="v1"))
+          for s in range(41, 46)]
+    v2 = [simulate(SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=s)) for s in range(41, 46)]
+    assert all(r.violations == [] and r.starving == [] for r in v1)
+    done = [sum(r.metrics["Completed Tasks"] for r in runs) for runs in (v1, v2)]
+    assert done[0] < 0.9 * done[1]

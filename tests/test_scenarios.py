@@ -90,3 +90,21 @@ def test_three_agents_in_a_cycle_all_deliver(policy):
     delivered = sorted(a for _, kind, a in events(result) if kind == "delivered")
     assert delivered == [1, 2, 3]
     assert result.starving == []
+
+
+TWO_TRIPS = Layout(agents=((1, 1, 1),), tasks=(((2, 1), (3, 3)), ((1, 3), (3, 1))))
+
+
+@pytest.mark.parametrize("order, picked, delivered, reassigned", [("v2", 2, 6, 6), ("v1", 3, 7, 8)])
+def test_the_v1_step_order_plans_a_step_late_and_releases_after_assigning(order, picked, delivered, reassigned):
+    # v2: close, top up, assign, plan: a task assigned at t is planned at t and picked up at
+    # t + 1; the delivering agent gets its next task in the same step. v1 (the paper's code):
+    # plan, top up, assign, close: the newly assigned agent plans only at the next step, and the
+    # one delivering is released after that step's assignment, so it waits a step for its next.
+    cfg = SimConfig(policy="karma", grid=3, agents=1, ticks=20, seed=1, step_order=order)
+    result = simulate(cfg, layout=TWO_TRIPS)
+    assert result.violations == []
+    got = [(rec.tick, e.kind, e.task) for rec in result.records for e in rec.tasks
+           if e.kind in ("assigned", "picked", "delivered")][:4]
+    assert got == [(1, "assigned", 1), (picked, "picked", 1), (delivered, "delivered", 1),
+                   (reassigned, "assigned", 2)]
