@@ -10,7 +10,7 @@ from agent.brain import AgentBrain
 from engine.config import SimConfig
 from protocol import keys
 from protocol import messages as m
-from protocol.codec import ProtocolError, decode, encode
+from protocol.codec import encode
 from protocol.transport import Dedup, Link
 
 log = logging.getLogger(__name__)
@@ -84,13 +84,8 @@ class AgentRuntime:
 
     def _fetch_missing(self) -> None:
         for aid in self.brain.wanted():
-            for data in self.link.fetch(keys.trajectory(self.world, aid), timeout=0.5):
-                try:
-                    msg = decode(data)
-                except ProtocolError as exc:
-                    log.warning("bad trajectory reply from agent %d: %s", aid, exc)
-                    continue
-                if isinstance(msg, m.Trajectory) and msg.run == self.run_id:
+            for msg in self.link.query(keys.trajectory(self.world, aid), self.run_id, timeout=0.5):
+                if isinstance(msg, m.Trajectory):
                     self.link.send_all(self.brain.handle(msg))
 
     def run(self) -> int:
@@ -144,12 +139,7 @@ class AgentRuntime:
                 return 1
 
     def _ask_for_start(self) -> None:
-        for data in self.link.fetch(keys.start(self.world), timeout=0.2):
-            try:
-                msg = decode(data)
-            except ProtocolError as exc:
-                log.warning("bad start reply: %s", exc)
-                continue
+        for msg in self.link.query(keys.start(self.world), None, timeout=0.2):
             if isinstance(msg, m.Start):
                 self._start(msg)
                 return

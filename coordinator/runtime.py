@@ -13,7 +13,7 @@ from coordinator.journal import Header, Incarnation, JournalWriter, Resumed, Sea
 from engine.config import SimConfig
 from protocol import keys
 from protocol import messages as m
-from protocol.codec import ProtocolError, decode, encode, encode_record, record_line
+from protocol.codec import encode, encode_record, record_line
 from protocol.transport import Dedup, Link
 
 log = logging.getLogger(__name__)
@@ -238,13 +238,8 @@ class CoordinatorRuntime:
     def _refresh_trajectories(self) -> None:
         # Routes committed while no coordinator listened: a robot that stops later must block
         # the next cell of the route it really had.
-        for data in self.link.fetch(keys.trajectories(self.world), timeout=1.0):
-            try:
-                msg = decode(data)
-            except ProtocolError as exc:
-                log.warning("bad trajectory reply: %s", exc)
-                continue
-            if type(msg) is m.Trajectory and msg.run == self.run_id and msg.agent in self.brain.live:
+        for msg in self.link.query(keys.trajectories(self.world), self.run_id):
+            if type(msg) is m.Trajectory and msg.agent in self.brain.live:
                 known = self.brain.trajectories.get(msg.agent)
                 if known is None or msg.version > known.version:
                     self.brain.trajectories[msg.agent] = msg

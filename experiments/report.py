@@ -18,8 +18,11 @@ the authors' repository):
 - **Step order and task pool** (c8b4b1a): the paper's code planned before assigning and kept only
   n tasks in total, so a newly assigned robot idled a step and a delivering one waited another;
   the corrected loop closes deliveries, tops up ⌈n/2⌉ *spare* tasks, assigns, then plans. More
-  tasks are completed per step, by every policy.
-- **Pickups on the way** (5a1c486) count now; the paper's robots had to come back.
+  tasks are completed per step, by every policy. `step_order = "v1"` in a scenario runs the
+  paper's order with everything else corrected; on 5×5/10 it lands within about 2 % of the
+  paper's completed tasks and A\\* calls (`benchmarks/step_order.py`).
+- **Pickups on the way** (5a1c486) count now; the paper's robots had to come back (the v1
+  step order keeps that rule too).
 - **A\\*** (48ef676): the paper's heuristic was inadmissible after the goal, so resting paths were
   longer than needed.
 - **Negotiation fixes** (fca0c81, a146a27, c540e92, 211262b): Δ was computed on a corrupted

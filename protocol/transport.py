@@ -211,6 +211,15 @@ class Link:
                 out.append(reply.ok.payload.to_bytes())
         return out
 
+    def query(self, key: str, run: str | None, timeout: float = 1.0) -> list[Message]:
+        """The decoded replies of a query for this run (bad ones are logged and counted)."""
+        out = []
+        for data in self.fetch(key, timeout):
+            msg = self.decode(data, run)
+            if msg is not None:
+                out.append(msg)
+        return out
+
     def close(self) -> None:
         """Undeclare everything and close the session."""
         for t in self._tokens:
