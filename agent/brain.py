@@ -90,8 +90,7 @@ class AgentBrain:
         # Requests of the coordinator seen so far, and the answers given to them: a restarted
         # coordinator runs the interrupted tick again, and a request seen before is answered
         # as it was then (never executed twice, never counted twice for ``expect``).
-        self._seen: set[tuple] = set()
-        self._answers: dict[tuple, list[Envelope]] = {}
+        self._requests: dict[int, dict[tuple, list[Envelope]]] = {}  # tick -> key -> answers
         self._turn_key: tuple | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -154,9 +153,10 @@ class AgentBrain:
             return []
         key = _request_key(msg)
         if key is not None:
-            if key in self._seen:
-                return self._replay(key)
-            self._seen.add(key)
+            seen = self._requests.setdefault(msg.tick, {})
+            if key in seen:
+                return self._replay(seen[key])
+            seen[key] = []
         if kind in _COUNTED:
             self._got[msg.tick] += 1
         if not self._ready(msg):
@@ -167,17 +167,17 @@ class AgentBrain:
             out.extend(self._resume_waiting())
         return out
 
-    def _replay(self, key: tuple) -> list[Envelope]:
+    def _replay(self, answers: list[Envelope]) -> list[Envelope]:
         """The answers given to a request seen before, numbered anew (the receiver may have seen
         the old numbers); nothing while the first one is still being worked on."""
         out = []
-        for dest, msg in self._answers.get(key, ()):
+        for dest, msg in answers:
             self.seq += 1
             out.append((dest, msgspec.structs.replace(msg, seq=self.seq)))
         return out
 
-    def _answered(self, key: tuple, out: list[Envelope]) -> list[Envelope]:
-        self._answers[key] = list(out)
+    def _answered(self, tick: int, key: tuple, out: list[Envelope]) -> list[Envelope]:
+        self._requests.setdefault(tick, {})[key] = list(out)
         return out
 
     def _ready(self, msg: m.Message) -> bool:
@@ -236,7 +236,7 @@ class AgentBrain:
                 self.version = 1
                 traj = Traj.build(self.grid, self.id, 1, msg.tick, self.grid.cell(p.x, p.y), p.heading, ())
                 self.view.update(traj)
-                return self._answered(("start",), [(ALL, self._traj_msg(traj))])
+                return self._answered(msg.tick, ("start",), [(ALL, self._traj_msg(traj))])
         return []
 
     def _on_trajectory(self, msg: m.Trajectory) -> None:
@@ -249,23 +249,26 @@ class AgentBrain:
                                     self.grid.cell(msg.x, msg.y), msg.heading, msg.actions))
 
     def _on_tick(self, msg: m.Tick) -> list[Envelope]:
-        self.tick = msg.tick
-        self.view.set_tick(msg.tick)
-        for key in [k for k in self._answers if k[0] != "start" and k[1] < msg.tick - 1]:
-            del self._answers[key]  # a resumed run goes back one tick at most
-        self._seen = {k for k in self._seen if k[0] == "start" or k[1] >= msg.tick - 1}
+        t = msg.tick
+        self.tick = t
+        view = self.view
+        view.set_tick(t)
+        if len(self._requests) > 2:
+            for old in [k for k in self._requests if k < t - 1]:
+                del self._requests[old]  # a resumed run goes back one tick at most
+        tr = view.trajectories[self.id]
+        k = t - tr.t0
+        k = 0 if k < 0 else (k if k < tr.n else tr.n)
+        cell, heading, remaining = tr.cells[k], tr.heads[k], tr.n - k
         picked, min_task = None, 0
-        remaining = len(self.view.remaining(self.id))
-        if self.status != Status.IDLE:
-            cell = self.cell()
-            # v2 also counts passing over the pickup mid-route; v1 only a route that ended there
-            if remaining == 0 or (cell == self.target and not self._v1):
-                if self.status == Status.PICKUP and cell == self.pickup:
-                    picked, min_task = self.task, self._pick_up()
-        at_delivery = self.status == Status.CARRY and self.cell() == self.delivery
-        x, y = self.grid.xy(self.cell())
-        return self._answered(("tick", msg.tick), [(m.COORDINATOR, self._msg(
-            m.State, x=x, y=y, heading=self.heading(), status=int(self.status), task=self.task,
+        status = self.status
+        # v2 also counts passing over the pickup mid-route; v1 only a route that ended there
+        if status == Status.PICKUP and cell == self.pickup and (remaining == 0 or not self._v1):
+            picked, min_task = self.task, self._pick_up()
+        at_delivery = self.status == Status.CARRY and cell == self.delivery
+        x, y = self.grid.xy(cell)
+        return self._answered(t, ("tick",), [(m.COORDINATOR, self._msg(
+            m.State, x=x, y=y, heading=heading, status=int(self.status), task=self.task,
             remaining=remaining, balance=self.balance, version=self.version,
             at_delivery=at_delivery, picked=picked, min_task=min_task,
             astar_calls=self.planner.calls))])
@@ -288,12 +291,12 @@ class AgentBrain:
             ack = self._msg(m.AssignAck, task=msg.task, status=int(self.status),
                             min_pickup=min_time(self.grid, self.cell(), self.heading(), self.pickup),
                             picked=False, min_task=0)
-        return self._answered(("assign", msg.tick, msg.task), [(m.COORDINATOR, ack)])
+        return self._answered(msg.tick, ("assign", msg.task), [(m.COORDINATOR, ack)])
 
     def _on_end(self, msg: m.End) -> list[Envelope]:
         self.tick = msg.tick
         self.reported = True
-        return self._answered(("end", msg.tick), [(m.COORDINATOR, self._msg(
+        return self._answered(msg.tick, ("end",), [(m.COORDINATOR, self._msg(
             m.Report, astar_calls=self.planner.calls, balance=self.balance, wire=dict(self.wire_stats)))])
 
     def _on_finished(self, msg: m.Finished) -> list[Envelope]:
@@ -339,7 +342,7 @@ class AgentBrain:
     # ------------------------------------------------------------------ the planner's side
     def _on_turn(self, msg: m.Turn) -> list[Envelope]:
         self.tick = msg.tick
-        self._turn_key = ("turn", msg.tick, msg.index)
+        self._turn_key = (msg.tick, ("turn", msg.index))
         self._turn = self._plan_turn(msg.tick)
         return self._drive(None)
 
@@ -421,8 +424,9 @@ class AgentBrain:
                 if not conflicts:
                     route = pi
                     break
-                j = self.planner.prioritise(view, me, goal, considered, conflicts, len(pi),
-                                            self.streams.conflict_shuffle(t, me, it))
+                # a lone conflict needs no shuffle: no generator is made for it
+                shuffle = self.streams.conflict_shuffle(t, me, it) if len(conflicts) > 1 else None
+                j = self.planner.prioritise(view, me, goal, considered, conflicts, len(pi), shuffle)
                 delta_i = self.planner.own_cost(view, me, goal, j, len(pi))
                 bid = yield _ASK, (j, self._msg(m.Offer, to=j, round=it, actions=list(pi),
                                                 delta_i=_wire(delta_i), balance=self.balance,
@@ -482,7 +486,7 @@ class AgentBrain:
         self.cases.update(cases)
         done = self._msg(m.PlanDone, agent=self.id, route_len=route_len, versions=self._versions(),
                          negotiations=negotiations, restores=restores, cases=dict(cases))
-        self._answered(self._turn_key, [(m.COORDINATOR, done)])
+        self._answered(*self._turn_key, [(m.COORDINATOR, done)])
         return done
 
     _HANDLERS: dict = {
@@ -504,20 +508,21 @@ class AgentBrain:
 
 
 def _request_key(msg: m.Message) -> tuple | None:
-    """What identifies a coordinator's request across its restarts (None: not a request)."""
+    """What identifies a coordinator's request of a tick across its restarts (None: not a
+    request)."""
     kind = type(msg)
     if kind is m.Tick:
-        return ("tick", msg.tick)
+        return ("tick",)
     if kind is m.Turn:
-        return ("turn", msg.tick, msg.index)
+        return ("turn", msg.index)
     if kind is m.Assign:
-        return ("assign", msg.tick, msg.task)
+        return ("assign", msg.task)
     if kind is m.Release:
-        return ("release", msg.tick, msg.task)
+        return ("release", msg.task)
     if kind is m.End:
-        return ("end", msg.tick)
+        return ("end",)
     if kind is m.Freeze:
-        return ("freeze", msg.tick)
+        return ("freeze",)
     if kind is m.Start:
         return ("start",)
     return None
