@@ -36,8 +36,9 @@ from protocol import messages as m
 log = logging.getLogger(__name__)
 
 ALL = -1  # destination: every agent (and the coordinator)
-# Messages addressed to one agent that the next Tick counts (see Tick.expect).
-_COUNTED = (m.Release, m.Assign, m.Turn, m.Decision, m.Restore)
+# Messages of a tick that change an agent's state, counted for Tick.expect, Turn.expect and
+# Offer.expect (a Levy is a broadcast; an agent does not count its own).
+_COUNTED = (m.Release, m.Assign, m.Turn, m.Decision, m.Restore, m.Levy)
 _ASK, _SEND = 0, 1
 
 Envelope = tuple[int, m.Message]
@@ -92,6 +93,7 @@ class AgentBrain:
         # as it was then (never executed twice, never counted twice for ``expect``).
         self._requests: dict[int, dict[tuple, list[Envelope]]] = {}  # tick -> key -> answers
         self._turn_key: tuple | None = None
+        self._partners_owed: dict[int, int] = {}  # this tick's counts of the others, from the Turn
 
     # ------------------------------------------------------------------ helpers
     def _msg(self, cls, **kw) -> m.Message:
@@ -157,7 +159,7 @@ class AgentBrain:
             if key in seen:
                 return self._replay(seen[key])
             seen[key] = []
-        if kind in _COUNTED:
+        if kind in _COUNTED and msg.sender != self.id:
             self._got[msg.tick] += 1
         if not self._ready(msg):
             self._waiting.append(msg)
@@ -182,16 +184,18 @@ class AgentBrain:
 
     def _ready(self, msg: m.Message) -> bool:
         kind = type(msg)
-        if kind is m.Turn or kind is m.Offer:
-            return not self.missing(msg.versions)
+        if kind is m.Turn:
+            return not self.missing(msg.versions) and self._got[msg.tick] >= self._owed(msg)
+        if kind is m.Offer:
+            return not self.missing(msg.versions) and self._got[msg.tick] >= msg.expect
         if kind is m.Tick:
             return self._got[msg.tick - 1] >= self._owed(msg)
         if kind is m.End:
             return self._got[msg.tick] >= self._owed(msg)
         return True
 
-    def _owed(self, tick: m.Tick | m.End) -> int:
-        for a, n in tick.expect:
+    def _owed(self, msg: m.Tick | m.End | m.Turn) -> int:
+        for a, n in msg.expect:
             if a == self.id:
                 return n
         return 0
@@ -343,6 +347,7 @@ class AgentBrain:
     def _on_turn(self, msg: m.Turn) -> list[Envelope]:
         self.tick = msg.tick
         self._turn_key = (msg.tick, ("turn", msg.index))
+        self._partners_owed = dict(msg.expect)
         self._turn = self._plan_turn(msg.tick)
         return self._drive(None)
 
@@ -402,9 +407,10 @@ class AgentBrain:
         restores: list[int] = []
         yielded: dict[int, tuple[int, ...]] = {}
         cases: Counter[str] = Counter()
+        levies = 0
         goal = self.target
         if goal is None or view.remaining(me):
-            yield _SEND, (m.COORDINATOR, self._done(0, negotiations, restores, cases))
+            yield _SEND, (m.COORDINATOR, self._done(0, negotiations, restores, cases, 0))
             return
         route = None
         if cfg.negotiates:
@@ -430,7 +436,8 @@ class AgentBrain:
                 delta_i = self.planner.own_cost(view, me, goal, j, len(pi))
                 bid = yield _ASK, (j, self._msg(m.Offer, to=j, round=it, actions=list(pi),
                                                 delta_i=_wire(delta_i), balance=self.balance,
-                                                versions=self._versions()))
+                                                versions=self._versions(),
+                                                expect=self._partners_owed.get(j, 0) + levies))
                 delta_j = _unwire(bid.delta_j)
                 coin = None
                 if bid.has_alternative:
@@ -453,11 +460,13 @@ class AgentBrain:
                     else:
                         levy = True
                 new_version = view.trajectories[j].version + 1 if other_yields else 0
+                self._partners_owed[j] = self._partners_owed.get(j, 0) + 1  # j counts it too
                 yield _SEND, (j, self._msg(m.Decision, to=j, round=it, other_yields=other_yields,
                                            coin=coin, version=new_version, payment=payment))
                 if levy:
                     yielder, d = (j, delta_j) if other_yields else (me, delta_i)
                     self._apply_levy(yielder, d)
+                    levies += 1
                     yield _SEND, (ALL, self._msg(m.Levy, yielder=yielder, delta=d, round=it))
                 cases[case_key(bid.idle, delta_i, bid.has_alternative, other_yields)] += 1
                 negotiations.append(m.NegotiationRecord(
@@ -480,12 +489,12 @@ class AgentBrain:
                 view.update(Traj.build(self.grid, j, version, t, view.cell(j), view.heading(j), actions))
                 restores.append(j)
                 yield _SEND, (j, self._msg(m.Restore, to=j, version=version, actions=list(actions)))
-        yield _SEND, (m.COORDINATOR, self._done(len(route or ()), negotiations, restores, cases))
+        yield _SEND, (m.COORDINATOR, self._done(len(route or ()), negotiations, restores, cases, levies))
 
-    def _done(self, route_len, negotiations, restores, cases) -> m.PlanDone:
+    def _done(self, route_len, negotiations, restores, cases, levies) -> m.PlanDone:
         self.cases.update(cases)
         done = self._msg(m.PlanDone, agent=self.id, route_len=route_len, versions=self._versions(),
-                         negotiations=negotiations, restores=restores, cases=dict(cases))
+                         negotiations=negotiations, restores=restores, cases=dict(cases), levies=levies)
         self._answered(*self._turn_key, [(m.COORDINATOR, done)])
         return done
 

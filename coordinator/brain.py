@@ -391,7 +391,9 @@ class CoordinatorBrain:
             a = self._order[self._turn]
             self._turn += 1
             versions = sorted(self.versions.items())
-            return [self._to(a, m.Turn, agent=a, index=self._turn - 1, versions=versions)]
+            self._owed[a] += 1  # the Turn itself: the planner counts it too
+            return [(a, self._msg(m.Turn, agent=a, index=self._turn - 1, versions=versions,
+                                  expect=sorted(self._owed.items())))]
         if self.config.step_order == "v1":
             self._top_up()
             return self._assign_phase()
@@ -411,6 +413,10 @@ class CoordinatorBrain:
             self._owed[n.other] += 1  # its Decision
         for j in msg.restores:
             self._owed[j] += 1
+        if msg.levies:
+            for a in self.live:
+                if a != msg.sender:
+                    self._owed[a] += msg.levies
         self.cases.update(msg.cases)
         return self._next_turn()
 

@@ -106,11 +106,15 @@ class AssignAck(Message, tag=True):
 
 class Turn(Message, tag=True):
     """Coordinator → agent: your planning turn in this tick; plan once your cache holds at
-    least these trajectory versions (what the previous planner ended with)."""
+    least these trajectory versions (what the previous planner ended with), and once you have
+    the orders and outcomes of this tick counted in ``expect`` for you. ``expect`` holds every
+    agent's count so far (a planner's Offer passes its partner's on): messages of different
+    senders may overtake each other, and an answer must not come from a stale state."""
 
     agent: int
     index: int
     versions: list[tuple[int, int]] = []
+    expect: list[tuple[int, int]] = []
 
 
 class NegotiationRecord(msgspec.Struct, frozen=True, array_like=True):
@@ -137,6 +141,7 @@ class PlanDone(Message, tag=True):
     negotiations: list[NegotiationRecord]
     restores: list[int]
     cases: dict[str, int]
+    levies: int = 0  # Levy broadcasts sent (pay-to-society)
 
 
 class Offer(Message, tag=True):
@@ -148,6 +153,7 @@ class Offer(Message, tag=True):
     delta_i: int | None
     balance: float
     versions: list[tuple[int, int]]
+    expect: int = 0  # this tick's orders and outcomes you must have handled before you bid
 
 
 class Bid(Message, tag=True):

@@ -24,9 +24,10 @@ def _args(cfg: SimConfig) -> list[str]:
     return config_to_args(cfg)
 
 
-def processes(cfg: SimConfig, tmp_path, world: str = "w", hub: bool = False, port: int | None = None):
+def processes(cfg: SimConfig, tmp_path, world: str = "w", hub: bool = False, port: int | None = None,
+              extra: list[str] | None = None):
     js, ev = tmp_path / f"{world}.json", tmp_path / f"{world}.jsonl"
-    rc = run_world(_args(cfg), cfg.agents, world=world, hub=hub, port=port, json_out=str(js),
+    rc = run_world(_args(cfg) + (extra or []), cfg.agents, world=world, hub=hub, port=port, json_out=str(js),
                    events_out=str(ev), timeout=240)
     assert rc == 0
     run = json.loads(js.read_text())["runs"][0]
@@ -58,6 +59,13 @@ def test_processes_over_zenoh_equal_the_simulator(policy, seed, tmp_path):
         assert any(n[8] for n in negotiations), "no agent ever yielded"
     if policy in ("utilitarian", "karma", "trip_karma"):
         assert any(n[7] is not None for n in negotiations), "no coin was tossed"
+
+
+def test_processes_equal_the_simulator_with_pay_to_society(tmp_path):
+    # every Levy is a broadcast that changes balances: counted, like every order and outcome
+    cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=100, seed=42, payment="society")
+    run, records = processes(cfg, tmp_path, world="society")
+    assert_same(run, records, cfg)
 
 
 def test_processes_equal_the_simulator_in_the_v1_step_order(tmp_path):
@@ -121,8 +129,9 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
     stop = threading.Event()
 
     def inject():
-        class A:  # the common zenoh flags
-            mode, multicast_scouting, no_gossip, lease_ms, cfg = "peer", False, False, None, []
+        class A:  # the common zenoh flags; retry the connection often: the world starts later
+            mode, multicast_scouting, no_gossip, lease_ms = "peer", False, False, None
+            cfg = ['connect/retry:{"period_init_ms": 50, "period_max_ms": 200}']
             listen, connect = ["tcp/127.0.0.1:0"], [f"tcp/127.0.0.1:{port}"]
         s = zenoh.open(zenoh_config(A()))
         try:
@@ -141,7 +150,8 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
     t = threading.Thread(target=inject)
     t.start()
     try:
-        run, records = processes(cfg, tmp_path, world="junk", port=port)
+        # paced, so that the garbage surely meets the run (it connects once the world listens)
+        run, records = processes(cfg, tmp_path, world="junk", port=port, extra=["--rate", "30"])
     finally:
         stop.set()
         t.join()
