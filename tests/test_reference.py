@@ -25,3 +25,15 @@ def test_reference_row_is_reproduced_digit_for_digit(row):
 def test_the_file_holds_every_policy_and_both_loops():
     assert len(ROWS) == 55
     assert {r["loop"] for r in ROWS} == {"benchmark", "delay"}
+
+
+ROWS_15 = load("v2_benchmark_15x15_T100.jsonl")
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("row", ROWS_15, ids=[describe(r).replace(" ", "_") for r in ROWS_15])
+def test_reference_row_on_15x15_is_reproduced_digit_for_digit(row):
+    # for the benchmark run (pytest -m heavy): the largest scenario, 80 agents, every policy
+    result = simulate(config_of(row))
+    assert differences(row, result.row()) == []
+    assert result.violations == []
