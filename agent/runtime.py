@@ -83,10 +83,10 @@ class AgentRuntime:
         return self.brain.finished
 
     def _fetch_missing(self) -> None:
-        for aid in self.brain.wanted():
-            for msg in self.link.query(keys.trajectory(self.world, aid), self.run_id, timeout=0.5):
-                if isinstance(msg, m.Trajectory):
-                    self.link.send_all(self.brain.handle(msg))
+        wanted = [keys.trajectory(self.world, aid) for aid in self.brain.wanted()]
+        for msg in self.link.query(wanted, self.run_id, timeout=0.5):
+            if isinstance(msg, m.Trajectory):
+                self.link.send_all(self.brain.handle(msg))
 
     def run(self) -> int:
         """Serve until the coordinator ends the run (0) or stays away too long (1)."""

@@ -203,15 +203,18 @@ class Link:
                 query.reply(key, data)
         self._queryables.append(self.session.declare_queryable(key, on_query))
 
-    def fetch(self, key: str, timeout: float = 1.0) -> list[bytes]:
-        """Replies of a query (possibly none)."""
+    def fetch(self, key: str | list[str], timeout: float = 1.0) -> list[bytes]:
+        """Replies of a query, or of several asked at once (possibly none): the wait is the
+        longest one's, not their sum, when some queryable cannot be reached yet."""
+        pending = [self.session.get(k, timeout=timeout) for k in ([key] if isinstance(key, str) else key)]
         out = []
-        for reply in self.session.get(key, timeout=timeout):
-            if reply.ok is not None:
-                out.append(reply.ok.payload.to_bytes())
+        for replies in pending:
+            for reply in replies:
+                if reply.ok is not None:
+                    out.append(reply.ok.payload.to_bytes())
         return out
 
-    def query(self, key: str, run: str | None, timeout: float = 1.0) -> list[Message]:
+    def query(self, key: str | list[str], run: str | None, timeout: float = 1.0) -> list[Message]:
         """The decoded replies of a query for this run (bad ones are logged and counted)."""
         out = []
         for data in self.fetch(key, timeout):
