@@ -9,6 +9,7 @@ shows where the wall time goes.
 
     python benchmarks/processes.py                    # 10 and 30 agents, mesh and hub
     python benchmarks/processes.py --agents 10,30,80 --ticks 50
+    python benchmarks/processes.py --agents 80 --modes hub --bid-timeout 10
 """
 
 from __future__ import annotations
@@ -52,7 +53,10 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=100)
     ap.add_argument("--policy", default="karma")
     ap.add_argument("--modes", default="mesh,hub")
+    ap.add_argument("--bid-timeout", type=float, default=None,
+                    help="agents' --bid-timeout (raise it for 80 agents on a small machine)")
     args = ap.parse_args()
+    agent_args = ["--bid-timeout", str(args.bid_timeout)] if args.bid_timeout else None
     print(f"{'scenario':12} {'mode':5} {'ticks/s':>8} {'sim':>7} {'msgs in':>8} {'bytes in':>9} "
           f"{'deliv/tick':>10} {'budget':>7} {'ratio':>6}  {'time: states / acks / planning':30} same")
     print(f"{'':12} {'':5} {'':>8} {'':>7} {'/agent/tick':>18} {'':>9}")
@@ -65,7 +69,8 @@ def main() -> int:
             out, events = tmp / "run.json", tmp / "events.jsonl"
             t0 = time.perf_counter()
             rc = run_world(config_to_args(cfg), n, world=f"bench{n}{mode}", hub=mode == "hub",
-                           json_out=str(out), events_out=str(events), timeout=1800)
+                           json_out=str(out), events_out=str(events), timeout=1800,
+                           extra_agent_args=agent_args)
             total = time.perf_counter() - t0
             if rc != 0:
                 print(f"{cfg.grid}x{cfg.grid}/{n:<5} {mode:5} failed (exit {rc})")
