@@ -85,7 +85,6 @@ class AgentBrain:
         self._waiting: list[m.Message] = []
         self._got: Counter[int] = Counter()  # per tick: orders and outcomes received
         self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
-        self.reported = False  # the final Report went out
         self.finished = False  # the coordinator has the result: the agent may leave
         self.wire_stats: dict[str, int] = {}  # transport counters for the final Report (runtime)
         # Requests of the coordinator seen so far, and the answers given to them: a restarted
@@ -261,13 +260,11 @@ class AgentBrain:
             for old in [k for k in self._requests if k < t - 1]:
                 del self._requests[old]  # a resumed run goes back one tick at most
         tr = view.trajectories[self.id]
-        k = t - tr.t0
-        k = 0 if k < 0 else (k if k < tr.n else tr.n)
+        k = tr.offset(t)
         cell, heading, remaining = tr.cells[k], tr.heads[k], tr.n - k
         picked, min_task = None, 0
-        status = self.status
         # v2 also counts passing over the pickup mid-route; v1 only a route that ended there
-        if status == Status.PICKUP and cell == self.pickup and (remaining == 0 or not self._v1):
+        if self.status == Status.PICKUP and cell == self.pickup and (remaining == 0 or not self._v1):
             picked, min_task = self.task, self._pick_up()
         at_delivery = self.status == Status.CARRY and cell == self.delivery
         x, y = self.grid.xy(cell)
@@ -299,7 +296,6 @@ class AgentBrain:
 
     def _on_end(self, msg: m.End) -> list[Envelope]:
         self.tick = msg.tick
-        self.reported = True
         return self._answered(msg.tick, ("end",), [(m.COORDINATOR, self._msg(
             m.Report, astar_calls=self.planner.calls, balance=self.balance, wire=dict(self.wire_stats)))])
 

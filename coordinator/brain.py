@@ -193,7 +193,7 @@ class CoordinatorBrain:
             if msg.agent in self.live and msg.version > self.versions.get(msg.agent, 0):
                 self.versions[msg.agent] = msg.version
                 self.trajectories[msg.agent] = msg
-            if self.phase == "starting" and self.live <= set(self.versions):
+            if self._all_started():
                 return self._begin_tick(1)
             return []
         if kind is m.State:
@@ -205,6 +205,10 @@ class CoordinatorBrain:
         if kind is m.Report:
             return self._on_report(msg)
         return []
+
+    def _all_started(self) -> bool:
+        """Whether the run is starting and every agent still in it has published its start pose."""
+        return self.phase == "starting" and self.live <= set(self.versions)
 
     def _begin_tick(self, t: int) -> list[Envelope]:
         if t > self.config.ticks:
@@ -293,20 +297,19 @@ class CoordinatorBrain:
         return out
 
     def _top_up(self) -> None:
-        """Spawn tasks: v2 keeps ceil(n/2) unassigned spares, v1 keeps n tasks in all."""
+        """Spawn tasks until the pool is full, or until no task fits."""
         if self.layout is not None and not self.layout.spawn_tasks:
             return
-        if self.config.step_order == "v1":
-            def short() -> bool:
-                return len(self.tasks) < len(self.ids)
-        else:
-            spare = (len(self.ids) + 1) // 2
-
-            def short() -> bool:
-                return sum(1 for task in self.tasks if task.agent is None) < spare
-        while short():
+        while self._pool_short():
             if not self._spawn_task(self.tick):
                 break
+
+    def _pool_short(self) -> bool:
+        """v2 keeps ceil(n/2) unassigned spare tasks; v1 keeps n tasks in all."""
+        n = len(self.ids)
+        if self.config.step_order == "v1":
+            return len(self.tasks) < n
+        return sum(1 for task in self.tasks if task.agent is None) < (n + 1) // 2
 
     def _assign_phase(self) -> list[Envelope]:
         """Hand out tasks; the tick goes on once every AssignAck is in."""
@@ -499,11 +502,14 @@ class CoordinatorBrain:
             again.append((dest, msgspec.structs.replace(msg, seq=self.seq)))
         return again + self._begin_tick(self.tick + 1)
 
-    @staticmethod
-    def with_resend(entry: Entry, out: list[Envelope]) -> Entry:
-        """``entry`` with the orders of ``out`` that precede its next Tick (or End)."""
+    def take_entries(self, out: list[Envelope]) -> list[Entry]:
+        """The journal entries finished since the last call, for writing before ``out`` is sent;
+        the last one keeps the orders of ``out`` that precede its next Tick (or End)."""
+        entries, self.entries = self.entries, []
         k = next((i for i, (_, msg) in enumerate(out) if type(msg) in (m.Tick, m.End)), len(out))
-        return msgspec.structs.replace(entry, resend=list(out[:k])) if k else entry
+        if entries and k:
+            entries[-1] = msgspec.structs.replace(entries[-1], resend=list(out[:k]))
+        return entries
 
     def freeze_before(self, out: list[Envelope]) -> list[Envelope]:
         """``out`` with a Freeze put before its Tick if an agent stopped since the last one:
@@ -580,7 +586,7 @@ class CoordinatorBrain:
                 out.extend(self._acks_complete())
         elif self.phase == "planning" and self._turn > 0 and self._order[self._turn - 1] == aid:
             out.extend(self._next_turn())
-        elif self.phase == "starting" and self.live <= set(self.versions):
+        elif self._all_started():
             out.extend(self._begin_tick(1))
         return out
 

@@ -36,13 +36,14 @@ def write_result(path: str, result, wire: dict | None = None) -> None:
 
 
 def _take_over(args, config: SimConfig):
-    """The journal's unfinished run, to resume (its own world and run id replace the command
-    line's); None when its run is over and the file may be journaled into afresh."""
+    """The journal's unfinished run to resume and its configuration (its own world and run id
+    replace the command line's); (None, ``config``) when its run is over and the file may be
+    journaled into afresh."""
     from coordinator.journal import load
 
     resume = load(args.journal)
     if resume.sealed:
-        return None  # a finished run: overwritten, as --json and --events are
+        return None, config  # a finished run: overwritten, as --json and --events are
     if not args.resume:
         raise ValueError(f"{args.journal} holds the journal of an unfinished run (tick {len(resume.entries)}): "
                          "take it over with --resume, or journal into another file")
@@ -56,7 +57,7 @@ def _take_over(args, config: SimConfig):
     if args.run_id and args.run_id != resume.header.run:
         raise ValueError(f"the journal belongs to run {resume.header.run!r}, not {args.run_id!r}")
     args.world, args.run_id = resume.header.world, resume.header.run
-    return resume
+    return resume, theirs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,9 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume and not args.journal:
             raise ValueError("--resume needs the --journal to resume from")
         if args.journal and os.path.exists(args.journal) and os.path.getsize(args.journal) > 0:
-            resume = _take_over(args, config)
-            if resume is not None:
-                config = SimConfig.from_dict(resume.header.config)
+            resume, config = _take_over(args, config)
         zconf = zenoh_config(args)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))

@@ -107,21 +107,13 @@ class CoordinatorRuntime:
     def _send(self, out) -> None:
         """Journal what is finished, then send: no Tick goes out before the tick before it is
         journaled, so a restarted coordinator never lags behind what agents have executed."""
-        self._write_entries(out)
-        self._journal()
+        self._journal(out)
         self.link.send_all(out)
 
-    def _journal(self) -> None:
-        self._write_entries([])
-
-    def _write_entries(self, out) -> None:
-        entries = self.brain.entries
-        if entries and out:
-            entries[-1] = self.brain.with_resend(entries[-1], out)
-        if self._journal_file is not None:
-            for entry in entries:
+    def _journal(self, out) -> None:
+        for entry in self.brain.take_entries(out):
+            if self._journal_file is not None:
                 self._journal_file.write(entry)
-        entries.clear()
         # the event record, one line per finished tick, written as the run goes
         while self._journaled < len(self.brain.records):
             rec = self.brain.records[self._journaled]

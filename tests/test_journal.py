@@ -42,10 +42,7 @@ def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]], journal: li
     def to_coordinator(msg):
         handled[coord.tick] += 1
         out = coord.handle(msg)
-        if coord.entries:  # journaled before anything it made possible goes out
-            coord.entries[-1] = coord.with_resend(coord.entries[-1], out)
-        journal.extend(coord.entries)
-        coord.entries.clear()
+        journal.extend(coord.take_entries(out))  # journaled before anything it made possible goes out
         queue.extend((m.COORDINATOR, env) for env in out)
 
     def crash_now(t, n) -> bool:
