@@ -40,7 +40,8 @@ def run_record(run: Run) -> dict:
         "violations": len(result.violations),
         "starving": len(result.starving),
         "wall_seconds": result.wall_seconds,
-        "task_times": [t.task_time() for t in tasks],
+        # the same task time as the run's metrics (v1: from spawn, as the paper's code measured)
+        "task_times": [t.task_time(run.config.step_order == "v1") for t in tasks],
         "service_times": [t.service_time() for t in tasks],
         "cumulative_delays": [float(sum(t.delay() for t in lst)) for lst in result.completed.values()],
         "fairness_over_time": fairness_over_time(result.completed, run.config.ticks),
