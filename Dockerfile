@@ -6,10 +6,12 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY engine ./engine
 COPY protocol ./protocol
+COPY cli ./cli
 COPY agent ./agent
 COPY coordinator ./coordinator
 COPY sim ./sim
 COPY experiments ./experiments
+COPY viz ./viz
 COPY analyses ./analyses
 COPY reference ./reference
 RUN pip install --no-cache-dir . && useradd --create-home karma

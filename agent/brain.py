@@ -1,47 +1,34 @@
 """The agent brain: messages in, messages out, no sockets (DESIGN.md layer 3).
 
-It alone owns its pose, route, task and Karma balance. Its planning turn is a generator that
-yields the messages it sends; a message that needs an answer (an Offer) suspends the turn
-until the Bid arrives, so the same brain runs over an in-memory bus or over Zenoh.
+It alone owns its pose, route, task and Karma balance. Its planning turn is the engine's
+Algorithm 1 (:func:`engine.turn.plan_turn`); the brain only turns the turn's requests into
+messages and the answers back into values, so the same brain runs over an in-memory bus or
+over Zenoh.
 """
 
 from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 
 import msgspec
 
+from engine import karma
 from engine.astar import min_time
 from engine.config import SimConfig
 from engine.grid import grid_of
-from engine.negotiation import (
-    RULES,
-    Limits,
-    Sides,
-    case_key,
-    peer_payment,
-    society_credit,
-    society_debit,
-    society_share,
-)
 from engine.planning import Planner
 from engine.reservations import Trajectory as Traj
 from engine.reservations import TrajectoryView
-from engine.streams import make_streams, toss
+from engine.steps import STEP_ORDERS
+from engine.streams import make_streams
+from engine.turn import SILENT, Ask, Bid, Rules, Settled, TurnOutcome, bid_for, plan_turn, transfers_of
 from engine.types import INF, Status
 from protocol import messages as m
+from protocol.messages import ALL, COORDINATOR, COUNTED, Envelope
 
 log = logging.getLogger(__name__)
-
-ALL = -1  # destination: every agent (and the coordinator)
-# Messages of a tick that change an agent's state, counted for Tick.expect, Turn.expect and
-# Offer.expect (a Levy is a broadcast; an agent does not count its own).
-_COUNTED = (m.Release, m.Assign, m.Turn, m.Decision, m.Restore, m.Levy)
-_ASK, _SEND = 0, 1
-
-Envelope = tuple[int, m.Message]
 
 
 def _wire(delta: int) -> int | None:
@@ -50,6 +37,18 @@ def _wire(delta: int) -> int | None:
 
 def _unwire(delta: int | None) -> int:
     return INF if delta is None else delta
+
+
+#: What identifies a coordinator's request within its tick, across the coordinator's restarts.
+_REQUEST_KEYS: dict[type, Callable[[m.Message], tuple]] = {
+    m.Start: lambda msg: ("start",),
+    m.Tick: lambda msg: ("tick",),
+    m.Release: lambda msg: ("release", msg.task),
+    m.Assign: lambda msg: ("assign", msg.task),
+    m.Turn: lambda msg: ("turn", msg.index),
+    m.Freeze: lambda msg: ("freeze",),
+    m.End: lambda msg: ("end",),
+}
 
 
 class AgentBrain:
@@ -66,9 +65,8 @@ class AgentBrain:
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
         self.planner = Planner(self.grid, config.planning_horizon, config.max_iterations,
                                exact=config.exact_planner)
-        self.limits = Limits(config.min_balance, config.max_balance)
-        self._v1 = config.step_order == "v1"
-        self.n_agents = config.agents
+        self.rules = Rules.of(config)
+        self.order = STEP_ORDERS[config.step_order]
         self.status = Status.IDLE
         self.task: int | None = None
         self.pickup = -1
@@ -78,26 +76,36 @@ class AgentBrain:
         self.tick = 0
         self.seq = 0
         self.cases: Counter[str] = Counter()
-        self._turn: Generator | None = None
-        self._bids: dict[tuple[int, int, int], list[int]] = {}  # (tick, planner, round) -> alt
-        # A Turn or an Offer that needs trajectories this agent has not seen yet waits here
-        # until they arrive (over a network nothing orders messages of different senders).
-        self._waiting: list[m.Message] = []
-        self._got: Counter[int] = Counter()  # per tick: orders and outcomes received
-        self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
         self.finished = False  # the coordinator has the result: the agent may leave
         self.wire_stats: dict[str, int] = {}  # transport counters for the final Report (runtime)
+        # A Turn or an Offer that needs trajectories or orders this agent has not seen yet waits
+        # here until they arrive (over a network nothing orders messages of different senders).
+        self._waiting: list[m.Message] = []
+        self._got: Counter[int] = Counter()  # per tick: counted messages received
         # Requests of the coordinator seen so far, and the answers given to them: a restarted
         # coordinator runs the interrupted tick again, and a request seen before is answered
         # as it was then (never executed twice, never counted twice for ``expect``).
         self._requests: dict[int, dict[tuple, list[Envelope]]] = {}  # tick -> key -> answers
+        # the planner's side of a turn
+        self._turn: Generator | None = None
         self._turn_key: tuple | None = None
-        self._partners_owed: dict[int, int] = {}  # this tick's counts of the others, from the Turn
+        self._turn_expect: dict[int, int] = {}  # what each agent has been sent this tick before the turn
+        self._sent: Counter[int] = Counter()  # counted messages this turn sent, per destination
+        self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
+        # the other side: bids given, settled when their Decision comes
+        self._offers: dict[tuple[int, int, int], tuple[m.Offer, Bid]] = {}  # (tick, planner, round)
+        self._settled: set[tuple[int, int, int]] = set()
 
     # ------------------------------------------------------------------ helpers
     def _msg(self, cls, **kw) -> m.Message:
         self.seq += 1
         return cls(run=self.run, tick=self.tick, sender=self.id, seq=self.seq, **kw)
+
+    def _send(self, dest: int, cls, **kw) -> Envelope:
+        """A message of this turn, counted for the receivers' ``expect`` when its kind is."""
+        if cls in COUNTED:
+            self._sent[dest] += 1
+        return dest, self._msg(cls, **kw)
 
     @property
     def target(self) -> int | None:
@@ -119,7 +127,7 @@ class AgentBrain:
     def _commit(self, actions, version: int | None = None) -> Envelope:
         """Adopt a route from the current pose and publish it."""
         self.version = self.version + 1 if version is None else version
-        traj = Traj.build(self.grid, self.id, self.version, self.tick, self.cell(), self.heading(),
+        traj = Traj.build(self.grid, self.id, self.version, self.tick, *self.view.pose(self.id),
                           tuple(actions))
         self.view.update(traj)
         return ALL, self._traj_msg(traj)
@@ -138,9 +146,9 @@ class AgentBrain:
     def _pick_up(self) -> int:
         """Switch to carrying at the pickup cell; returns the unobstructed delivery time."""
         self.status = Status.CARRY
-        if self.config.karma_reset:
+        if self.rules.policy.resets_on_pickup:
             self.balance = float(self.config.initial_karma)
-        return min_time(self.grid, self.cell(), self.heading(), self.delivery)
+        return min_time(self.grid, *self.view.pose(self.id), self.delivery)
 
     # ------------------------------------------------------------------ dispatch
     def handle(self, msg: m.Message) -> list[Envelope]:
@@ -152,19 +160,20 @@ class AgentBrain:
         handler = self._HANDLERS.get(kind)
         if handler is None:
             return []
-        key = _request_key(msg)
-        if key is not None:
+        request = _REQUEST_KEYS.get(kind)
+        if request is not None:
+            key = request(msg)
             seen = self._requests.setdefault(msg.tick, {})
             if key in seen:
                 return self._replay(seen[key])
             seen[key] = []
-        if kind in _COUNTED and msg.sender != self.id:
+        if kind in COUNTED and msg.sender != self.id:
             self._got[msg.tick] += 1
         if not self._ready(msg):
             self._waiting.append(msg)
             return []
         out = handler(self, msg)
-        if self._waiting and kind in _COUNTED:
+        if self._waiting and kind in COUNTED:
             out.extend(self._resume_waiting())
         return out
 
@@ -232,6 +241,7 @@ class AgentBrain:
         traj = self.view.trajectories.get(self.id)
         return None if traj is None else self._traj_msg(traj, sequenced=False)
 
+    # ------------------------------------------------------------------ the coordinator's orders
     def _on_start(self, msg: m.Start) -> list[Envelope]:
         for p in msg.poses:
             if p.agent == self.id:
@@ -254,25 +264,30 @@ class AgentBrain:
     def _on_tick(self, msg: m.Tick) -> list[Envelope]:
         t = msg.tick
         self.tick = t
-        view = self.view
-        view.set_tick(t)
-        if len(self._requests) > 2:
+        self.view.set_tick(t)
+        if len(self._requests) > 2:  # a resumed run goes back one tick at most
             for old in [k for k in self._requests if k < t - 1]:
-                del self._requests[old]  # a resumed run goes back one tick at most
-        tr = view.trajectories[self.id]
+                del self._requests[old]
+        if self._settled or self._offers:
+            self._forget_negotiations_before(t - 1)
+        tr = self.view.trajectories[self.id]
         k = tr.offset(t)
         cell, heading, remaining = tr.cells[k], tr.heads[k], tr.n - k
         picked, min_task = None, 0
-        # v2 also counts passing over the pickup mid-route; v1 only a route that ended there
-        if self.status == Status.PICKUP and cell == self.pickup and (remaining == 0 or not self._v1):
+        if self.status == Status.PICKUP and cell == self.pickup and (remaining == 0 or self.order.pickup_in_passing):
             picked, min_task = self.task, self._pick_up()
         at_delivery = self.status == Status.CARRY and cell == self.delivery
         x, y = self.grid.xy(cell)
-        return self._answered(t, ("tick",), [(m.COORDINATOR, self._msg(
+        return self._answered(t, ("tick",), [(COORDINATOR, self._msg(
             m.State, x=x, y=y, heading=heading, status=int(self.status), task=self.task,
             remaining=remaining, balance=self.balance, version=self.version,
             at_delivery=at_delivery, picked=picked, min_task=min_task,
             astar_calls=self.planner.calls))])
+
+    def _forget_negotiations_before(self, tick: int) -> None:
+        self._settled = {k for k in self._settled if k[0] >= tick}
+        for old in [k for k in self._offers if k[0] < tick]:
+            del self._offers[old]  # a planner that never decided (it stopped)
 
     def _on_release(self, msg: m.Release) -> list[Envelope]:
         if msg.task == self.task:
@@ -283,90 +298,25 @@ class AgentBrain:
         self.task = msg.task
         self.pickup = self.grid.cell(msg.pickup_x, msg.pickup_y)
         self.delivery = self.grid.cell(msg.delivery_x, msg.delivery_y)
-        if self.cell() == self.pickup and not self._v1:  # v1 picks up at its next step
+        if self.cell() == self.pickup and self.order.pickup_on_assign:
             min_task = self._pick_up()
             ack = self._msg(m.AssignAck, task=msg.task, status=int(self.status), min_pickup=0,
                             picked=True, min_task=min_task)
         else:
             self.status = Status.PICKUP
             ack = self._msg(m.AssignAck, task=msg.task, status=int(self.status),
-                            min_pickup=min_time(self.grid, self.cell(), self.heading(), self.pickup),
+                            min_pickup=min_time(self.grid, *self.view.pose(self.id), self.pickup),
                             picked=False, min_task=0)
-        return self._answered(msg.tick, ("assign", msg.task), [(m.COORDINATOR, ack)])
+        return self._answered(msg.tick, ("assign", msg.task), [(COORDINATOR, ack)])
 
     def _on_end(self, msg: m.End) -> list[Envelope]:
         self.tick = msg.tick
-        return self._answered(msg.tick, ("end",), [(m.COORDINATOR, self._msg(
+        return self._answered(msg.tick, ("end",), [(COORDINATOR, self._msg(
             m.Report, astar_calls=self.planner.calls, balance=self.balance, wire=dict(self.wire_stats)))])
 
     def _on_finished(self, msg: m.Finished) -> list[Envelope]:
         self.finished = True
         return []
-
-    # ------------------------------------------------------------------ the other side
-    def _on_offer(self, msg: m.Offer) -> list[Envelope]:
-        """j's side: cost to change, avoiding the planner's path (the planner left out, fix #1)."""
-        i = msg.sender
-        cells = Traj.build(self.grid, i, 0, self.tick, self.view.cell(i), self.view.heading(i),
-                           msg.actions).cells
-        delta, alt = self.planner.cost_to_change(
-            self.view, self.id, self.target, cells, without=(i,), fix_unplanned=True,
-            idle_infeasible=False)
-        self._bids[(msg.tick, i, msg.round)] = alt
-        return [(i, self._msg(m.Bid, to=i, round=msg.round, delta_j=_wire(delta),
-                              has_alternative=alt is not None, alternative=list(alt or ()),
-                              idle=self.status == Status.IDLE, balance=self.balance))]
-
-    def _on_decision(self, msg: m.Decision) -> list[Envelope]:
-        alt = self._bids.pop((msg.tick, msg.sender, msg.round), None)
-        self.balance += msg.payment
-        if msg.other_yields and alt is not None:
-            return [self._commit(alt, version=msg.version)]
-        return []
-
-    def _on_restore(self, msg: m.Restore) -> list[Envelope]:
-        return [self._commit(msg.actions, version=msg.version)]
-
-    def _on_levy(self, msg: m.Levy) -> list[Envelope]:
-        if msg.sender != self.id:  # the planner already applied its own share
-            self._apply_levy(msg.yielder, msg.delta)
-        return []
-
-    def _apply_levy(self, yielder: int, delta: int) -> None:
-        if yielder == self.id:
-            self.balance += society_credit(self.balance, delta, self.limits)
-        else:
-            self.balance -= society_debit(self.balance, society_share(delta, self.n_agents),
-                                          self.limits)
-
-    # ------------------------------------------------------------------ the planner's side
-    def _on_turn(self, msg: m.Turn) -> list[Envelope]:
-        self.tick = msg.tick
-        self._turn_key = (msg.tick, ("turn", msg.index))
-        self._partners_owed = dict(msg.expect)
-        self._turn = self._plan_turn(msg.tick)
-        return self._drive(None)
-
-    def _on_bid(self, msg: m.Bid) -> list[Envelope]:
-        if self._turn is None or self._asking != (msg.sender, msg.round):
-            return []  # a Bid that came too late: its negotiation was already settled without it
-        self._asking = None
-        return self._drive(msg)
-
-    def bid_timed_out(self) -> list[Envelope]:
-        """The agent asked did not answer in time: it is a fixed obstacle for this decision."""
-        if self._turn is None or self._asking is None:
-            return []
-        j, rnd = self._asking
-        self._asking = None
-        log.warning("agent %d: no bid from agent %d in round %d; treating it as an obstacle", self.id, j, rnd)
-        return self._drive(m.Bid(run=self.run, tick=self.tick, sender=j, seq=0, to=self.id, round=rnd,
-                                 delta_j=None, has_alternative=False, alternative=[], idle=False, balance=0.0))
-
-    @property
-    def asking(self) -> tuple[int, int] | None:
-        """(agent, round) of the Offer whose Bid this agent is waiting for, if any."""
-        return self._asking
 
     def _on_gone(self, msg: m.Gone) -> list[Envelope]:
         self.view.make_ghost(msg.agent, [self.grid.cell(x, y) for x, y in msg.cells])
@@ -382,117 +332,132 @@ class AgentBrain:
             return [self._commit(())]
         return []
 
-    def _drive(self, value) -> list[Envelope]:
+    # ------------------------------------------------------------------ the other side
+    def _on_offer(self, msg: m.Offer) -> list[Envelope]:
+        """j's side: Δ_j and an alternative avoiding the planner's path."""
+        bid = bid_for(self.view, self.planner, self.id, self.target, msg.sender, msg.actions,
+                      self.status == Status.IDLE, self.balance)
+        self._offers[(msg.tick, msg.sender, msg.round)] = (msg, bid)
+        return [(msg.sender, self._msg(m.Bid, to=msg.sender, round=msg.round, delta_j=_wire(bid.delta_j),
+                                       has_alternative=bid.alternative is not None,
+                                       alternative=list(bid.alternative or ()), idle=bid.idle,
+                                       balance=bid.balance))]
+
+    def _on_decision(self, msg: m.Decision) -> list[Envelope]:
+        """Settle the negotiation from the Offer, this agent's Bid and the verdict, as the
+        planner did; adopt the alternative if this agent gave way."""
+        key = (msg.tick, msg.sender, msg.round)
+        asked = self._offers.pop(key, None)
+        if asked is None:
+            return []
+        offer, bid = asked
+        self._settled.add(key)
+        if not msg.heard:
+            return []  # the planner decided without this bid (it came too late): nothing changes
+        transfers = transfers_of(self.rules, msg.sender, self.id, msg.other_yields, _unwire(offer.delta_i),
+                                 offer.balance, bid)
+        if karma.paid_to_other(transfers, msg.sender, self.id) != msg.payment:
+            log.warning("agent %d: the payment %r of agent %d's decision (tick %d, round %d) is not the rule's",
+                        self.id, msg.payment, msg.sender, msg.tick, msg.round)
+        self.balance = karma.apply(self.id, self.balance, transfers, self.rules.limits, self.rules.n_agents)
+        if msg.other_yields and bid.alternative is not None:
+            return [self._commit(bid.alternative, version=msg.version)]
+        return []
+
+    def _on_restore(self, msg: m.Restore) -> list[Envelope]:
+        return [self._commit(msg.actions, version=msg.version)]
+
+    def _on_levy(self, msg: m.Levy) -> list[Envelope]:
+        # the two parties settled the levy with their negotiation; everyone else does it now
+        key = (msg.tick, msg.sender, msg.round)
+        if msg.sender != self.id and key not in self._settled and key not in self._offers:
+            self.balance = karma.apply(self.id, self.balance, (karma.Levy(msg.yielder, msg.delta),),
+                                       self.rules.limits, self.rules.n_agents)
+        return []
+
+    # ------------------------------------------------------------------ the planner's side
+    def _on_turn(self, msg: m.Turn) -> list[Envelope]:
+        self.tick = msg.tick
+        self._turn_key = ("turn", msg.index)
+        self._turn_expect = dict(msg.expect)
+        self._sent = Counter()
+        goal = self.target
+        if goal is None or self.view.remaining(self.id):
+            return self._finish_turn(TurnOutcome(()))  # nothing to plan: a kept or leftover route
+        self._turn = plan_turn(self.view, self.planner, self.streams, self.rules, self.id, goal, msg.tick,
+                               self.balance)
+        return self._drive(None)
+
+    def _on_bid(self, msg: m.Bid) -> list[Envelope]:
+        if self._turn is None or self._asking != (msg.sender, msg.round):
+            return []  # a Bid that came too late: its negotiation was already settled without it
+        self._asking = None
+        alternative = tuple(msg.alternative) if msg.has_alternative else None
+        return self._drive(Bid(_unwire(msg.delta_j), alternative, msg.idle, msg.balance))
+
+    def bid_timed_out(self) -> list[Envelope]:
+        """The agent asked did not answer in time: it is a fixed obstacle for this decision."""
+        if self._turn is None or self._asking is None:
+            return []
+        j, rnd = self._asking
+        self._asking = None
+        log.warning("agent %d: no bid from agent %d in round %d; treating it as an obstacle", self.id, j, rnd)
+        return self._drive(SILENT)
+
+    @property
+    def asking(self) -> tuple[int, int] | None:
+        """(agent, round) of the Offer whose Bid this agent is waiting for, if any."""
+        return self._asking
+
+    def _drive(self, answer: Bid | None) -> list[Envelope]:
+        """Run the turn until it needs a Bid or ends; the messages its requests make."""
         out: list[Envelope] = []
-        gen = self._turn
+        heard = answer is not SILENT  # the decision that follows uses the partner's own bid
         while True:
             try:
-                kind, env = gen.send(value)
-            except StopIteration:
+                event = self._turn.send(answer)
+            except StopIteration as stop:
                 self._turn = None
+                out.extend(self._finish_turn(stop.value))
                 return out
-            out.append(env)
-            if kind == _ASK:
-                self._asking = (env[0], env[1].round)
+            answer = None
+            if type(event) is Ask:
+                out.append(self._offer(event))
+                self._asking = (event.partner, event.round)
                 return out
-            value = None
+            out.extend(self._decision(event, heard))
 
-    def _plan_turn(self, t: int):
-        cfg, view, me = self.config, self.view, self.id
-        negotiations: list[m.NegotiationRecord] = []
-        restores: list[int] = []
-        yielded: dict[int, tuple[int, ...]] = {}
-        cases: Counter[str] = Counter()
-        levies = 0
-        goal = self.target
-        if goal is None or view.remaining(me):
-            yield _SEND, (m.COORDINATOR, self._done(0, negotiations, restores, cases, 0))
-            return
-        route = None
-        if cfg.negotiates:
-            rule = RULES[cfg.policy]
-            considered: list[int] = []
-            cap = max(10, 2 * self.n_agents)
-            it = 0
-            while True:
-                it += 1
-                if it > cap:
-                    break
-                pi = self.planner.plan_around(view, me, goal, considered)
-                if pi is None:
-                    break
-                cells = Traj.build(self.grid, me, 0, t, self.cell(), self.heading(), pi).cells
-                conflicts = view.conflicting_agents(me, cells)
-                if not conflicts:
-                    route = pi
-                    break
-                # a lone conflict needs no shuffle: no generator is made for it
-                shuffle = self.streams.conflict_shuffle(t, me, it) if len(conflicts) > 1 else None
-                j = self.planner.prioritise(view, me, goal, considered, conflicts, len(pi), shuffle)
-                delta_i = self.planner.own_cost(view, me, goal, j, len(pi))
-                bid = yield _ASK, (j, self._msg(m.Offer, to=j, round=it, actions=list(pi),
-                                                delta_i=_wire(delta_i), balance=self.balance,
-                                                versions=self._versions(),
-                                                expect=self._partners_owed.get(j, 0) + levies))
-                delta_j = _unwire(bid.delta_j)
-                coin = None
-                if bid.has_alternative:
-                    sides = Sides(delta_i, delta_j, bid.idle, self.balance, bid.balance)
-                    outcome = rule(sides, cfg.tau, cfg.delta_threshold,
-                                   lambda j=j, it=it: toss(self.streams.coin(t, me, j, it)))
-                    other_yields, coin = outcome.other_yields, outcome.coin
-                else:
-                    other_yields = False
-                payment = 0.0
-                levy = False
-                if cfg.uses_karma and bid.has_alternative and not bid.idle:
-                    if cfg.payment == "peer":
-                        if other_yields:
-                            payment = peer_payment(self.balance, bid.balance, delta_j, self.limits)
-                            self.balance -= payment
-                        else:
-                            payment = -peer_payment(bid.balance, self.balance, delta_i, self.limits)
-                            self.balance -= payment
-                    else:
-                        levy = True
-                new_version = view.trajectories[j].version + 1 if other_yields else 0
-                self._partners_owed[j] = self._partners_owed.get(j, 0) + 1  # j counts it too
-                yield _SEND, (j, self._msg(m.Decision, to=j, round=it, other_yields=other_yields,
-                                           coin=coin, version=new_version, payment=payment))
-                if levy:
-                    yielder, d = (j, delta_j) if other_yields else (me, delta_i)
-                    self._apply_levy(yielder, d)
-                    levies += 1
-                    yield _SEND, (ALL, self._msg(m.Levy, yielder=yielder, delta=d, round=it))
-                cases[case_key(bid.idle, delta_i, bid.has_alternative, other_yields)] += 1
-                negotiations.append(m.NegotiationRecord(
-                    me, j, it, _wire(delta_i), bid.delta_j, bid.has_alternative, bid.idle, coin,
-                    other_yields, payment))
-                if other_yields:
-                    if j not in yielded:
-                        yielded[j] = view.remaining(j)
-                    view.update(Traj.build(self.grid, j, new_version, t, view.cell(j),
-                                           view.heading(j), tuple(bid.alternative)))
-                else:
-                    considered.append(j)
-        if route is None:
-            route = self.planner.token_passing(view, me, goal, step_aside=True)
-        if route:
-            yield _SEND, self._commit(route)
-        elif yielded:
-            for j, actions in yielded.items():
-                version = view.trajectories[j].version + 1
-                view.update(Traj.build(self.grid, j, version, t, view.cell(j), view.heading(j), actions))
-                restores.append(j)
-                yield _SEND, (j, self._msg(m.Restore, to=j, version=version, actions=list(actions)))
-        yield _SEND, (m.COORDINATOR, self._done(len(route or ()), negotiations, restores, cases, levies))
+    def _offer(self, ask: Ask) -> Envelope:
+        j = ask.partner
+        expect = self._turn_expect.get(j, 0) + self._sent[j] + self._sent[ALL]
+        return self._send(j, m.Offer, to=j, round=ask.round, actions=list(ask.route), delta_i=_wire(ask.delta_i),
+                          balance=ask.balance, versions=self._versions(), expect=expect)
 
-    def _done(self, route_len, negotiations, restores, cases, levies) -> m.PlanDone:
-        self.cases.update(cases)
-        done = self._msg(m.PlanDone, agent=self.id, route_len=route_len, versions=self._versions(),
-                         negotiations=negotiations, restores=restores, cases=dict(cases), levies=levies)
-        self._answered(*self._turn_key, [(m.COORDINATOR, done)])
-        return done
+    def _decision(self, settled: Settled, heard: bool) -> list[Envelope]:
+        n = settled.record
+        self.balance = karma.apply(self.id, self.balance, settled.transfers, self.rules.limits, self.rules.n_agents)
+        out = [self._send(n.other, m.Decision, to=n.other, round=n.round, other_yields=n.other_yields, coin=n.coin,
+                          version=settled.version, payment=n.payment, heard=heard)]
+        for t in settled.transfers:
+            if isinstance(t, karma.Levy):  # everyone else learns of it from the broadcast
+                out.append(self._send(ALL, m.Levy, yielder=t.yielder, delta=t.delta, round=n.round))
+        return out
+
+    def _finish_turn(self, outcome: TurnOutcome) -> list[Envelope]:
+        out: list[Envelope] = []
+        if outcome.route:
+            out.append(self._commit(outcome.route))
+        for j, version, actions in outcome.restored:
+            out.append(self._send(j, m.Restore, to=j, version=version, actions=list(actions)))
+        cases = Counter(n.case() for n in outcome.negotiations) if outcome.negotiations else {}
+        if cases:
+            self.cases.update(cases)
+        done = self._msg(m.PlanDone, agent=self.id, route_len=len(outcome.route), versions=self._versions(),
+                         negotiations=outcome.negotiations, restores=[j for j, _, _ in outcome.restored],
+                         cases=dict(cases), delivered=sorted(self._sent.items()))
+        out.append((COORDINATOR, done))
+        self._answered(self.tick, self._turn_key, [(COORDINATOR, done)])
+        return out
 
     _HANDLERS: dict = {
         m.Start: _on_start,
@@ -510,24 +475,3 @@ class AgentBrain:
         m.Freeze: _on_freeze,
         m.Finished: _on_finished,
     }
-
-
-def _request_key(msg: m.Message) -> tuple | None:
-    """What identifies a coordinator's request of a tick across its restarts (None: not a
-    request)."""
-    kind = type(msg)
-    if kind is m.Tick:
-        return ("tick",)
-    if kind is m.Turn:
-        return ("turn", msg.index)
-    if kind is m.Assign:
-        return ("assign", msg.task)
-    if kind is m.Release:
-        return ("release", msg.task)
-    if kind is m.End:
-        return ("end",)
-    if kind is m.Freeze:
-        return ("freeze",)
-    if kind is m.Start:
-        return ("start",)
-    return None

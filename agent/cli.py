@@ -6,25 +6,32 @@ import logging
 import signal
 import sys
 
-from engine.config import OneLineParser
-from protocol.transport import add_zenoh_arguments, zenoh_config
+from cli.options import OneLineParser, add_zenoh_arguments
+from protocol.transport import zenoh_config
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``karma-agent``."""
+def build_parser() -> OneLineParser:
+    """The command line of ``karma-agent``."""
     p = OneLineParser(prog="karma-agent", description="One robot: plans, negotiates and drives over Zenoh.")
     p.add_argument("--id", type=int, required=True, help="agent id, 1..n")
     p.add_argument("--orphan-timeout", type=float, default=60.0,
                    help="seconds without a coordinator before the agent leaves")
     p.add_argument("--bid-timeout", type=float, default=2.0,
                    help="seconds to wait for a Bid; an agent that does not answer is an obstacle for that decision")
-    p.add_argument("--mute", action="store_true",
-                   help="for fault tests: never answer negotiations (every other duty as usual)")
-    p.add_argument("--hang-at", type=int, default=0, metavar="TICK",
-                   help="for fault tests: hang (stay alive, answer nothing) at the first planning turn from TICK on")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None, runtime=None) -> int:
+    """Entry point of ``karma-agent`` (``runtime``: the runtime class, for the fault tests)."""
+    p = build_parser()
     args = p.parse_args(argv)
+    return run(p, args, runtime)
+
+
+def run(p: OneLineParser, args, runtime=None) -> int:
+    """Start the agent the parsed options describe and serve until the run ends."""
     if args.id < 1:
         p.error("--id must be at least 1")
     logging.basicConfig(level=args.log.upper(), format=f"agent {args.id}: %(levelname)s %(message)s")
@@ -32,12 +39,12 @@ def main(argv: list[str] | None = None) -> int:
         zconf = zenoh_config(args)
     except ValueError as exc:
         p.error(str(exc))
-    from agent.runtime import AgentRuntime  # zenoh session start-up after argument checks
+    if runtime is None:
+        from agent.runtime import AgentRuntime as runtime  # zenoh session start-up after argument checks
 
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        rt = AgentRuntime(args.id, args.world, zconf, orphan_timeout=args.orphan_timeout,
-                          bid_timeout=args.bid_timeout, mute=args.mute, hang_at=args.hang_at)
+        rt = runtime(args.id, args.world, zconf, orphan_timeout=args.orphan_timeout, bid_timeout=args.bid_timeout)
     except ValueError as exc:
         p.error(str(exc))
     except Exception as exc:  # a zenoh error opening the session: say it in one line

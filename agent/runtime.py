@@ -20,11 +20,8 @@ class AgentRuntime:
     """Moves one agent brain's messages over Zenoh until the run ends."""
 
     def __init__(self, agent_id: int, world: str, zconf, fetch_after: float = 0.05,
-                 orphan_timeout: float = 60.0, bid_timeout: float = 2.0, mute: bool = False,
-                 hang_at: int = 0) -> None:
+                 orphan_timeout: float = 60.0, bid_timeout: float = 2.0) -> None:
         self.bid_timeout = bid_timeout
-        self.mute = mute
-        self.hang_at = hang_at
         self._asked_since: float | None = None
         self.id = agent_id
         self.world = world
@@ -68,19 +65,18 @@ class AgentRuntime:
             return False
         if log.isEnabledFor(logging.DEBUG):
             log.debug("handle %s t=%d from %d seq %d", type(msg).__name__, msg.tick, msg.sender, msg.seq)
-        if self.mute and isinstance(msg, m.Offer):
-            return False  # a fault test: this agent never answers a negotiation
-        if self.hang_at and isinstance(msg, m.Turn) and msg.tick >= self.hang_at:
-            log.error("agent %d hangs in its turn at tick %d (a fault test)", self.id, msg.tick)
-            while True:  # alive (its liveliness token stays), but never answers again
-                time.sleep(3600)
         if isinstance(msg, m.End):
             self.brain.wire_stats = self.link.counters.totals()
         if isinstance(msg, m.Gone) and msg.agent == self.id:
             log.error("agent %d was declared stopped by the coordinator; leaving", self.id)
             return True
-        self.link.send_all(self.brain.handle(msg))
+        self.link.send_all(self.handle(msg))
         return self.brain.finished
+
+    def handle(self, msg: m.Message) -> list[m.Envelope]:
+        """The brain's answer to one message (the one place a subclass may step in: the fault
+        tests make agents that never answer or hang)."""
+        return self.brain.handle(msg)
 
     def _fetch_missing(self) -> None:
         wanted = [keys.trajectory(self.world, aid) for aid in self.brain.wanted()]

@@ -23,8 +23,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from cli.options import config_to_args  # noqa: E402
 from coordinator.demo import run_world  # noqa: E402
-from engine.config import SimConfig, config_to_args  # noqa: E402
+from engine.config import SimConfig  # noqa: E402
 from sim.run import simulate  # noqa: E402
 
 GRID = {10: 5, 30: 10, 80: 15}

@@ -10,9 +10,10 @@ import sys
 import time
 import uuid
 
-from engine.config import OneLineParser, SimConfig, add_config_arguments, config_from_args
+from cli.options import OneLineParser, add_config_arguments, add_zenoh_arguments, config_from_args
+from engine.config import SimConfig
 from engine.metrics import METRIC_KEYS, summarize
-from protocol.transport import add_zenoh_arguments, zenoh_config
+from protocol.transport import zenoh_config
 
 log = logging.getLogger("karma-coordinator")
 

@@ -15,7 +15,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from engine.config import OneLineParser, add_config_arguments, config_from_args, config_to_args
+from cli.options import OneLineParser, add_config_arguments, config_from_args, config_to_args
 
 
 def free_port() -> int:
@@ -55,7 +55,9 @@ def _listening(port: int, proc: subprocess.Popen) -> None:
         raise RuntimeError(f"{proc.args[0]} exited with code {proc.returncode} at start")
 
 
-def _bin(name: str) -> list[str]:
+def command(name: str) -> list[str]:
+    """The argv that starts an installed karma command (its entry point beside this Python, or
+    the module when run from a source tree)."""
     here = os.path.join(os.path.dirname(sys.executable), name)
     if os.path.exists(here):
         return [here]
@@ -123,13 +125,13 @@ def _run_world(config_args, agents, world, hub, port, json_out, events_out, prog
     w = World()
     try:
         if hub:
-            _listening(port, w.start(_bin("karma-hub") + ["--listen", endpoint, "--world", world]))
+            _listening(port, w.start(command("karma-hub") + ["--listen", endpoint, "--world", world]))
             coord_net = ["--connect", endpoint]
             agent_net = ["--connect", endpoint, "--mode", "client"]
         else:
             coord_net = ["--listen", endpoint]
             agent_net = ["--connect", endpoint]
-        cmd = _bin("karma-coordinator") + config_args + ["--agents", str(agents), "--world", world] + coord_net
+        cmd = command("karma-coordinator") + config_args + ["--agents", str(agents), "--world", world] + coord_net
         if json_out:
             cmd += ["--json", json_out]
         if events_out:
@@ -140,7 +142,7 @@ def _run_world(config_args, agents, world, hub, port, json_out, events_out, prog
         if not hub:
             _listening(port, coord)
         for aid in range(1, agents + 1):
-            w.start(_bin("karma-agent") + ["--id", str(aid), "--world", world, "--orphan-timeout", "5"]
+            w.start(command("karma-agent") + ["--id", str(aid), "--world", world, "--orphan-timeout", "5"]
                     + agent_net + (extra_agent_args or []))
         return coord.wait(timeout=timeout)
     except subprocess.TimeoutExpired:

@@ -7,13 +7,13 @@ possible go out (a Tick is never sent before the tick before it is journaled):
 * an ``incarnation`` each time a coordinator takes the run over (its epoch numbers its
   messages, so agents tell a restarted coordinator's orders from the old one's);
 * per finished tick an ``entry``: the tick's event record, the tasks delivered and lost in it,
-  a checkpoint of the coordinator's state at the end of the tick, and the orders that go out
-  in the same breath as the next Tick;
+  the coordinator's state at the end of the tick (:class:`~coordinator.state.CoordinatorState`,
+  the very struct the brain runs on), and the orders that go out in the same breath as the next
+  Tick;
 * ``sealed``, once the run's result is written: there is nothing left to resume.
 
-A checkpoint holds only what is open (tasks in the pool, poses, statuses, the latest committed
-trajectories), so the file grows with the run's events, not with its square. The keyed random
-streams need no saved state: a resumed coordinator derives the same draws again.
+The keyed random streams need no saved state: a resumed coordinator derives the same draws
+again.
 """
 
 from __future__ import annotations
@@ -22,10 +22,12 @@ import os
 
 import msgspec
 
+from coordinator.state import CoordinatorState
+from engine.results import TickRecord
 from engine.tasks import TaskRecord
 from protocol import messages as m
 
-JOURNAL_VERSION = 1
+JOURNAL_VERSION = 2
 
 
 class JournalError(ValueError):
@@ -51,34 +53,14 @@ class Sealed(msgspec.Struct, tag="sealed"):
     """The run ended and its result was written."""
 
 
-class Checkpoint(msgspec.Struct):
-    """The coordinator's state at the end of a tick, before the next one begins."""
-
-    tick: int
-    live: list[int]
-    ghost_cells: dict[int, int]
-    trajectories: list[m.Trajectory]
-    freeze: bool
-    pose_tick: int
-    last_task_id: int
-    tasks: list[TaskRecord]  # the pool, in its order
-    states: list[m.State]
-    status: dict[int, int]
-    poses: dict[int, tuple[int, int, int]]
-    versions: dict[int, int]
-    cases: dict[str, int]
-    last_calls: dict[int, int]
-    owed: dict[int, int]  # what the next Tick's ``expect`` must say
-
-
 class Entry(msgspec.Struct, tag="entry"):
     """One finished tick. ``resend``: the tick's last orders, which went out with the next Tick
     after this entry was written (a Release, a Gone): a successor sends them again."""
 
-    record: m.TickRecord
+    record: TickRecord
     delivered: list[TaskRecord]
     lost: list[TaskRecord]
-    checkpoint: Checkpoint
+    checkpoint: CoordinatorState
     resend: list[tuple[int, m.AnyMessage]] = []
 
 

@@ -8,9 +8,10 @@ import queue
 import sys
 import time
 
-from coordinator.brain import CoordinatorBrain, RunResult
+from coordinator.brain import CoordinatorBrain, Phase
 from coordinator.journal import Header, Incarnation, JournalWriter, Resumed, Sealed
 from engine.config import SimConfig
+from engine.results import RunResult
 from protocol import keys
 from protocol import messages as m
 from protocol.codec import encode, encode_record, record_line
@@ -82,7 +83,7 @@ class CoordinatorRuntime:
             self.alive.add(aid)
         else:
             self.alive.discard(aid)
-            running = self._running and self.brain.phase not in ("ending", "done")
+            running = self._running and self.brain.phase not in (Phase.ENDING, Phase.DONE)
             if running and aid in self.brain.live:
                 # An agent leaves after its final Report, which may still be on its way: at the
                 # end of the run only a missing Report counts (see the grace period in run()).
@@ -164,7 +165,7 @@ class CoordinatorRuntime:
         phase, mark = self.brain.phase, time.perf_counter()
         while not self.brain.done:
             now = time.perf_counter()
-            phases[phase] += now - mark
+            phases[phase.value] += now - mark
             phase, mark = self.brain.phase, now
             planner = self.brain.current_planner
             if planner != turn_of:
@@ -179,7 +180,7 @@ class CoordinatorRuntime:
             try:
                 kind, key, data = self._held.popleft() if self._held else self.link.inbox.get(timeout=0.1)
             except queue.Empty:
-                if self.brain.phase == "ending" and time.monotonic() - last > self.step_timeout / 2:
+                if self.brain.phase is Phase.ENDING and time.monotonic() - last > self.step_timeout / 2:
                     for aid in sorted(self.brain.live - set(self.brain.reports) - self.alive):
                         log.error("agent %d left without its final report", aid)
                         self._send(self.brain.agent_gone(aid))
@@ -187,7 +188,7 @@ class CoordinatorRuntime:
                         break
                 if time.monotonic() - last > self.step_timeout:
                     raise StuckError(f"no progress for {self.step_timeout:.0f} s at tick {self.brain.tick} "
-                                     f"in phase {self.brain.phase!r}") from None
+                                     f"in phase {self.brain.phase.value!r}") from None
                 continue
             if kind != "msg":
                 self._presence(kind, key)
@@ -201,7 +202,7 @@ class CoordinatorRuntime:
                 continue
             before = self.brain.tick
             replies = self.brain.handle(msg)
-            if replies or self.brain.done or self.brain.phase == "ending":
+            if replies or self.brain.done or self.brain.phase is Phase.ENDING:
                 last = time.monotonic()
             if self.brain.tick != before:
                 if self.rate > 0:
@@ -232,9 +233,9 @@ class CoordinatorRuntime:
         # the next cell of the route it really had.
         for msg in self.link.query(keys.trajectories(self.world), self.run_id):
             if type(msg) is m.Trajectory and msg.agent in self.brain.live:
-                known = self.brain.trajectories.get(msg.agent)
+                known = self.brain.s.trajectories.get(msg.agent)
                 if known is None or msg.version > known.version:
-                    self.brain.trajectories[msg.agent] = msg
+                    self.brain.s.trajectories[msg.agent] = msg
 
     def seal(self) -> None:
         """Mark the journal's run as over (call once its result is written)."""

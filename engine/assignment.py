@@ -5,9 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-from engine.grid import Grid, travel_estimate
+from engine.grid import Grid
 from engine.types import Status
 
 
@@ -37,21 +36,24 @@ def assign(grid: Grid, candidates: list[Candidate], tasks: list[OpenTask], now: 
     """Matched (agent, task) pairs for idle agents; a task matched to a carrier stays open."""
     if not candidates or not tasks:
         return []
+    from scipy.optimize import linear_sum_assignment  # only here: importing scipy.optimize is slow
+
     cands = list(candidates)
     if rng is not None:
         rng.shuffle(cands)
-    cost = np.zeros((len(cands), len(tasks)))
-    for i, a in enumerate(cands):
-        if a.status == Status.CARRY:
-            cell, t0 = a.delivery, now + a.remaining
-        else:
-            cell, t0 = a.cell, now
-        row = cost[i]
-        for j, task in enumerate(tasks):
-            arrival = t0 + travel_estimate(grid, cell, a.heading, task.pickup)
-            wait = arrival - task.spawned
+    travel, xs, ys, off = grid.travel_table(), grid.xs, grid.ys, grid.size - 1
+    targets = [(xs[task.pickup] + off, ys[task.pickup] + off, task.spawned) for task in tasks]
+    cost = []
+    for a in cands:
+        # where and when a candidate is free: a carrier at its delivery, after its remaining route
+        cell, free_at = (a.delivery, now + a.remaining) if a.status == Status.CARRY else (a.cell, now)
+        x, y, est = xs[cell], ys[cell], travel[a.heading]
+        row = []
+        for px, py, spawned in targets:
+            arrival = free_at + est[px - x][py - y]
             # exactly this expression: the algebraic equivalent rounds differently (§6)
-            row[j] = arrival - alpha * wait
-    rows, cols = linear_sum_assignment(cost)
+            row.append(arrival - alpha * (arrival - spawned))
+        cost.append(row)
+    rows, cols = linear_sum_assignment(np.array(cost))
     return [(cands[r].agent, tasks[c].task) for r, c in zip(rows, cols)
             if cands[r].status == Status.IDLE]

@@ -33,21 +33,6 @@ LAYERED_AFTER = 64
 _NAN = float("nan")
 
 
-def route_from_states(cells: list[int], heads: list[int]) -> list[int]:
-    """Actions that lead through a list of (cell, heading) states."""
-    route = []
-    for k in range(1, len(cells)):
-        if cells[k] != cells[k - 1]:
-            route.append(Action.FORWARD)
-        elif heads[k] == heads[k - 1]:
-            route.append(Action.WAIT)
-        elif heads[k] == (heads[k - 1] - 1) % 4:
-            route.append(Action.LEFT)
-        else:
-            route.append(Action.RIGHT)
-    return route
-
-
 def _last_busy(occ: list[int], n_cells: int, cell: int, eff: int) -> int:
     """The last layer up to ``eff`` in which a cell is taken (-1: free throughout). A route may
     rest on the cell from any later time on: the reach-then-rest goal test."""
@@ -106,7 +91,7 @@ def search_exact(
             if lb is None:
                 lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
             if lb < t:
-                return _unwind_exact(entry)
+                return _unwind_exact(grid, entry)
         nt = t + 1
         if nt > eff:
             continue
@@ -128,7 +113,7 @@ def search_exact(
     return None
 
 
-def _unwind_exact(entry: tuple) -> list[int]:
+def _unwind_exact(grid: Grid, entry: tuple) -> list[int]:
     cells, heads = [], []
     while entry is not None:
         cells.append(entry[2])
@@ -136,7 +121,7 @@ def _unwind_exact(entry: tuple) -> list[int]:
         entry = entry[6]
     cells.reverse()
     heads.reverse()
-    return route_from_states(cells, heads)
+    return grid.route(cells, heads)
 
 
 def search_fast(
@@ -197,7 +182,7 @@ def search_fast(
             if lb is None:
                 lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
             if lb < t:
-                return _unwind_fast(sid, parent, n_cells)
+                return _unwind_fast(grid, sid, parent)
         nt = t + 1
         if nt > eff:
             continue
@@ -261,7 +246,8 @@ def _descend(grid: Grid, start: int, heading: int, goal: int, dist: list[int]) -
     return route
 
 
-def _unwind_fast(sid: int, parent: dict[int, int], n_cells: int) -> list[int]:
+def _unwind_fast(grid: Grid, sid: int, parent: dict[int, int]) -> list[int]:
+    n_cells = grid.cells
     cells, heads = [], []
     while sid != -1:
         cells.append((sid >> 3) % n_cells)
@@ -269,7 +255,7 @@ def _unwind_fast(sid: int, parent: dict[int, int], n_cells: int) -> list[int]:
         sid = parent[sid]
     cells.reverse()
     heads.reverse()
-    return route_from_states(cells, heads)
+    return grid.route(cells, heads)
 
 
 _MASKS: dict[int, tuple[int, int, int]] = {}
@@ -423,7 +409,7 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
         t -= 1
     cells.reverse()
     heads.reverse()
-    return route_from_states(cells, heads)
+    return grid.route(cells, heads)
 
 
 def _behind(grid: Grid, cell: int, heading: int) -> int:
@@ -482,14 +468,12 @@ def _distances_to(grid: Grid, goal: int) -> list[int]:
         dist[goal * 4 + h] = 0
         queue.append(goal * 4 + h)
     back = [[] for _ in range(n * 4)]
-    for c in range(n):
-        for h in range(4):
-            s = c * 4 + h
-            back[c * 4 + (h - 1) % 4].append(s)  # LEFT from s
-            back[c * 4 + (h + 1) % 4].append(s)  # RIGHT from s
-            nc = grid.fwd[s]
-            if nc >= 0:
-                back[nc * 4 + h].append(s)
+    succ = grid.succ
+    for s in range(n * 4):
+        for a in range(4):
+            nxt = succ[s * 4 + a]
+            if nxt != s:
+                back[nxt].append(s)
     while queue:
         s = queue.popleft()
         d = dist[s] + 1

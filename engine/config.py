@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
-from engine.negotiation import PAYMENT_RULES, POLICIES
+from engine.karma import PAYMENTS, PaymentName
+from engine.policies import POLICIES, PolicyName
+from engine.steps import STEP_ORDERS, StepOrderName
+from engine.streams import StreamMode
 
 Loop = Literal["benchmark", "delay"]
-StepOrder = Literal["v2", "v1"]
+PlannerMode = Literal["auto", "exact", "fast"]
 
 #: One line of help per field; the CLI and the TOML reader use the same text.
 FIELD_HELP = {
@@ -22,12 +23,12 @@ FIELD_HELP = {
     "seed": "run seed",
     "tau": "Karma influence τ",
     "initial_karma": "initial Karma balance",
-    "payment": "Karma payment rule: peer (Eq. 6) or society (all others pay the yielder)",
+    "payment": "Karma payment rule: " + ", ".join(PAYMENTS) + " (peer: Eq. 6; society: all others pay the yielder)",
     "min_balance": "lowest Karma balance a payment may leave",
     "max_balance": "highest Karma balance a payment may reach (none: unbounded)",
     "delta_threshold": "Karma decision threshold δ",
     "loop": "benchmark (n initial tasks) or delay (no initial tasks)",
-    "step_order": "v2 (close, top up, assign, plan) or v1 (the paper's plan, top up, assign, close)",
+    "step_order": "; ".join(f"{o.name} ({o.summary})" for o in STEP_ORDERS.values()),
     "streams": "keyed (named streams, as real processes use) or reference (one generator, bit-exact)",
     "planner": "A* tie-breaking: auto (exact with reference streams, fast otherwise), exact or fast",
     "planning_horizon": "A* planning horizon (actions)",
@@ -73,21 +74,21 @@ class Layout:
 class SimConfig:
     """Everything that determines one run; equal configs give equal runs."""
 
-    policy: str = "karma"
+    policy: PolicyName = "karma"
     grid: int = 10
     agents: int = 30
     ticks: int = 100
     seed: int = 41
     tau: float = 0.15
     initial_karma: float = 20
-    payment: str = "peer"
+    payment: PaymentName = "peer"
     min_balance: float = 0
     max_balance: float | None = None
     delta_threshold: float = 0.0
-    loop: str = "benchmark"
-    step_order: str = "v2"
-    streams: str = "keyed"
-    planner: str = "auto"
+    loop: Loop = "benchmark"
+    step_order: StepOrderName = "v2"
+    streams: StreamMode = "keyed"
+    planner: PlannerMode = "auto"
     planning_horizon: int = 50
     horizon_buffer: int = 20
     max_iterations: int = 100_000
@@ -115,7 +116,7 @@ class SimConfig:
         need(self.ticks >= 0, f"ticks must not be negative, got {self.ticks}")
         need(self.seed >= 0, f"seed must not be negative, got {self.seed}")
         need(self.tau >= 0, f"tau must not be negative, got {self.tau}")
-        need(self.payment in PAYMENT_RULES, f"unknown payment rule {self.payment!r} (choose peer or society)")
+        need(self.payment in PAYMENTS, f"unknown payment rule {self.payment!r} (choose {', '.join(PAYMENTS)})")
         need(self.max_balance is None or (isinstance(self.max_balance, (int, float))
                                           and not isinstance(self.max_balance, bool)),
              f"max_balance must be a number or none, got {self.max_balance!r}")
@@ -124,12 +125,11 @@ class SimConfig:
         need(self.min_balance <= self.initial_karma and
              (self.max_balance is None or self.initial_karma <= self.max_balance),
              "initial_karma must lie within [min_balance, max_balance]")
-        need(self.loop in ("benchmark", "delay"), f"unknown loop {self.loop!r} (choose benchmark or delay)")
-        need(self.step_order in ("v2", "v1"), f"unknown step order {self.step_order!r} (choose v2 or v1)")
-        need(self.streams in ("keyed", "reference"),
-             f"unknown stream mode {self.streams!r} (choose keyed or reference)")
-        need(self.planner in ("auto", "exact", "fast"),
-             f"unknown planner {self.planner!r} (choose auto, exact or fast)")
+        for name, kind, what in (("loop", Loop, "loop"), ("step_order", StepOrderName, "step order"),
+                                 ("streams", StreamMode, "stream mode"), ("planner", PlannerMode, "planner")):
+            choices = get_args(kind)
+            need(getattr(self, name) in choices,
+                 f"unknown {what} {getattr(self, name)!r} (choose {', '.join(choices[:-1])} or {choices[-1]})")
         need(1 <= self.planning_horizon <= 1000, "planning_horizon must be between 1 and 1000")
         need(0 <= self.horizon_buffer <= 1000, "horizon_buffer must be between 0 and 1000")
         need(self.max_iterations >= 1, "max_iterations must be at least 1")
@@ -150,21 +150,6 @@ class SimConfig:
         """Whether A* reproduces the reference code's heap order (slower)."""
         return self.planner == "exact" or (self.planner == "auto" and self.streams == "reference")
 
-    @property
-    def negotiates(self) -> bool:
-        """Whether planners negotiate (every policy but token passing)."""
-        return self.policy != "token_passing"
-
-    @property
-    def karma_reset(self) -> bool:
-        """Trip Karma: balances reset to the initial value at every pickup."""
-        return self.policy == "trip_karma"
-
-    @property
-    def uses_karma(self) -> bool:
-        """Whether balances move at all."""
-        return self.policy in ("karma", "trip_karma")
-
     def to_dict(self) -> dict[str, Any]:
         """Plain mapping of every field."""
         return asdict(self)
@@ -177,53 +162,3 @@ class SimConfig:
         if unknown:
             raise ValueError(f"unknown setting(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
         return cls(**data)
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """The parser of every karma command: a bad option is one line on stderr and exit code 2."""
-
-    def error(self, message: str) -> None:  # no usage dump, no traceback
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def add_viewer_arguments(parser, record_metavar: str = "FILE.rrd", record_help: str = "write a recording") -> None:
-    """Where a Rerun view goes (karma-sim and karma-viz; the viewer itself is imported only when used)."""
-    g = parser.add_argument_group("Rerun viewer (needs the viz extra: pip install 'karma-dmapf[viz]')")
-    out = g.add_mutually_exclusive_group()
-    out.add_argument("--record", metavar=record_metavar, help=record_help)
-    out.add_argument("--spawn", action="store_true", help="stream live to a newly started viewer")
-    out.add_argument("--serve", action="store_true", help="serve live over gRPC for viewers to connect")
-    out.add_argument("--connect-viewer", metavar="URL", help="stream live to a viewer at this gRPC URL")
-
-
-def add_config_arguments(parser, skip: tuple[str, ...] = ()) -> None:
-    """One command-line option per SimConfig field (``--planning-horizon`` for planning_horizon)."""
-    for f in fields(SimConfig):
-        if f.name in skip:
-            continue
-        kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], None)
-        if f.name in ("tau", "initial_karma", "min_balance", "delta_threshold", "alpha", "max_balance"):
-            kind = float
-        elif f.name in ("grid", "agents", "ticks", "seed", "planning_horizon", "horizon_buffer", "max_iterations"):
-            kind = int
-        else:
-            kind = str
-        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=kind, default=None,
-                            help=FIELD_HELP.get(f.name, f.name))
-
-
-def config_from_args(args) -> SimConfig:
-    """The SimConfig of the options that were given (others keep their defaults)."""
-    given = {f.name: getattr(args, f.name) for f in fields(SimConfig)
-             if getattr(args, f.name, None) is not None}
-    return SimConfig(**given)
-
-
-def config_to_args(config: SimConfig, skip: tuple[str, ...] = ("agents",)) -> list[str]:
-    """The command-line options that give ``config`` back (the inverse of config_from_args)."""
-    out: list[str] = []
-    for k, v in config.to_dict().items():
-        if k not in skip and v is not None:
-            out += ["--" + k.replace("_", "-"), str(v)]
-    return out

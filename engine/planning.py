@@ -49,14 +49,14 @@ class Planner:
     # ------------------------------------------------------------------ building blocks
     def plan_around(self, view: TrajectoryView, me: int, goal: int, considered: list[int]) -> list[int] | None:
         """Shortest route to ``goal`` that avoids only the ``considered`` agents (list order)."""
-        cell, heading = view.cell(me), view.heading(me)
+        cell, heading = view.pose(me)
         trajs = view.trajectories
         key = ("around", cell, heading, goal, tuple((a, trajs[a].version) for a in considered))
         return self._cached(view, key, lambda: view.table_of(considered), cell, heading, goal)
 
     def around_everyone(self, view: TrajectoryView, me: int, goal: int) -> list[int] | None:
         """Shortest route to ``goal`` around every other agent's committed trajectory."""
-        cell, heading = view.cell(me), view.heading(me)
+        cell, heading = view.pose(me)
         key = ("all", view.stamp, me, cell, heading, goal)
         return self._cached(view, key, lambda: view.table_excluding((me,)), cell, heading, goal)
 
@@ -74,7 +74,7 @@ class Planner:
         """Route around everybody's committed trajectory; a busy agent may step aside (§9)."""
         route = self.around_everyone(view, me, goal)
         if route is None and step_aside:
-            route = self.parking(view.table_excluding((me,)), view.cell(me), view.heading(me))
+            route = self.parking(view.table_excluding((me,)), *view.pose(me))
         return route
 
     def prioritise(self, view: TrajectoryView, me: int, goal: int, considered: list[int],
@@ -97,21 +97,18 @@ class Planner:
         return best
 
     def cost_to_change(self, view: TrajectoryView, me: int, goal: int | None,
-                       avoid_cells: tuple[int, ...] | list[int], without: tuple[int, ...],
-                       fix_unplanned: bool, idle_infeasible: bool) -> tuple[int, list[int] | None]:
-        """Δ and alternative of ``me`` avoiding a path (§10.2); ``without`` leaves agents out of R."""
+                       avoid_cells: tuple[int, ...] | list[int], without: tuple[int, ...]
+                       ) -> tuple[int, list[int] | None]:
+        """Δ and alternative of ``me`` avoiding a path (§10.2); ``without`` leaves agents out of R.
+        An agent with a target but no route yet measures against its unobstructed route (fix #4);
+        an idle one looks for a parking cell."""
         current = len(view.remaining(me))
-        cell, heading = view.cell(me), view.heading(me)
-        if fix_unplanned and current == 0 and goal is not None:
+        cell, heading = view.pose(me)
+        if current == 0 and goal is not None:
             current = min_time(self.grid, cell, heading, goal)
         table = view.table_excluding((me, *without))
         table.write_path(avoid_cells, me, only_free=True)
-        if goal is not None:
-            alt = self.astar(cell, heading, goal, table)
-        else:
-            alt = self.parking(table, cell, heading)
-            if idle_infeasible:
-                return INF, alt
+        alt = self.astar(cell, heading, goal, table) if goal is not None else self.parking(table, cell, heading)
         if alt is None:
             return INF, None
         return len(alt) - current, alt
@@ -125,5 +122,5 @@ class Planner:
         else:
             table = view.table_excluding((me,))
             table.write_path(view.cells_now(other), me, only_free=True)
-            alt = self.astar(view.cell(me), view.heading(me), goal, table)
+            alt = self.astar(*view.pose(me), goal, table)
         return INF if alt is None else len(alt) - route_len

@@ -10,7 +10,6 @@ reference semantics exactly, including the rule that where two listed agents sha
 from __future__ import annotations
 
 from engine.grid import Grid
-from engine.types import Action
 
 
 class Trajectory:
@@ -44,7 +43,7 @@ class Trajectory:
     def build(grid: Grid, agent: int, version: int, t0: int, cell: int, heading: int,
               actions: tuple[int, ...] | list[int]) -> Trajectory:
         """Trajectory with its states replayed once (one state per action, plus the start)."""
-        cells, heads = replay(grid, cell, heading, actions)
+        cells, heads = grid.replay(cell, heading, actions)
         return Trajectory(agent, version, t0, cell, heading, tuple(actions), cells, heads)
 
     def offset(self, tick: int) -> int:
@@ -59,24 +58,6 @@ class Trajectory:
     def cells_from(self, tick: int) -> tuple[int, ...]:
         """Cells from ``tick`` on (relative time 0 .. remaining actions)."""
         return self.cells[self.offset(tick):]
-
-
-def replay(grid: Grid, cell: int, heading: int, actions) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    """States (cells, headings) visited by a route, start included."""
-    fwd = grid.fwd
-    cells, heads = [cell], [heading]
-    for a in actions:
-        if a == Action.FORWARD:
-            nc = fwd[cell * 4 + heading]
-            if nc >= 0:
-                cell = nc
-        elif a == Action.LEFT:
-            heading = (heading - 1) % 4
-        elif a == Action.RIGHT:
-            heading = (heading + 1) % 4
-        cells.append(cell)
-        heads.append(heading)
-    return tuple(cells), tuple(heads)
 
 
 class Table:
@@ -290,29 +271,29 @@ class TrajectoryView:
                     overlap[i] = rest
 
     # ----------------------------------------------------------------- queries
+    def pose(self, aid: int) -> tuple[int, int]:
+        """Current (cell, heading) of an agent."""
+        tr = self.trajectories[aid]
+        k = tr.offset(self.tick)
+        return tr.cells[k], tr.heads[k]
+
     def cell(self, aid: int) -> int:
         """Current cell of an agent."""
         tr = self.trajectories[aid]
-        k = self.tick - tr.t0
-        return tr.cells[0 if k < 0 else (k if k < tr.n else tr.n)]
+        return tr.cells[tr.offset(self.tick)]
 
     def heading(self, aid: int) -> int:
         """Current heading of an agent."""
         tr = self.trajectories[aid]
-        k = self.tick - tr.t0
-        return tr.heads[0 if k < 0 else (k if k < tr.n else tr.n)]
+        return tr.heads[tr.offset(self.tick)]
 
     def remaining(self, aid: int) -> tuple[int, ...]:
         """Actions an agent still has to execute."""
-        tr = self.trajectories[aid]
-        k = self.tick - tr.t0
-        return tr.actions[0 if k < 0 else (k if k < tr.n else tr.n):]
+        return self.trajectories[aid].remaining(self.tick)
 
     def cells_now(self, aid: int) -> tuple[int, ...]:
         """An agent's cells from now on (relative time 0..)."""
-        tr = self.trajectories[aid]
-        k = self.tick - tr.t0
-        return tr.cells[0 if k < 0 else (k if k < tr.n else tr.n):]
+        return self.trajectories[aid].cells_from(self.tick)
 
     def owns_all_cells(self, aid: int) -> bool:
         """Whether the table shows ``aid`` at every (t, cell) of its path (no one overlaps it)."""

@@ -22,18 +22,25 @@ class Violation:
         return f"t={self.tick}: {self.kind} of agent(s) {', '.join(map(str, self.agents))}{where}"
 
 
-def check_tick(size: int, tick: int, before: dict[int, tuple[int, int, int]],
+def _on(grid: Grid, x: int, y: int, heading: int) -> bool:
+    return grid.in_bounds(x, y) and heading in (0, 1, 2, 3)
+
+
+def check_tick(grid: Grid, tick: int, before: dict[int, tuple[int, int, int]],
                after: dict[int, tuple[int, int, int]]) -> list[Violation]:
     """Vertex and swap conflicts, illegal moves and positions off the grid, from two snapshots.
 
-    Poses are (x, y, heading); agents missing from ``before`` are only checked for vertex
-    conflicts and bounds.
+    Poses are (x, y, heading); a move is legal when some action leads from the pose before to
+    the pose after (:meth:`Grid.move`). Agents missing from ``before`` are only checked for
+    vertex conflicts and bounds.
     """
     out: list[Violation] = []
     seen: dict[tuple[int, int], int] = {}
+    size = grid.size
     for aid in sorted(after):
         x, y, h = after[aid]
-        if not (0 <= x < size and 0 <= y < size) or h not in (0, 1, 2, 3):
+        on_grid = 0 <= x < size and 0 <= y < size and h in (0, 1, 2, 3)
+        if not on_grid:
             out.append(Violation(tick, "out_of_grid", (aid,), (x, y)))
         other = seen.get((x, y))
         if other is not None:
@@ -44,12 +51,8 @@ def check_tick(size: int, tick: int, before: dict[int, tuple[int, int, int]],
         if prev is None:
             continue
         px, py, ph = prev
-        dx, dy = x - px, y - py
-        moved = abs(dx) + abs(dy)
-        turned = (h - ph) % 4
-        legal = (moved == 0 and turned in (0, 1, 3)) or (
-            moved == 1 and turned == 0 and (dx, dy) == ((0, 1), (1, 0), (0, -1), (-1, 0))[ph])
-        if not legal:
+        if not on_grid or not _on(grid, px, py, ph) or \
+                grid.action_between(px * size + py, ph, x * size + y, h) is None:
             out.append(Violation(tick, "illegal_move", (aid,), (x, y)))
     by_cell = {(p[0], p[1]): aid for aid, p in before.items()}
     for aid in sorted(after):

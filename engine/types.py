@@ -1,32 +1,19 @@
-"""The one vocabulary of the project: cells, poses, headings, actions, statuses, ids.
+"""The one vocabulary of the project: headings, actions, statuses, the infeasible cost.
 
 Cells are integers ``x * G + y`` so that sorting by cell is sorting by x then y, the order
-MODEL.md prescribes for every enumeration of candidate cells.
+MODEL.md prescribes for every enumeration of candidate cells. How an action moves a robot is
+:meth:`engine.grid.Grid.move` (it needs the floor).
 """
 
 from __future__ import annotations
 
 import sys
 from enum import IntEnum
-from typing import NamedTuple, NewType
-
-AgentId = NewType("AgentId", int)
-TaskId = NewType("TaskId", int)
 
 #: "Infeasible" cost to change. Only ever compared, never paid (MODEL.md §10.2).
 INF = sys.maxsize
 
-
-class Heading(IntEnum):
-    """Compass headings in the index order of MODEL.md §1."""
-
-    N = 0  # +y
-    E = 1  # +x
-    S = 2  # -y
-    W = 3  # -x
-
-
-#: Direction vector (dx, dy) per heading index.
+#: Direction vector (dx, dy) per heading index: N = 0 (+y), E = 1 (+x), S = 2 (-y), W = 3 (-x).
 DIRS: tuple[tuple[int, int], ...] = ((0, 1), (1, 0), (0, -1), (-1, 0))
 
 
@@ -47,43 +34,10 @@ class Status(IntEnum):
     CARRY = 2
 
 
-class Pose(NamedTuple):
-    """Where a robot stands and where it faces."""
-
-    x: int
-    y: int
-    heading: int
-
-
-def apply_action(pose: Pose, action: int, size: int) -> Pose:
-    """Apply one action to a pose; a forward move off the grid leaves the pose unchanged."""
-    x, y, h = pose
-    if action == Action.FORWARD:
-        dx, dy = DIRS[h]
-        nx, ny = x + dx, y + dy
-        if 0 <= nx < size and 0 <= ny < size:
-            return Pose(nx, ny, h)
-        return pose
+def turned(heading: int, action: int) -> int:
+    """The heading after an action (only LEFT and RIGHT turn)."""
     if action == Action.LEFT:
-        return Pose(x, y, (h - 1) % 4)
+        return (heading - 1) % 4
     if action == Action.RIGHT:
-        return Pose(x, y, (h + 1) % 4)
-    return pose
-
-
-def route_letters(start_heading: int, route: list[int]) -> str:
-    """Render a route in the paper's letters (T, A, C, N/E/S/W) for logs and debugging."""
-    out = []
-    h = start_heading
-    for a in route:
-        if a == Action.WAIT:
-            out.append("T")
-        elif a == Action.LEFT:
-            h = (h - 1) % 4
-            out.append("A")
-        elif a == Action.RIGHT:
-            h = (h + 1) % 4
-            out.append("C")
-        else:
-            out.append("NESW"[h])
-    return "".join(out)
+        return (heading + 1) % 4
+    return heading

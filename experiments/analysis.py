@@ -6,7 +6,9 @@ from collections import defaultdict
 
 import numpy as np
 
-POLICY_ORDER = ("token_passing", "egoistic", "utilitarian", "karma", "trip_karma")
+from engine.policies import POLICIES
+
+POLICY_ORDER = tuple(POLICIES)
 FAIR_METRICS = ("Std Cumulative Delay (per agent)", "Gini Cumulative Delay (per agent)")
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from engine.config import OneLineParser
+from cli.options import OneLineParser
 from experiments import figures, report
 from experiments.runner import run_experiment
 from experiments.spec import ExperimentError, load, with_seeds

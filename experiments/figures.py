@@ -14,19 +14,28 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from engine.policies import POLICIES  # noqa: E402
 from experiments.analysis import by, fairness_table, ordered, stat  # noqa: E402
 
+#: (colour, marker, hatch) per policy; a policy without one gets the spare styles in turn
 STYLE = {
-    "token_passing": ("#000000", "D", "xxx", "Token passing"),
-    "egoistic": ("#0072B2", "^", "\\\\\\", "Egoistic"),
-    "utilitarian": ("#009E73", "s", "///", "Utilitarian"),
-    "karma": ("#D55E00", "o", "", "Karma"),
-    "trip_karma": ("#CC79A7", "v", "...", "Trip Karma"),
+    "token_passing": ("#000000", "D", "xxx"),
+    "egoistic": ("#0072B2", "^", "\\\\\\"),
+    "utilitarian": ("#009E73", "s", "///"),
+    "karma": ("#D55E00", "o", ""),
+    "trip_karma": ("#CC79A7", "v", "..."),
 }
+SPARE = (("#E69F00", "P", "++"), ("#56B4E9", "X", "--"), ("#F0E442", "*", "oo"), ("#999999", "h", "||"))
 
 
 def _style(policy: str):
-    return STYLE.get(policy, ("#999999", "x", "", policy))
+    """(colour, marker, hatch, label) of a policy."""
+    label = POLICIES[policy].label if policy in POLICIES else policy
+    if policy in STYLE:
+        return (*STYLE[policy], label)
+    names = [p for p in POLICIES if p not in STYLE]
+    spare = SPARE[names.index(policy) % len(SPARE)] if policy in names else SPARE[-1]
+    return (*spare, label)
 
 
 def _save(fig, out: Path, name: str) -> list[Path]:
@@ -102,11 +111,11 @@ def tau(records: list[dict], labels, out: Path, metric: str = "Avg Service Time 
     for col, label in enumerate(labels):
         ax = axes[0][col]
         recs = [r for r in records if r["label"] == label]
-        taus = sorted({r["config"]["tau"] for r in recs if r["config"]["policy"] in ("karma", "trip_karma")})
+        taus = sorted({r["config"]["tau"] for r in recs if POLICIES[r["config"]["policy"]].uses_karma})
         for policy in ordered(r["config"]["policy"] for r in recs):
             colour, marker, _, name = _style(policy)
             prs = [r for r in recs if r["config"]["policy"] == policy]
-            if policy in ("karma", "trip_karma"):
+            if POLICIES[policy].uses_karma:
                 g = by(prs, "tau")
                 s = [stat([r["metrics"][metric] for r in g[(t,)]]) for t in taus]
                 mean, std = np.array([v["mean"] for v in s]), np.array([v["std"] for v in s])

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.policies import POLICIES
 from experiments import paper
 from experiments.analysis import by, fairness_table, ordered, stat
 from experiments.spec import Experiment
@@ -164,7 +165,7 @@ def tau(exp: Experiment, records: list[dict]) -> list[str]:
     lines = []
     for label, recs in _scenarios(exp, records):
         grid, agents = recs[0]["config"]["grid"], recs[0]["config"]["agents"]
-        karma_pols = [p for p in ordered(r["config"]["policy"] for r in recs) if p in ("karma", "trip_karma")]
+        karma_pols = [p for p in ordered(r["config"]["policy"] for r in recs) if POLICIES[p].uses_karma]
         others = [p for p in ordered(r["config"]["policy"] for r in recs) if p not in karma_pols]
         taus = sorted({r["config"]["tau"] for r in recs if r["config"]["policy"] in karma_pols})
         rows = []

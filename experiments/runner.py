@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.steps import STEP_ORDERS
 from experiments.spec import Experiment, Run
 from sim.batch import Progress
 from sim.run import simulate
@@ -41,7 +42,7 @@ def run_record(run: Run) -> dict:
         "starving": len(result.starving),
         "wall_seconds": result.wall_seconds,
         # the same task time as the run's metrics (v1: from spawn, as the paper's code measured)
-        "task_times": [t.task_time(run.config.step_order == "v1") for t in tasks],
+        "task_times": [t.task_time(STEP_ORDERS[run.config.step_order].task_time_from_spawn) for t in tasks],
         "service_times": [t.service_time() for t in tasks],
         "cumulative_delays": [float(sum(t.delay() for t in lst)) for lst in result.completed.values()],
         "fairness_over_time": fairness_over_time(result.completed, run.config.ticks),

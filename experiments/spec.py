@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from engine.config import SimConfig
+from engine.policies import POLICIES
 from sim.scenario import ScenarioError, parse_policies, parse_seeds
 
 KINDS = ("efficiency", "distribution", "tau", "fairness")
@@ -140,7 +141,7 @@ def parse(data: dict[str, Any], origin: str = "experiment") -> Experiment:
             settings = {**base, **combo}
             for policy in sc_policies:
                 cfg_fields = dict(settings)
-                if policy not in ("karma", "trip_karma"):
+                if not POLICIES[policy].uses_karma:
                     # Karma settings do not change these policies: sweep them once only.
                     for f in KARMA_FIELDS:
                         cfg_fields.pop(f, None)

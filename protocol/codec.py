@@ -6,7 +6,8 @@ import json
 
 import msgspec
 
-from protocol.messages import PROTOCOL_VERSION, AnyMessage, Message, TickRecord
+from engine.results import TickRecord
+from protocol.messages import PROTOCOL_VERSION, AnyMessage, Message
 
 
 class ProtocolError(ValueError):

@@ -1,16 +1,22 @@
 """Every message of the system, one frozen msgspec Struct each, in one tagged union.
 
-Coordinator id is 0; agents are 1..n. Every message carries the protocol version, the run id,
-the tick, the sender and the sender's sequence number, so receivers can drop duplicates,
-stale ticks and foreign runs. Infeasible costs travel as ``None`` (never a magic number).
+Coordinator id is 0; agents are 1..n; ``ALL`` addresses everyone. Every message carries the
+protocol version, the run id, the tick, the sender and the sender's sequence number, so
+receivers can drop duplicates, stale ticks and foreign runs. Infeasible costs travel as
+``None`` (never a magic number). The event record's structs are the engine's
+(:mod:`engine.results`).
 """
 
 from __future__ import annotations
 
 import msgspec
 
-PROTOCOL_VERSION = 1
+from engine.results import NegotiationRecord
+
+PROTOCOL_VERSION = 2
+#: Addresses: the coordinator, and everyone (a broadcast, never echoed to its sender).
 COORDINATOR = 0
+ALL = -1
 
 
 class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):
@@ -117,21 +123,6 @@ class Turn(Message, tag=True):
     expect: list[tuple[int, int]] = []
 
 
-class NegotiationRecord(msgspec.Struct, frozen=True, array_like=True):
-    """One negotiation as both sides saw it."""
-
-    planner: int
-    other: int
-    round: int
-    delta_i: int | None
-    delta_j: int | None
-    alternative: bool
-    idle: bool
-    coin: bool | None
-    other_yields: bool
-    payment: float
-
-
 class PlanDone(Message, tag=True):
     """Agent → coordinator: my turn is over; the versions I ended with."""
 
@@ -141,7 +132,9 @@ class PlanDone(Message, tag=True):
     negotiations: list[NegotiationRecord]
     restores: list[int]
     cases: dict[str, int]
-    levies: int = 0  # Levy broadcasts sent (pay-to-society)
+    #: the counted messages the turn sent, per destination (ALL: to every other agent), which
+    #: the next Tick's ``expect`` must include
+    delivered: list[tuple[int, int]] = []
 
 
 class Offer(Message, tag=True):
@@ -177,6 +170,7 @@ class Decision(Message, tag=True):
     coin: bool | None
     version: int
     payment: float
+    heard: bool = True  # False: the Bid came too late, the planner decided without it
 
 
 class Restore(Message, tag=True):
@@ -229,47 +223,10 @@ AnyMessage = (Start | Tick | State | Trajectory | Release | Assign | AssignAck |
               | Offer | Bid | Decision | Restore | Levy | Gone | Freeze | End | Report | Finished)
 
 
-class AgentRecord(msgspec.Struct, frozen=True, array_like=True):
-    """One agent's line in a tick's event record."""
+#: One outgoing message and where it goes (an agent id, COORDINATOR or ALL).
+Envelope = tuple[int, Message]
 
-    agent: int
-    x: int
-    y: int
-    heading: int
-    status: int
-    task: int | None
-    version: int
-    remaining: int
-    balance: float
-    astar_calls: int
-
-
-class TaskEvent(msgspec.Struct, frozen=True, array_like=True):
-    """Something that happened to a task: spawned, assigned, picked, delivered, returned, lost."""
-
-    kind: str
-    task: int
-    agent: int | None
-    a: int = 0  # spawned: pickup cell; assigned: min pickup time; picked: min task time
-    b: int = 0  # spawned: delivery cell
-
-
-class ViolationRecord(msgspec.Struct, frozen=True, array_like=True):
-    """A safety violation."""
-
-    kind: str
-    agents: list[int]
-    x: int
-    y: int
-
-
-class TickRecord(msgspec.Struct, frozen=True):
-    """The engine's event record of one tick, compared between simulator and processes."""
-
-    tick: int
-    order: list[int]
-    agents: list[AgentRecord]
-    tasks: list[TaskEvent]
-    negotiations: list[NegotiationRecord]
-    restores: list[tuple[int, int]]
-    violations: list[ViolationRecord]
+#: The messages of a tick that change an agent's state. Their receivers count them, and every
+#: Tick, Turn, Offer and End says how many each receiver must have handled first (``expect``):
+#: over a network, messages of different senders may overtake each other.
+COUNTED: frozenset[type] = frozenset({Release, Assign, Turn, Decision, Restore, Levy})

@@ -7,7 +7,6 @@ and one inbox queue that the runtime drains on its own thread: brains never see 
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import queue
@@ -17,31 +16,12 @@ import zenoh
 
 from protocol import keys
 from protocol.codec import ProtocolError, decode, encode
-from protocol.messages import COORDINATOR, Message
+from protocol.messages import ALL, COORDINATOR, Message
 
 log = logging.getLogger(__name__)
 
-ALL = -1
 
-
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """The Zenoh flags every program takes (as zenoh-python's examples do)."""
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("--world", default="default", help="world name: the key prefix karma/<world>/")
-    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
-    g.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode")
-    g.add_argument("--multicast-scouting", action="store_true",
-                   help="enable multicast scouting (off by default: use explicit endpoints)")
-    g.add_argument("--no-gossip", action="store_true", help="disable gossip scouting between peers")
-    g.add_argument("--lease-ms", type=int, default=None, help="transport lease in ms (link-loss detection)")
-    g.add_argument("--cfg", action="append", default=[], metavar="KEY:JSON",
-                   help="any zenoh configuration key, e.g. transport/link/tx/lease:2000")
-
-
-def zenoh_config(args: argparse.Namespace, mode: str | None = None, default_listen: bool = True) -> zenoh.Config:
+def zenoh_config(args, mode: str | None = None, default_listen: bool = True) -> zenoh.Config:
     """A zenoh.Config from the common flags (ValueError on a bad --cfg)."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode or args.mode))

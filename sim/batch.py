@@ -9,9 +9,9 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 
-from coordinator.brain import RunResult
 from engine.config import SimConfig
 from engine.metrics import METRIC_KEYS, summarize
+from engine.results import RunResult
 from sim.run import simulate
 
 

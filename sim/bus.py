@@ -2,17 +2,20 @@
 
 Delivery order is deterministic: a broadcast goes to the agents in id order, then to the
 coordinator; a broadcast is not echoed to its sender. With ``wire=True`` every message makes a
-round trip through the protocol codec, so a run also proves the wire format.
+round trip through the protocol codec, so a run also proves the wire format. Two hooks serve
+the crash tests, which replace the coordinator mid-run: :meth:`Bus.before_delivery` (called
+before each delivery when a subclass defines it) and :meth:`Bus.coordinator_said` (what the
+coordinator answered, before it is queued).
 """
 
 from __future__ import annotations
 
 from collections import Counter, deque
 
-from agent.brain import ALL, AgentBrain
+from agent.brain import AgentBrain
 from coordinator.brain import CoordinatorBrain
-from protocol import messages as m
 from protocol.codec import decode, encode
+from protocol.messages import ALL, COORDINATOR, Envelope
 
 
 class Bus:
@@ -26,18 +29,44 @@ class Bus:
         self.wire = wire
         self.counts: Counter[str] = Counter()
         self.observer = observer  # sees every message once, as a subscriber to all keys would
-        self.live = coordinator.live  # a stopped agent gets nothing more
         self.bytes = 0
+        self.queue: deque[tuple[int, Envelope]] = deque()
+        #: agents that stopped: they get nothing more, and what they had not handed over is lost
+        self.stopped: set[int] = set()
 
-    def run(self, first: list) -> None:
+    def post(self, sender: int, envelopes: list[Envelope]) -> None:
+        """Queue what a brain sent."""
+        append = self.queue.append
+        for env in envelopes:
+            append((sender, env))
+
+    def before_delivery(self) -> None:
+        """Called before each delivery and once the queue is empty, if a subclass defines it."""
+
+    def coordinator_said(self, tick: int, out: list[Envelope]) -> None:
+        """Called with every answer of the coordinator before it is queued (``tick``: the tick in
+        which it handled the message), if a subclass defines it."""
+
+    def run(self, first: list[Envelope]) -> None:
         """Deliver ``first`` and everything it causes."""
-        queue = deque((m.COORDINATOR, env) for env in first)
-        agents, coord, order = self.agents, self.coordinator, self.order
-        while queue:
+        queue, agents, order, stopped, counts = self.queue, self.agents, self.order, self.stopped, self.counts
+        hooked = type(self).before_delivery is not Bus.before_delivery
+        tapped = type(self).coordinator_said is not Bus.coordinator_said
+        self.post(COORDINATOR, first)
+        seen, seen_n = None, -1
+        while True:
+            if hooked:
+                self.before_delivery()
+            if not queue:
+                return
             sender, (dest, msg) = queue.popleft()
-            if sender != m.COORDINATOR and sender not in self.live:
+            live = self.coordinator.live
+            if live is not seen or len(live) != seen_n:  # a stop (or a new coordinator)
+                seen, seen_n = live, len(live)
+                stopped.update(a for a in agents if a not in live)
+            if sender != COORDINATOR and sender in stopped:
                 continue  # what a stopped agent had sent but not yet handed over is lost
-            self.counts[type(msg).__name__] += 1
+            counts[type(msg).__name__] += 1
             if self.observer is not None:
                 self.observer(msg)
             if self.wire:
@@ -46,17 +75,18 @@ class Bus:
                 msg = decode(data)
             if dest == ALL:
                 for aid in order:
-                    if aid != sender and aid in self.live:
+                    if aid != sender and aid not in stopped:
                         for env in agents[aid].handle(msg):
                             queue.append((aid, env))
-                if sender != m.COORDINATOR:
-                    for env in coord.handle(msg):
-                        queue.append((m.COORDINATOR, env))
-            elif dest == m.COORDINATOR:
-                for env in coord.handle(msg):
-                    queue.append((m.COORDINATOR, env))
-            else:
-                brain = agents.get(dest) if dest in self.live else None
-                if brain is not None:
-                    for env in brain.handle(msg):
+            elif dest != COORDINATOR:
+                if dest not in stopped and dest in agents:
+                    for env in agents[dest].handle(msg):
                         queue.append((dest, env))
+                continue
+            if dest == COORDINATOR or sender != COORDINATOR:
+                tick = self.coordinator.tick
+                out = self.coordinator.handle(msg)
+                if tapped:
+                    self.coordinator_said(tick, out)
+                for env in out:
+                    queue.append((COORDINATOR, env))

@@ -9,8 +9,9 @@ import sys
 import time
 from dataclasses import fields
 
-from engine.config import FIELD_HELP, OneLineParser, SimConfig, add_viewer_arguments
-from engine.negotiation import PAYMENT_RULES, POLICIES
+from cli.options import OneLineParser, add_config_arguments, add_viewer_arguments
+from engine.config import SimConfig
+from engine.policies import POLICIES
 from protocol.codec import record_line
 from sim.batch import expand, run_many, summary_by_policy
 from sim.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario, load_scenario_file, parse_policies, parse_seeds
@@ -39,20 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", "--policies", dest="policies", metavar="P[,P]",
                    help=f"policies, comma separated, or all ({', '.join(POLICIES)})")
     p.add_argument("--seeds", "--seed", dest="seeds", metavar="LIST", help="seeds, e.g. 41-45,50")
-    p.add_argument("--grid", type=int, help=FIELD_HELP["grid"])
-    p.add_argument("--agents", type=int, help=FIELD_HELP["agents"])
-    p.add_argument("--ticks", type=int, help=FIELD_HELP["ticks"])
-    p.add_argument("--tau", type=float, help=FIELD_HELP["tau"])
-    p.add_argument("--initial-karma", type=float, help=FIELD_HELP["initial_karma"])
-    p.add_argument("--payment", choices=PAYMENT_RULES, help=FIELD_HELP["payment"])
-    p.add_argument("--min-balance", type=float, help=FIELD_HELP["min_balance"])
-    p.add_argument("--max-balance", type=float, help=FIELD_HELP["max_balance"])
-    p.add_argument("--delta-threshold", type=float, help=FIELD_HELP["delta_threshold"])
-    p.add_argument("--loop", choices=("benchmark", "delay"), help=FIELD_HELP["loop"])
-    p.add_argument("--step-order", choices=("v2", "v1"), help=FIELD_HELP["step_order"])
-    p.add_argument("--streams", choices=("keyed", "reference"), help=FIELD_HELP["streams"])
-    p.add_argument("--planning-horizon", type=int, help=FIELD_HELP["planning_horizon"])
-    p.add_argument("--max-iterations", type=int, help=FIELD_HELP["max_iterations"])
+    add_config_arguments(p, skip=("policy", "seed"))
     p.add_argument("--json", metavar="FILE", help="write every run's metrics and the summary as JSON")
     p.add_argument("--events", metavar="FILE", help="write the per-tick event record as JSON Lines")
     p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
@@ -146,7 +134,7 @@ def format_table(summary: dict, base: SimConfig, n_seeds: int) -> str:
     lines = [f"{base.grid}x{base.grid} grid ({base.size}x{base.size} with border), {base.agents} agents, "
              f"T = {base.ticks}, {n_seeds} seed(s), {base.loop} loop, {base.step_order} step order, "
              f"{base.streams} streams"
-             + (f", tau = {base.tau}" if any(p in summary for p in ("karma", "trip_karma")) else "")]
+             + (f", tau = {base.tau}" if any(POLICIES[p].uses_karma for p in summary) else "")]
     for k, r in enumerate(rows):
         lines.append("  ".join(x.rjust(w) if c else x.ljust(w) for c, (x, w) in enumerate(zip(r, widths))))
         if k == 0:

@@ -10,7 +10,7 @@ import math
 
 import msgspec
 
-from coordinator.brain import RunResult
+from engine.results import RunResult
 
 
 def _same(a, b) -> bool:

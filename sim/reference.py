@@ -12,11 +12,11 @@ from pathlib import Path
 
 from engine.config import SimConfig
 from engine.metrics import METRIC_KEYS
-from engine.negotiation import REFERENCE_NAMES
+from engine.policies import POLICIES
 
 ROOT = Path(__file__).resolve().parent.parent / "reference"
 FILES = ("v2_benchmark_T100.jsonl", "v2_benchmark_15x15_T100.jsonl")
-_POLICY_OF = {v: k for k, v in REFERENCE_NAMES.items()}
+_POLICY_OF = {p.reference_name: name for name, p in POLICIES.items()}
 
 
 def load(name: str = FILES[0]) -> list[dict]:

@@ -5,10 +5,11 @@ from __future__ import annotations
 import time
 
 from agent.brain import AgentBrain
-from coordinator.brain import CoordinatorBrain, RunResult
+from coordinator.brain import CoordinatorBrain
 from engine.config import Layout, SimConfig
 from engine.grid import grid_of
 from engine.reservations import TrajectoryView
+from engine.results import RunResult
 from engine.streams import make_streams
 from sim.bus import Bus
 
@@ -39,7 +40,7 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     if sink is not None:
         sink.finish()
     if coordinator.result is None:
-        raise RuntimeError(f"the run stopped in phase {coordinator.phase!r} at tick {coordinator.tick}")
+        raise RuntimeError(f"the run stopped in phase {coordinator.phase.value!r} at tick {coordinator.tick}")
     result = coordinator.result
     result.wall_seconds = time.perf_counter() - t0
     result.message_counts = dict(bus.counts)

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from engine.config import SimConfig
-from engine.negotiation import POLICIES
+from engine.policies import POLICIES
 
 #: The scenario ``karma-sim`` runs with no arguments: the paper's middle warehouse.
 DEFAULT_SCENARIO = """

@@ -8,9 +8,8 @@ from helpers import exhaustive_length, literal_reference_astar, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.astar import hopeless, min_time, route_from_states, search_exact, search_fast
+from engine.astar import hopeless, min_time, search_exact, search_fast
 from engine.grid import Grid
-from engine.reservations import replay
 
 
 def random_table(rng: random.Random, grid: Grid, depth: int, walkers: int):
@@ -41,7 +40,7 @@ def _case(params):
 
 
 def _valid(grid, table, start, heading, route, horizon):
-    cells, _ = replay(grid, start, heading, route)
+    cells, _ = grid.replay(start, heading, route)
     n = grid.cells
     for t in range(1, len(cells)):
         assert table.occ[t * n + cells[t]] == -1
@@ -61,7 +60,7 @@ def test_fast_search_is_optimal_against_exhaustive_search(params):
     if got is not None:
         assert len(got) == want
         _valid(grid, table, start, heading, got, horizon)
-        cells, _ = replay(grid, start, heading, got)
+        cells, _ = grid.replay(start, heading, got)
         assert goal in cells
 
 
@@ -70,7 +69,7 @@ def test_fast_search_is_optimal_against_exhaustive_search(params):
 def test_exact_search_reproduces_the_reference_heap_order(params):
     grid, table, start, heading, goal, horizon = _case(params)
     lit = literal_reference_astar(grid, start, heading, goal, table, horizon)
-    want = None if lit is None else route_from_states([c for c, _ in lit], [h for _, h in lit])
+    want = None if lit is None else grid.route([c for c, _ in lit], [h for _, h in lit])
     assert search_exact(grid, start, heading, goal, table, horizon) == want
 
 
@@ -99,7 +98,7 @@ def test_resting_on_a_goal_that_is_taken_later_means_moving_on():
         layers[t][(3, 1)] = 9
     table = table_from(grid, layers)
     route = search_fast(grid, grid.cell(1, 1), 1, grid.cell(3, 1), table, 10)
-    cells, _ = replay(grid, grid.cell(1, 1), 1, route)
+    cells, _ = grid.replay(grid.cell(1, 1), 1, route)
     assert grid.cell(3, 1) in cells and cells[-1] != grid.cell(3, 1)
     assert len(route) == exhaustive_length(grid, grid.cell(1, 1), 1, grid.cell(3, 1), table, 10)
 
@@ -124,7 +123,7 @@ def test_layered_search_is_exact(params):
     if got is not None:
         assert len(got) == want
         _valid(grid, table, start, heading, got, horizon)
-        assert goal in replay(grid, start, heading, got)[0]
+        assert goal in grid.replay(start, heading, got)[0]
 
 
 @settings(max_examples=200, deadline=None)
@@ -142,4 +141,4 @@ def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
     want = exhaustive_length(grid, start, heading, goal, table, horizon)
     assert (fast is None) == (want is None) and (fast is None or len(fast) == want)
     lit = literal_reference_astar(grid, start, heading, goal, table, horizon)
-    assert exact == (None if lit is None else route_from_states([c for c, _ in lit], [h for _, h in lit]))
+    assert exact == (None if lit is None else grid.route([c for c, _ in lit], [h for _, h in lit]))

@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 import logging
 import signal
+import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from coordinator.demo import World, _bin, free_port, wait_for_port
-from engine.config import SimConfig, config_to_args
+from cli.options import config_to_args
+from coordinator.demo import World, command, free_port, wait_for_port
+from engine.config import SimConfig
 from sim.run import simulate
 
 
@@ -48,15 +50,18 @@ def _start_world(tmp_path: Path, cfg: SimConfig, world: str, coord_extra=(), age
     w = World()
     args = config_to_args(cfg)
     js, ev = tmp_path / "run.json", tmp_path / "run.jsonl"
-    coord = w.start(_bin("karma-coordinator") + args + ["--agents", str(cfg.agents), "--world", world,
+    coord = w.start(command("karma-coordinator") + args + ["--agents", str(cfg.agents), "--world", world,
                                                          "--listen", f"tcp/127.0.0.1:{port}", "--json", str(js),
                                                          "--events", str(ev), *coord_extra])
     wait_for_port(port, coord)
     agents = {}
     for aid in range(1, cfg.agents + 1):
         extra = (agent_extra or {}).get(aid, [])
-        agents[aid] = w.start(_bin("karma-agent") + ["--id", str(aid), "--world", world, "--connect",
-                                                     f"tcp/127.0.0.1:{port}", "--orphan-timeout", "5", *extra])
+        # an agent with a fault runs the test-only faulty runtime, every other one the real command
+        faulty = any(x in extra for x in ("--mute", "--hang-at"))
+        program = [sys.executable, "-m", "tests.faulty_agent"] if faulty else command("karma-agent")
+        agents[aid] = w.start(program + ["--id", str(aid), "--world", world, "--connect",
+                                         f"tcp/127.0.0.1:{port}", "--orphan-timeout", "5", *extra])
     return w, coord, agents, js, ev
 
 
@@ -139,14 +144,14 @@ def test_the_coordinator_killed_and_restarted_resumes_from_its_journal(tmp_path,
     journal, js, ev = tmp_path / "journal.jsonl", tmp_path / "run.json", tmp_path / "run.jsonl"
     # one command for both incarnations, as a restart policy would run it: the first starts the
     # run (no journal yet), the second takes it over
-    coord_cmd = (_bin("karma-coordinator") + net + config_to_args(cfg) +
+    coord_cmd = (command("karma-coordinator") + net + config_to_args(cfg) +
                  ["--agents", str(cfg.agents), "--json", str(js), "--events", str(ev),
                   "--journal", str(journal), "--resume"])
     try:
-        wait_for_port(port, w.start(_bin("karma-hub") + ["--listen", hub_at]))
+        wait_for_port(port, w.start(command("karma-hub") + ["--listen", hub_at]))
         first = w.start(coord_cmd)
         for aid in range(1, cfg.agents + 1):
-            w.start(_bin("karma-agent") + ["--id", str(aid), "--mode", "client", "--orphan-timeout", "60"] + net)
+            w.start(command("karma-agent") + ["--id", str(aid), "--mode", "client", "--orphan-timeout", "60"] + net)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and first.poll() is None:
             if journal.exists() and journal.read_bytes().count(b'"type":"entry"') >= 30:

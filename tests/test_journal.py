@@ -3,86 +3,77 @@ resumes from the journal, and the run ends exactly as if nothing had happened.""
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter
 
 import msgspec
 import pytest
 
-from agent.brain import ALL, AgentBrain
-from coordinator.brain import CoordinatorBrain
+from agent.brain import AgentBrain
+from coordinator.brain import CoordinatorBrain, Phase
 from coordinator.journal import Entry, Header, Incarnation, JournalError, JournalWriter, load
 from engine.config import SimConfig
 from engine.grid import grid_of
 from engine.reservations import TrajectoryView
 from engine.streams import make_streams
 from protocol import messages as m
+from sim.bus import Bus
 from sim.run import simulate
+
+
+class CrashingBus(Bus):
+    """The simulator's bus, but the coordinator dies after handling ``n`` messages of tick ``t``
+    for each (t, n) (t = "ending": once n final reports are in): what it had sent and not yet
+    delivered is lost, what is sent to it while it is away too, and a new one takes over from
+    the journal (the agents keep their state). A resumed coordinator finds the agents the old one
+    had stopped missing, as the runtime does when they do not come back."""
+
+    def __init__(self, cfg: SimConfig, crashes, journal: list[Entry], stops) -> None:
+        view = TrajectoryView(grid_of(cfg.size), cfg.depth)
+        streams = make_streams(cfg.streams, cfg.seed)
+        coord = CoordinatorBrain(cfg, streams=streams)
+        coord.journaling = True
+        coord.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
+        super().__init__(coord, {a: AgentBrain(a, cfg, view=view, streams=streams) for a in coord.ids})
+        self.cfg, self.pending, self.journal, self.epoch = cfg, list(crashes), journal, 0
+        self.handled: Counter = Counter()  # messages the coordinator handled, per tick
+
+    def coordinator_said(self, tick, out) -> None:
+        self.handled[tick] += 1
+        self.journal.extend(self.coordinator.take_entries(out))  # journaled before anything it made possible goes out
+
+    def _crash_now(self, t, n) -> bool:
+        coord = self.coordinator
+        if t == "ending":  # n of the final reports are in
+            return coord.phase is Phase.ENDING and len(coord.reports) >= n
+        return coord.tick == t and self.handled[t] >= n
+
+    def before_delivery(self) -> None:
+        if self.pending and not self.coordinator.done and (not self.queue or self._crash_now(*self.pending[0])):
+            self.pending.pop(0)
+            self._restart()
+
+    def _restart(self) -> None:
+        self.epoch += 1
+        self.stopped.update(a for a in self.agents if a not in self.coordinator.live)
+        for item in list(self.queue):
+            if item[0] == m.COORDINATOR or item[1][0] == m.COORDINATOR:
+                self.queue.remove(item)
+        # the new incarnation: the entries decoded back, as a restarted process reads them
+        entries = [msgspec.json.decode(msgspec.json.encode(e), type=Entry) for e in self.journal]
+        coord = self.coordinator = CoordinatorBrain.resume(self.cfg, "", entries, self.epoch)
+        coord.journaling = True
+        self.handled.clear()
+        out = coord.resume_tick()
+        gone = [env for a in sorted(self.stopped & coord.live) for env in coord.agent_gone(a)]
+        self.post(m.COORDINATOR, coord.freeze_before(gone + out))
 
 
 def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]], journal: list[Entry] | None = None,
                      stops: dict[int, list[int]] | None = None):
-    """The simulator's loop, but the coordinator dies after handling ``n`` messages of tick ``t``
-    for each (t, n) (t = "ending": once n final reports are in): what it had sent and not yet
-    delivered is lost, what is sent to it while it is away too, and a new one takes over from
-    the journal (the agents keep their state). ``stops`` kill agents as :func:`simulate` does;
-    a resumed coordinator finds them missing, as the runtime does when they do not come back."""
-    view = TrajectoryView(grid_of(cfg.size), cfg.depth)
-    streams = make_streams(cfg.streams, cfg.seed)
-    coord = CoordinatorBrain(cfg, streams=streams)
-    coord.journaling = True
-    coord.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
-    dead: set[int] = set()
-    agents = {a: AgentBrain(a, cfg, view=view, streams=streams) for a in coord.ids}
-    journal = [] if journal is None else journal
-    pending = list(crashes)
-    epoch = 0
-    handled: Counter[int] = Counter()  # messages the coordinator handled, per tick
-    queue = deque((m.COORDINATOR, env) for env in coord.start())
-
-    def to_coordinator(msg):
-        handled[coord.tick] += 1
-        out = coord.handle(msg)
-        journal.extend(coord.take_entries(out))  # journaled before anything it made possible goes out
-        queue.extend((m.COORDINATOR, env) for env in out)
-
-    def crash_now(t, n) -> bool:
-        if t == "ending":  # n of the final reports are in
-            return coord.phase == "ending" and len(coord.reports) >= n
-        return coord.tick == t and handled[t] >= n
-
-    while queue or pending:
-        if pending and (not queue or crash_now(*pending[0])):
-            pending.pop(0)
-            epoch += 1
-            dead |= set(coord.ids) - coord.live
-            for item in list(queue):
-                if item[0] == m.COORDINATOR or item[1][0] == m.COORDINATOR:
-                    queue.remove(item)
-            # the new incarnation: the entries decoded back, as a restarted process reads them
-            entries = [msgspec.json.decode(msgspec.json.encode(e), type=Entry) for e in journal]
-            coord = CoordinatorBrain.resume(cfg, "", entries, epoch)
-            coord.journaling = True
-            handled.clear()
-            out = coord.resume_tick()
-            gone = [env for a in sorted(dead & coord.live) for env in coord.agent_gone(a)]
-            queue.extend((m.COORDINATOR, env) for env in coord.freeze_before(gone + out))
-            continue
-        sender, (dest, msg) = queue.popleft()
-        dead |= set(coord.ids) - coord.live
-        if sender in dead:
-            continue  # what a stopped agent had not yet handed over is lost
-        if dest == ALL:
-            for aid in sorted(agents):
-                if aid != sender and aid not in dead:
-                    queue.extend((aid, env) for env in agents[aid].handle(msg))
-            if sender != m.COORDINATOR:
-                to_coordinator(msg)
-        elif dest == m.COORDINATOR:
-            to_coordinator(msg)
-        elif dest not in dead:
-            queue.extend((dest, env) for env in agents[dest].handle(msg))
-        if coord.done:
-            break
+    """One run over a :class:`CrashingBus`; its result."""
+    bus = CrashingBus(cfg, crashes, [] if journal is None else journal, stops)
+    bus.run(bus.coordinator.start())
+    coord = bus.coordinator
     assert coord.result is not None, f"stuck in phase {coord.phase} at tick {coord.tick}"
     return coord.result
 

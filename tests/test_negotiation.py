@@ -4,18 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from engine.negotiation import (
-    Limits,
-    Sides,
-    case_key,
-    egoistic,
-    karma,
-    peer_payment,
-    society_credit,
-    society_debit,
-    society_share,
-    utilitarian,
-)
+from engine.karma import Limits, peer_payment, society_credit, society_debit, society_share
+from engine.policies import Sides, Terms, egoistic, karma, utilitarian
+from engine.results import case_key
 from engine.types import INF
 
 
@@ -43,7 +34,7 @@ def S(di, dj, idle=False, ki=20, kj=20):
     (S(1, 0, idle=True), False),  # an idle j never yields
 ])
 def test_egoistic(sides, expected):
-    assert egoistic(sides, 0.0, 0.0, never).other_yields is expected
+    assert egoistic(sides, Terms(), never).other_yields is expected
 
 
 @pytest.mark.parametrize("sides, coin, expected, tossed", [
@@ -56,7 +47,7 @@ def test_egoistic(sides, expected):
     (S(3, 3), tails, False, False),
 ])
 def test_utilitarian(sides, coin, expected, tossed):
-    out = utilitarian(sides, 0.0, 0.0, coin)
+    out = utilitarian(sides, Terms(), coin)
     assert out.other_yields is expected and out.coin is tossed
 
 
@@ -72,15 +63,15 @@ def test_utilitarian(sides, coin, expected, tossed):
     (S(2, 4, ki=20, kj=20), 0.0, never, False),        # τ = 0 is utilitarian
 ])
 def test_karma(sides, tau, coin, expected):
-    assert karma(sides, tau, 0.0, coin).other_yields is expected
+    assert karma(sides, Terms(tau), coin).other_yields is expected
 
 
 def test_karma_with_tau_zero_is_utilitarian_everywhere():
     for di in (-2, 0, 1, 5, INF):
         for dj in (-1, 0, 2, 5):
             for idle in (False,):
-                a = karma(S(di, dj, idle), 0.0, 0.0, heads).other_yields
-                b = utilitarian(S(di, dj, idle), 0.0, 0.0, heads).other_yields
+                a = karma(S(di, dj, idle), Terms(), heads).other_yields
+                b = utilitarian(S(di, dj, idle), Terms(), heads).other_yields
                 assert a == b
 
 

@@ -17,8 +17,9 @@ import uuid
 
 import pytest
 
-from coordinator.demo import World, _bin
-from engine.config import SimConfig, config_to_args
+from cli.options import config_to_args
+from coordinator.demo import World, command
+from engine.config import SimConfig
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                 reason="needs root and iproute2 for network namespaces")
@@ -75,14 +76,14 @@ def test_a_cut_link_stops_one_agent_and_nothing_collides(namespaces, tmp_path):
     w = World()
     victim = 8
     try:
-        w.start(["ip", "netns", "exec", ns_a] + _bin("karma-hub") + ["--listen", hub] + lease)
+        w.start(["ip", "netns", "exec", ns_a] + command("karma-hub") + ["--listen", hub] + lease)
         _wait_listening(ns_a, "10.213.7.1", 7447)
         net = ["--world", "cut", "--mode", "client", "--connect", hub] + lease
-        coord = w.start(["ip", "netns", "exec", ns_a] + _bin("karma-coordinator") + args +
+        coord = w.start(["ip", "netns", "exec", ns_a] + command("karma-coordinator") + args +
                         ["--agents", str(cfg.agents), "--rate", "40", "--json", str(js), "--events", str(ev)] + net)
         for aid in range(1, cfg.agents + 1):
             ns = ns_b if aid == victim else ns_a
-            w.start(["ip", "netns", "exec", ns] + _bin("karma-agent") +
+            w.start(["ip", "netns", "exec", ns] + command("karma-agent") +
                     ["--id", str(aid), "--orphan-timeout", "3"] + net)
         cut_at = None
         deadline = time.monotonic() + 90

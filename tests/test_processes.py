@@ -13,8 +13,9 @@ from concurrent.futures import ThreadPoolExecutor
 import msgspec
 import pytest
 
+from cli.options import config_to_args
 from coordinator.demo import free_port, run_world
-from engine.config import SimConfig, config_to_args
+from engine.config import SimConfig
 from sim.run import simulate
 
 POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
@@ -87,9 +88,9 @@ def test_two_worlds_on_one_hub_never_see_each_other(tmp_path):
     port = free_port()
     a = SimConfig(policy="karma", grid=5, agents=6, ticks=40, seed=5)
     b = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=40, seed=6)
-    from coordinator.demo import World, _bin, wait_for_port
+    from coordinator.demo import World, command, wait_for_port
     hub = World()
-    proc = hub.start(_bin("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"])
+    proc = hub.start(command("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"])
     try:
         wait_for_port(port, proc)
         with ThreadPoolExecutor(2) as pool:
@@ -103,15 +104,15 @@ def test_two_worlds_on_one_hub_never_see_each_other(tmp_path):
 
 
 def _world_via_hub(cfg, tmp_path, world, port):
-    from coordinator.demo import World, _bin
+    from coordinator.demo import World, command
     w = World()
     js, ev = tmp_path / f"{world}.json", tmp_path / f"{world}.jsonl"
     net = ["--connect", f"tcp/127.0.0.1:{port}", "--world", world]
     try:
-        coord = w.start(_bin("karma-coordinator") + _args(cfg) + ["--agents", str(cfg.agents), "--json", str(js),
+        coord = w.start(command("karma-coordinator") + _args(cfg) + ["--agents", str(cfg.agents), "--json", str(js),
                                                                    "--events", str(ev)] + net)
         for aid in range(1, cfg.agents + 1):
-            w.start(_bin("karma-agent") + ["--id", str(aid), "--mode", "client"] + net)
+            w.start(command("karma-agent") + ["--id", str(aid), "--mode", "client"] + net)
         assert coord.wait(timeout=120) == 0
     finally:
         w.stop()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import msgspec
 import pytest
 
+from engine.results import NegotiationRecord
 from protocol import messages as m
 from protocol.codec import ProtocolError, decode, encode
 
@@ -20,7 +21,7 @@ SAMPLES = [
     m.Decision(tick=4, sender=3, to=5, round=2, other_yields=True, coin=None, version=3, payment=2.0),
     m.Restore(tick=4, sender=3, to=5, version=4, actions=[]),
     m.PlanDone(tick=4, sender=3, agent=3, route_len=6, versions=[(3, 6)], restores=[5], cases={"x": 1},
-               negotiations=[m.NegotiationRecord(3, 5, 2, None, -1, True, False, None, True, 2.0)]),
+               negotiations=[NegotiationRecord(3, 5, 2, None, -1, True, False, None, True, 2.0)]),
     m.End(tick=100, sender=0),
     m.Report(tick=100, sender=2, astar_calls=5, balance=20.0),
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from engine.config import SimConfig
+from engine.grid import Grid
 from engine.safety import check_tick
 from sim.batch import expand, run_many
 from sim.run import simulate
@@ -15,10 +16,10 @@ POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
 def test_checker_reports_each_kind_as_data():
     before = {1: (1, 1, 1), 2: (2, 1, 3), 3: (4, 4, 0), 4: (0, 0, 0)}
     after = {1: (2, 1, 1), 2: (1, 1, 3), 3: (4, 4, 2), 4: (0, -1, 0)}
-    kinds = sorted(v.kind for v in check_tick(5, 1, before, after))
+    kinds = sorted(v.kind for v in check_tick(Grid(5), 1, before, after))
     assert kinds == ["illegal_move", "illegal_move", "out_of_grid", "swap"]
-    assert check_tick(5, 1, {1: (1, 1, 0)}, {1: (1, 2, 0)}) == []
-    (v,) = check_tick(5, 1, {1: (1, 1, 0), 2: (1, 3, 2)}, {1: (1, 2, 0), 2: (1, 2, 2)})
+    assert check_tick(Grid(5), 1, {1: (1, 1, 0)}, {1: (1, 2, 0)}) == []
+    (v,) = check_tick(Grid(5), 1, {1: (1, 1, 0), 2: (1, 3, 2)}, {1: (1, 2, 0), 2: (1, 2, 2)})
     assert v.kind == "vertex" and v.agents == (1, 2)
 
 

@@ -7,7 +7,8 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from engine.config import SimConfig, config_to_args  # noqa: E402
+from cli.options import config_to_args  # noqa: E402
+from engine.config import SimConfig  # noqa: E402
 from sim.cli import main as sim_main  # noqa: E402
 from sim.run import simulate  # noqa: E402
 from viz.sink import RerunSink, open_recording  # noqa: E402
@@ -98,7 +99,7 @@ def test_karma_viz_from_processes_equals_karma_sim(tmp_path):
     import subprocess
     import sys
 
-    from coordinator.demo import World, _bin, free_port, wait_for_port
+    from coordinator.demo import World, command, free_port, wait_for_port
 
     cfg = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=50, seed=12)
     sim_rrd = tmp_path / "sim.rrd"
@@ -108,13 +109,13 @@ def test_karma_viz_from_processes_equals_karma_sim(tmp_path):
     w = World()
     net = ["--world", "v", "--connect", f"tcp/127.0.0.1:{port}"]
     try:
-        wait_for_port(port, w.start(_bin("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"]))
+        wait_for_port(port, w.start(command("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"]))
         viewer = w.start([str(__import__("pathlib").Path(sys.executable).parent / "karma-viz"), "--record",
                           str(viz_rrd), "--mode", "client"] + net)
         args = config_to_args(cfg)
-        coord = w.start(_bin("karma-coordinator") + args + ["--agents", str(cfg.agents)] + net)
+        coord = w.start(command("karma-coordinator") + args + ["--agents", str(cfg.agents)] + net)
         for aid in range(1, cfg.agents + 1):
-            w.start(_bin("karma-agent") + ["--id", str(aid), "--mode", "client"] + net)
+            w.start(command("karma-agent") + ["--id", str(aid), "--mode", "client"] + net)
         assert coord.wait(timeout=120) == 0
         assert viewer.wait(timeout=30) == 0
     except subprocess.TimeoutExpired:

@@ -8,8 +8,8 @@ import signal
 import sys
 import time
 
-from engine.config import OneLineParser, add_viewer_arguments
-from protocol.transport import add_zenoh_arguments, zenoh_config
+from cli.options import OneLineParser, add_viewer_arguments, add_zenoh_arguments
+from protocol.transport import zenoh_config
 
 log = logging.getLogger(__name__)
 

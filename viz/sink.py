@@ -15,6 +15,7 @@ import rerun.blueprint as rrb
 from engine.config import SimConfig
 from engine.grid import grid_of
 from engine.reservations import Trajectory
+from engine.results import TickRecord
 from engine.types import DIRS, Status
 from protocol import messages as m
 
@@ -121,7 +122,7 @@ class RerunSink:
             else:
                 row["data"][k].append(v)
 
-    def on_record(self, rec: m.TickRecord) -> None:
+    def on_record(self, rec: TickRecord) -> None:
         """Everything that happened in one tick."""
         if self.grid is None:
             return
@@ -161,7 +162,7 @@ class RerunSink:
             for a in rec.agents:
                 emit(f"karma/balance/{a.agent}", rr.Scalars, t, scalars=float(a.balance))
 
-    def _tasks(self, rec: m.TickRecord, xy) -> None:
+    def _tasks(self, rec: TickRecord, xy) -> None:
         g, emit, t = self.grid, self._emit, rec.tick
         for e in rec.tasks:
             if e.kind == "spawned":
@@ -188,7 +189,7 @@ class RerunSink:
                  for k in self.tasks.values() if k["picked"] and k["agent"] in xy]
         emit("world/tasks/links", rr.LineStrips2D, t, strips=links)
 
-    def _negotiations(self, rec: m.TickRecord, xy) -> None:
+    def _negotiations(self, rec: TickRecord, xy) -> None:
         emit, t = self._emit, rec.tick
         lines, colours = [], []
         for n in rec.negotiations:

@@ -1,0 +1,86 @@
+"""The option groups every karma command shares: the one-line parser, one option per run
+setting, the Zenoh flags and where a Rerun view goes. Argument parsing lives here, never in the
+engine."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import typing
+from dataclasses import fields
+
+from engine.config import FIELD_HELP, SimConfig
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """The parser of every karma command: a bad option is one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> typing.NoReturn:  # no usage dump, no traceback
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _option_type(name: str):
+    """The argparse type of a SimConfig field, read from its annotation."""
+    hint = typing.get_type_hints(SimConfig)[name]
+    args = set(typing.get_args(hint)) - {type(None)}
+    if hint is int:
+        return int
+    if hint is float or float in args:
+        return float
+    return str
+
+
+def add_config_arguments(parser, skip: tuple[str, ...] = ()) -> None:
+    """One command-line option per SimConfig field (``--planning-horizon`` for planning_horizon);
+    settings with a fixed set of values offer exactly those."""
+    hints = typing.get_type_hints(SimConfig)
+    for f in fields(SimConfig):
+        if f.name in skip:
+            continue
+        choices = typing.get_args(hints[f.name]) if typing.get_origin(hints[f.name]) is typing.Literal else None
+        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_option_type(f.name), default=None,
+                            choices=choices, help=FIELD_HELP.get(f.name, f.name))
+
+
+def config_from_args(args) -> SimConfig:
+    """The SimConfig of the options that were given (others keep their defaults)."""
+    given = {f.name: getattr(args, f.name) for f in fields(SimConfig)
+             if getattr(args, f.name, None) is not None}
+    return SimConfig(**given)
+
+
+def config_to_args(config: SimConfig, skip: tuple[str, ...] = ("agents",)) -> list[str]:
+    """The command-line options that give ``config`` back (the inverse of config_from_args)."""
+    out: list[str] = []
+    for k, v in config.to_dict().items():
+        if k not in skip and v is not None:
+            out += ["--" + k.replace("_", "-"), str(v)]
+    return out
+
+
+def add_viewer_arguments(parser, record_metavar: str = "FILE.rrd", record_help: str = "write a recording") -> None:
+    """Where a Rerun view goes (karma-sim and karma-viz; the viewer itself is imported only when used)."""
+    g = parser.add_argument_group("Rerun viewer (needs the viz extra: pip install 'karma-dmapf[viz]')")
+    out = g.add_mutually_exclusive_group()
+    out.add_argument("--record", metavar=record_metavar, help=record_help)
+    out.add_argument("--spawn", action="store_true", help="stream live to a newly started viewer")
+    out.add_argument("--serve", action="store_true", help="serve live over gRPC for viewers to connect")
+    out.add_argument("--connect-viewer", metavar="URL", help="stream live to a viewer at this gRPC URL")
+
+
+def add_zenoh_arguments(parser) -> None:
+    """The Zenoh flags every program takes (as zenoh-python's examples do)."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--world", default="default", help="world name: the key prefix karma/<world>/")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
+    g.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode")
+    g.add_argument("--multicast-scouting", action="store_true",
+                   help="enable multicast scouting (off by default: use explicit endpoints)")
+    g.add_argument("--no-gossip", action="store_true", help="disable gossip scouting between peers")
+    g.add_argument("--lease-ms", type=int, default=None, help="transport lease in ms (link-loss detection)")
+    g.add_argument("--cfg", action="append", default=[], metavar="KEY:JSON",
+                   help="any zenoh configuration key, e.g. transport/link/tx/lease:2000")

@@ -1,0 +1,121 @@
+"""What a run produces: the per-tick event record (DESIGN.md "Algorithm 1 over the wire") and
+the run's result.
+
+The event record is the engine's own output, in a fixed order, compared between the simulator
+and real processes; it travels to viewers and into the coordinator's journal as it is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import msgspec
+
+from engine.config import SimConfig
+from engine.types import INF
+
+
+class AgentRecord(msgspec.Struct, frozen=True, array_like=True):
+    """One agent's line in a tick's event record."""
+
+    agent: int
+    x: int
+    y: int
+    heading: int
+    status: int
+    task: int | None
+    version: int
+    remaining: int
+    balance: float
+    astar_calls: int
+
+
+class TaskEvent(msgspec.Struct, frozen=True, array_like=True):
+    """Something that happened to a task: spawned, assigned, picked, delivered, returned, lost."""
+
+    kind: str
+    task: int
+    agent: int | None
+    a: int = 0  # spawned: pickup cell; assigned: min pickup time; picked: min task time
+    b: int = 0  # spawned: delivery cell
+
+
+class NegotiationRecord(msgspec.Struct, frozen=True, array_like=True):
+    """One negotiation as both sides saw it (an infeasible Δ is None)."""
+
+    planner: int
+    other: int
+    round: int
+    delta_i: int | None
+    delta_j: int | None
+    alternative: bool
+    idle: bool
+    coin: bool | None
+    other_yields: bool
+    payment: float  # what the planner paid the other (negative: received); 0 under a levy
+
+    def case(self) -> str:
+        """The reference's negotiation-case counter key (MODEL.md §10)."""
+        return case_key(self.idle, INF if self.delta_i is None else self.delta_i, self.alternative,
+                        self.other_yields)
+
+
+class ViolationRecord(msgspec.Struct, frozen=True, array_like=True):
+    """A safety violation."""
+
+    kind: str
+    agents: list[int]
+    x: int
+    y: int
+
+
+class TickRecord(msgspec.Struct, frozen=True):
+    """The engine's event record of one tick, compared between simulator and processes."""
+
+    tick: int
+    order: list[int]
+    agents: list[AgentRecord]
+    tasks: list[TaskEvent]
+    negotiations: list[NegotiationRecord]
+    restores: list[tuple[int, int]]
+    violations: list[ViolationRecord]
+
+
+def case_key(j_idle: bool, delta_i: int, j_has_alternative: bool, other_yields: bool) -> str:
+    """The reference's negotiation-case counter key (MODEL.md §10)."""
+    return (
+        f"{'idle' if j_idle else 'busy'} other, "
+        f"self {'infeasible' if delta_i == INF else 'feasible'}, "
+        f"other {'feasible' if j_has_alternative else 'infeasible'}, "
+        f"{'other' if other_yields else 'self'} yields"
+    )
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced."""
+
+    config: SimConfig
+    metrics: dict[str, float]
+    karma_balances: list[float]
+    negotiation_cases: dict[str, int]
+    violations: list[ViolationRecord]
+    starving: list[int]
+    records: list[TickRecord] = field(default_factory=list)
+    lost_tasks: int = 0
+    wall_seconds: float = 0.0
+    message_counts: dict[str, int] = field(default_factory=dict)
+    #: completed tasks per agent, in the order agents first delivered (the metrics' order)
+    completed: dict[int, list] = field(default_factory=dict)
+    #: messages the coordinator turned away, per "kind: reason"
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def row(self) -> dict:
+        """The reference's per-run row: metrics plus balances and case counts."""
+        out = dict(self.metrics)
+        out["astar_calls"] = int(self.metrics["A* Calls"])
+        out["karma_balances"] = list(self.karma_balances)
+        out["negotiation_cases"] = dict(self.negotiation_cases)
+        out["violations"] = len(self.violations)
+        out["starving_agents"] = list(self.starving)
+        return out

@@ -1,0 +1,43 @@
+"""A karma-agent with faults, for the fault tests only: ``python -m tests.faulty_agent --mute``
+never answers a negotiation; ``--hang-at TICK`` hangs (alive, silent) in its first planning turn
+from TICK on. Everything else is the production runtime."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from agent.cli import build_parser, run
+from agent.runtime import AgentRuntime
+from protocol import messages as m
+
+log = logging.getLogger(__name__)
+
+
+def faulty(mute: bool, hang_at: int):
+    """An AgentRuntime class with the given faults."""
+
+    class FaultyAgentRuntime(AgentRuntime):
+        def handle(self, msg: m.Message) -> list[m.Envelope]:
+            if mute and isinstance(msg, m.Offer):
+                return []
+            if hang_at and isinstance(msg, m.Turn) and msg.tick >= hang_at:
+                log.error("agent %d hangs in its turn at tick %d (a fault test)", self.id, msg.tick)
+                while True:  # alive (its liveliness token stays), but never answers again
+                    time.sleep(3600)
+            return super().handle(msg)
+
+    return FaultyAgentRuntime
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``karma-agent`` with --mute and --hang-at."""
+    p = build_parser()
+    p.add_argument("--mute", action="store_true", help="never answer negotiations")
+    p.add_argument("--hang-at", type=int, default=0, metavar="TICK", help="hang in a planning turn from TICK on")
+    args = p.parse_args(argv)
+    return run(p, args, faulty(args.mute, args.hang_at))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
