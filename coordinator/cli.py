@@ -61,8 +61,8 @@ def _take_over(args, config: SimConfig):
     return resume, theirs
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``karma-coordinator``."""
+def build_parser() -> OneLineParser:
+    """The command line of ``karma-coordinator``."""
     p = OneLineParser(prog="karma-coordinator", description="The clock, task pool and assignment of one world.")
     add_config_arguments(p)
     p.add_argument("--run-id", help="run id carried by every message (default: random)")
@@ -83,6 +83,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="ticks per second for live demos (default: as fast as possible)")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``karma-coordinator``."""
+    p = build_parser()
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log.upper(), format="coordinator: %(levelname)s %(message)s")
     resume = None

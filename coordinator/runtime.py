@@ -68,6 +68,7 @@ class CoordinatorRuntime:
         self._dedup = Dedup()
         self.wire: dict[str, int] = {}
         self._held: collections.deque = collections.deque()  # inbox items read ahead of their turn
+        self.phase_seconds: dict[str, float] = collections.defaultdict(float)  # wall time per phase
         self.link.subscribe(keys.coordinator(world))
         self.link.subscribe(keys.everyone(world))
         self.link.watch_liveliness(keys.alive_agents(world))
@@ -130,6 +131,21 @@ class CoordinatorRuntime:
 
     def run(self) -> RunResult:
         """Wait for the agents, run every tick, and return the result."""
+        want = self._wait_for_agents()
+        t0 = time.perf_counter()
+        self._open(want)
+        self._last = time.monotonic()
+        self._turn_of, self._turn_since = None, time.monotonic()
+        self._phase, self._mark = self.brain.phase, time.perf_counter()
+        while not self.brain.done:
+            self._step()
+        if self.progress and sys.stderr.isatty():
+            sys.stderr.write("\n")
+        self._let_agents_leave()
+        return self._result(t0)
+
+    def _wait_for_agents(self) -> set[int]:
+        """Every agent of the run alive (a resumed run goes on without the ones that stay away)."""
         want = set(self.brain.live)
         deadline = time.monotonic() + self.join_timeout
         while not want <= self.alive:
@@ -145,7 +161,10 @@ class CoordinatorRuntime:
                 continue
             if kind in ("alive", "gone"):
                 self._presence(kind, key)
-        t0 = time.perf_counter()
+        return want
+
+    def _open(self, want: set[int]) -> None:
+        """The Start, or the resumed tick, with the agents that did not come back stopped."""
         if self.resumed:
             self._refresh_trajectories()
             log.warning("resuming run %s after tick %d", self.run_id, self.brain.tick)
@@ -158,65 +177,86 @@ class CoordinatorRuntime:
             log.error("agent %d did not come back to the resumed run; it is stopped", aid)
             gone.extend(self.brain.agent_gone(aid))
         self._send(self.brain.freeze_before(gone + out))
-        last = time.monotonic()
-        turn_of, turn_since = None, time.monotonic()
-        # where the time goes: wall seconds spent in each phase of the tick
-        phases: dict[str, float] = collections.defaultdict(float)
-        phase, mark = self.brain.phase, time.perf_counter()
-        while not self.brain.done:
-            now = time.perf_counter()
-            phases[phase.value] += now - mark
-            phase, mark = self.brain.phase, now
-            planner = self.brain.current_planner
-            if planner != turn_of:
-                turn_of, turn_since = planner, time.monotonic()
-            elif planner is not None and time.monotonic() - turn_since > self.turn_timeout:
-                # a planner that never finishes its turn is stopped where it stands
-                log.error("agent %d did not finish its turn within %.0f s; it is stopped", planner,
-                          self.turn_timeout)
-                self._send(self.brain.agent_gone(planner))
-                last = time.monotonic()
-                continue
+
+    def _step(self) -> None:
+        """One message (or presence news, or a timeout) through the brain."""
+        now = time.perf_counter()
+        self.phase_seconds[self._phase.value] += now - self._mark  # where the time goes
+        self._phase, self._mark = self.brain.phase, now
+        if self._turn_overdue():
+            return
+        try:
+            kind, key, data = self._held.popleft() if self._held else self.link.inbox.get(timeout=0.1)
+        except queue.Empty:
+            self._idle()
+            return
+        if kind != "msg":
+            self._presence(kind, key)
+            self._last = time.monotonic()
+            return
+        msg = self.link.decode(data, self.run_id)
+        if msg is None or msg.sender == m.COORDINATOR:
+            return
+        if not self._dedup.first_time(msg.sender, msg.seq):
+            self.link.counters.duplicates += 1
+            return
+        before = self.brain.tick
+        replies = self.brain.handle(msg)
+        if replies or self.brain.done or self.brain.phase is Phase.ENDING:
+            self._last = time.monotonic()
+        if self.brain.tick != before:
+            self._pace()
+            # An agent that vanished while this tick was being prepared must be an obstacle
+            # before anyone moves: look at presence news first.
+            replies = self._presence_first(replies)
+        self._send(replies)
+
+    def _turn_overdue(self) -> bool:
+        """Stop a planner that never finishes its turn where it stands."""
+        planner = self.brain.current_planner
+        if planner != self._turn_of:
+            self._turn_of, self._turn_since = planner, time.monotonic()
+            return False
+        if planner is None or time.monotonic() - self._turn_since <= self.turn_timeout:
+            return False
+        log.error("agent %d did not finish its turn within %.0f s; it is stopped", planner, self.turn_timeout)
+        self._send(self.brain.agent_gone(planner))
+        self._last = time.monotonic()
+        return True
+
+    def _idle(self) -> None:
+        """Nothing arrived: give up on missing final reports, or on a run that is stuck."""
+        if self.brain.phase is Phase.ENDING and time.monotonic() - self._last > self.step_timeout / 2:
+            for aid in sorted(self.brain.live - set(self.brain.reports) - self.alive):
+                log.error("agent %d left without its final report", aid)
+                self._send(self.brain.agent_gone(aid))
+            if self.brain.done:
+                return
+        if time.monotonic() - self._last > self.step_timeout:
+            raise StuckError(f"no progress for {self.step_timeout:.0f} s at tick {self.brain.tick} "
+                             f"in phase {self.brain.phase.value!r}") from None
+
+    def _pace(self) -> None:
+        """A fixed rate: the next tick starts no sooner than 1/rate after the last one."""
+        if self.rate > 0:
+            wait = self._tick_started + 1.0 / self.rate - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            self._tick_started = time.monotonic()
+
+    def _let_agents_leave(self, grace: float = 3.0) -> None:
+        """Stay until the agents have taken the Finished and left (bounded): a coordinator that
+        vanished first would make them believe it had died."""
+        deadline = time.monotonic() + grace
+        while self.alive & set(self.brain.ids) and time.monotonic() < deadline:
             try:
-                kind, key, data = self._held.popleft() if self._held else self.link.inbox.get(timeout=0.1)
+                kind, key, _ = self.link.inbox.get(timeout=0.05)
             except queue.Empty:
-                if self.brain.phase is Phase.ENDING and time.monotonic() - last > self.step_timeout / 2:
-                    for aid in sorted(self.brain.live - set(self.brain.reports) - self.alive):
-                        log.error("agent %d left without its final report", aid)
-                        self._send(self.brain.agent_gone(aid))
-                    if self.brain.done:
-                        break
-                if time.monotonic() - last > self.step_timeout:
-                    raise StuckError(f"no progress for {self.step_timeout:.0f} s at tick {self.brain.tick} "
-                                     f"in phase {self.brain.phase.value!r}") from None
                 continue
-            if kind != "msg":
+            if kind in ("alive", "gone"):
                 self._presence(kind, key)
-                last = time.monotonic()
-                continue
-            msg = self.link.decode(data, self.run_id)
-            if msg is None or msg.sender == m.COORDINATOR:
-                continue
-            if not self._dedup.first_time(msg.sender, msg.seq):
-                self.link.counters.duplicates += 1
-                continue
-            before = self.brain.tick
-            replies = self.brain.handle(msg)
-            if replies or self.brain.done or self.brain.phase is Phase.ENDING:
-                last = time.monotonic()
-            if self.brain.tick != before:
-                if self.rate > 0:
-                    # a fixed rate: the next tick starts no sooner than 1/rate after the last one
-                    wait = self._tick_started + 1.0 / self.rate - time.monotonic()
-                    if wait > 0:
-                        time.sleep(wait)
-                    self._tick_started = time.monotonic()
-                # An agent that vanished while this tick was being prepared must be an obstacle
-                # before anyone moves: look at presence news first.
-                replies = self._presence_first(replies)
-            self._send(replies)
-        if self.progress and sys.stderr.isatty():
-            sys.stderr.write("\n")
+
+    def _result(self, t0: float) -> RunResult:
         result = self.brain.result
         result.wall_seconds = time.perf_counter() - t0
         result.message_counts = dict(self.link.counters.by_type)
@@ -225,7 +265,7 @@ class CoordinatorRuntime:
             agents.update(report.wire)
         self.wire = self.link.counters.totals() | {
             "agents": dict(agents), "agents_reporting": sum(1 for r in self.brain.reports.values() if r.wire),
-            "phase_seconds": {k: round(v, 4) for k, v in sorted(phases.items())}}
+            "phase_seconds": {k: round(v, 4) for k, v in sorted(self.phase_seconds.items())}}
         return result
 
     def _refresh_trajectories(self) -> None:

@@ -148,9 +148,6 @@ def travel_estimate(dx: int, dy: int, heading: int) -> int:
     tie); 0 for no offset."""
     if dx == 0 and dy == 0:
         return 0
-    if abs(dx) > abs(dy):
-        need = 1 if dx > 0 else 3
-    else:
-        need = 0 if dy > 0 else 2
-    diff = abs(heading - need)
+    first = ((1 if dx > 0 else -1), 0) if abs(dx) > abs(dy) else (0, (1 if dy > 0 else -1))
+    diff = abs(heading - DIRS.index(first))
     return abs(dx) + abs(dy) + min(diff, 4 - diff)

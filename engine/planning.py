@@ -51,7 +51,8 @@ class Planner:
         """Shortest route to ``goal`` that avoids only the ``considered`` agents (list order)."""
         cell, heading = view.pose(me)
         trajs = view.trajectories
-        key = ("around", cell, heading, goal, tuple((a, trajs[a].version) for a in considered))
+        # stopped robots are obstacles in every such table, and only ever join: their count keys them
+        key = ("around", cell, heading, goal, len(view.ghosts), tuple((a, trajs[a].version) for a in considered))
         return self._cached(view, key, lambda: view.table_of(considered), cell, heading, goal)
 
     def around_everyone(self, view: TrajectoryView, me: int, goal: int) -> list[int] | None:

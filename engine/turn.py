@@ -108,8 +108,11 @@ def plan_turn(view: TrajectoryView, planner: Planner, streams, rules: Rules, me:
             j = planner.prioritise(view, me, goal, considered, conflicts, len(pi), shuffle)
             delta_i = planner.own_cost(view, me, goal, j, len(pi))
             bid = yield Ask(j, it, tuple(pi), delta_i, balance)
+            # an agent that stopped meanwhile is an obstacle in every table already
+            considered = [a for a in considered if a in view.trajectories]
+            known = view.trajectories.get(j)  # gone, if j stopped while i waited for its bid
             settled = decide(rules, streams, tick, me, j, it, delta_i, balance, bid,
-                             view.trajectories[j].version + 1)
+                             0 if known is None else known.version + 1)
             balance = karma.apply(me, balance, settled.transfers, rules.limits, rules.n_agents)
             outcome.negotiations.append(settled.record)
             yield settled
@@ -117,7 +120,7 @@ def plan_turn(view: TrajectoryView, planner: Planner, streams, rules: Rules, me:
                 yielded.setdefault(j, view.remaining(j))
                 view.update(Trajectory.build(grid, j, settled.version, tick, *view.pose(j),
                                              bid.alternative))
-            else:
+            elif known is not None:
                 considered.append(j)
     if route is None:
         route = planner.token_passing(view, me, goal, step_aside=True)

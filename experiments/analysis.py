@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
 
 import numpy as np
@@ -35,25 +36,34 @@ def ordered(policies) -> list[str]:
     return sorted(set(policies), key=lambda p: POLICY_ORDER.index(p) if p in POLICY_ORDER else 99)
 
 
+def _ratio(x, y, axis=-1):
+    return np.mean(x, axis=axis) / np.mean(y, axis=axis)
+
+
 def ratio_ci(num: list[float], den: list[float], paired: bool, seed: int = 0, rounds: int = 2000):
-    """mean(num) / mean(den) with a 95 % bootstrap interval over seeds (paired when the runs
-    share seeds, i.e. the same worlds)."""
+    """mean(num) / mean(den) with a 95 % bootstrap interval over seeds (scipy's BCa, resampled in
+    pairs when the runs share seeds, i.e. the same worlds; percentile where BCa is undefined)."""
+    from scipy import stats  # only here: importing scipy.stats is slow
+
     a, b = np.array(num, dtype=float), np.array(den, dtype=float)
     if len(a) == 0 or len(b) == 0 or b.mean() == 0:
         return float("nan"), float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    est = a.mean() / b.mean()
-    boots = []
-    for _ in range(rounds):
-        if paired and len(a) == len(b):
-            idx = rng.integers(0, len(a), len(a))
-            ra, rb = a[idx].mean(), b[idx].mean()
-        else:
-            ra, rb = a[rng.integers(0, len(a), len(a))].mean(), b[rng.integers(0, len(b), len(b))].mean()
-        if rb:
-            boots.append(ra / rb)
-    lo, hi = np.percentile(boots, [2.5, 97.5])
-    return float(est), float(lo), float(hi)
+    est = float(a.mean() / b.mean())
+    if len(a) < 2 or len(b) < 2:
+        return est, float("nan"), float("nan")
+    paired = paired and len(a) == len(b)
+    lo = hi = float("nan")
+    for method in ("BCa", "percentile"):
+        with warnings.catch_warnings(), np.errstate(divide="ignore", invalid="ignore"):
+            warnings.simplefilter("ignore")  # degenerate samples (a ratio of 1 to itself) say so
+            res = stats.bootstrap((a, b), _ratio, paired=paired, vectorized=True, n_resamples=rounds,
+                                  method=method, rng=np.random.default_rng(seed))
+        lo, hi = (float(x) for x in res.confidence_interval)
+        if np.isfinite(lo) and np.isfinite(hi):
+            break
+    if not (np.isfinite(lo) and np.isfinite(hi)) and np.all(a == a[0]) and np.all(b == b[0]):
+        lo = hi = est  # no spread at all: the interval is the estimate
+    return est, lo, hi
 
 
 def fairness_table(records: list[dict]) -> list[dict]:

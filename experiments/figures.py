@@ -134,43 +134,54 @@ def tau(records: list[dict], labels, out: Path, metric: str = "Avg Service Time 
     return _save(fig, out, "tau")
 
 
+def _series_name(policy: str, label: str, base: str) -> str:
+    """A series' name in a panel about ``base``: the policy, and the variant its label adds."""
+    name = _style(policy)[3]
+    variant = label[len(base):].lstrip(" ,;:-") if label.startswith(base) else label
+    return f"{name} ({variant})" if variant else name
+
+
 def fairness(records: list[dict], out: Path) -> list[Path]:
     """Std of cumulative delay as a ratio to utilitarian (95 % CI), and over time."""
     rows = fairness_table(records)
     groups = by(records, "grid", "agents")
-    fig, axes = plt.subplots(2, len(groups), figsize=(5.2 * len(groups), 7.0), squeeze=False)
+    most = max(len(by(recs, "label", "policy")) for recs in groups.values())
+    fig, axes = plt.subplots(2, len(groups), figsize=(5.6 * len(groups), 4.2 + 0.32 * most), squeeze=False,
+                             gridspec_kw={"height_ratios": [max(1.0, 0.3 * most), 1.6]})
     for col, ((grid, agents), recs) in enumerate(groups.items()):
+        base = recs[0]["label"]
         ax = axes[0][col]
         mine = [r for r in rows if (r["grid"], r["agents"]) == (grid, agents)]
         names, est, lo, hi, colours, hatches = [], [], [], [], [], []
         for r in mine:
             e, low, high = r.get("ratio Std Cumulative Delay (per agent)", (np.nan,) * 3)
-            colour, _, hatch, name = _style(r["policy"])
-            names.append(name if r["label"] == recs[0]["label"] else f"{name}\n{r['label']}")
+            colour, _, hatch, _ = _style(r["policy"])
+            names.append(_series_name(r["policy"], r["label"], base))
             est.append(e)
             lo.append(e - low)
             hi.append(high - e)
             colours.append(colour)
             hatches.append(hatch)
-        bars = ax.bar(range(len(est)), est, yerr=[lo, hi], color=colours, alpha=0.6, edgecolor="black",
-                      capsize=3)
+        # horizontal bars: every series' name stays readable, however many variants there are
+        ys = range(len(est))[::-1]
+        bars = ax.barh(list(ys), est, xerr=[lo, hi], color=colours, alpha=0.6, edgecolor="black", capsize=3)
         for b, h in zip(bars, hatches):
             b.set_hatch(h)
-        ax.axhline(1.0, color="black", lw=0.8, ls="--")
-        ax.set_xticks(range(len(names)), names, rotation=25, fontsize=7)
-        ax.set_ylabel("std of cumulative delay / utilitarian")
+        ax.axvline(1.0, color="black", lw=0.8, ls="--")
+        ax.set_yticks(list(ys), names, fontsize=8)
+        ax.set_xlabel("std of cumulative delay / utilitarian (95 % CI)")
         ax.set_title(f"{grid}x{grid}/{agents}")
         ax2 = axes[1][col]
         for (label, policy), runs in by(recs, "label", "policy").items():
-            colour, marker, _, name = _style(policy)
+            colour, marker, _, _ = _style(policy)
             ts = [t for t, _ in runs[0]["fairness_over_time"]]
             ys = np.nanmean([[v for _, v in r["fairness_over_time"]] for r in runs], axis=0)
-            ls = "-" if label == recs[0]["label"] else ":"
-            ax2.plot(ts, ys, color=colour, marker=marker, markevery=max(1, len(ts) // 6), ls=ls,
-                     label=name if ls == "-" else f"{name} ({label})")
+            ax2.plot(ts, ys, color=colour, marker=marker, markevery=max(1, len(ts) // 6),
+                     ls="-" if label == base else ":", label=_series_name(policy, label, base))
         ax2.set_xlabel("t")
         ax2.set_ylabel("std of cumulative delay")
         ax2.grid(alpha=0.3)
         ax2.legend(frameon=False, fontsize=7)
     fig.suptitle("Fairness: across-agent spread of cumulative delay")
+    fig.tight_layout()
     return _save(fig, out, "fairness")

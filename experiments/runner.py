@@ -11,7 +11,7 @@ import numpy as np
 
 from engine.steps import STEP_ORDERS
 from experiments.spec import Experiment, Run
-from sim.batch import Progress
+from sim.batch import progress_bar
 from sim.run import simulate
 
 RUNS_FILE = "runs.jsonl"
@@ -81,14 +81,14 @@ def run_experiment(exp: Experiment, out: Path, jobs: int | None = None, progress
             with open(path, "a", encoding="utf-8") as fh:
                 fh.write("\n")
     todo = [r for r in exp.runs if (r.label, r.key) not in done]
-    bar = Progress(len(todo), progress, label=f"runs of {exp.name} ({len(exp.runs) - len(todo)} cached)")
+    bar = progress_bar(len(todo), progress, label=f"{exp.name} ({len(exp.runs) - len(todo)} cached)")
     jobs = jobs or os.cpu_count() or 1
     with open(path, "a", encoding="utf-8") as fh:
         def keep(rec: dict) -> None:
             done[(rec["label"], rec["key"])] = rec
             fh.write(json.dumps(rec) + "\n")
             fh.flush()  # an interrupted sweep loses at most the runs still under way
-            bar.step()
+            bar.update()
 
         if jobs <= 1 or len(todo) <= 1:
             for r in todo:
@@ -101,4 +101,5 @@ def run_experiment(exp: Experiment, out: Path, jobs: int | None = None, progress
                 futures = [pool.submit(run_record, r) for r in order]
                 for fut in as_completed(futures):
                     keep(fut.result())
+    bar.close()
     return [done[(r.label, r.key)] for r in exp.runs]

@@ -86,6 +86,41 @@ def load(path: str | Path) -> Experiment:
     return parse(data, str(path))
 
 
+def _scenario_runs(k: int, sc: dict, base: dict, policies, seeds, labels: list[str], fail):
+    """The label and the runs of the k-th [[scenario]] table: every combination of its listed
+    values, per policy and seed (Karma settings swept only for Karma policies)."""
+    label = sc.pop("label", f"scenario {k}")
+    if not isinstance(label, str):
+        fail(f"scenario {k}: label must be text")
+    if label in labels:
+        fail(f"scenario label {label!r} is used twice")
+    try:
+        sc_policies = parse_policies(sc.pop("policies")) if "policies" in sc else policies
+        sc_seeds = parse_seeds(sc.pop("seeds")) if "seeds" in sc else seeds
+    except ScenarioError as exc:
+        fail(f"scenario {label!r}: {exc}")
+    bad = sorted(set(sc) - _CONFIG_FIELDS)
+    if bad:
+        fail(f"scenario {label!r}: unknown setting(s) {', '.join(bad)}")
+    runs, seen = [], set()
+    for combo in _product(sc):
+        for policy in sc_policies:
+            cfg_fields = {**base, **combo}
+            if not POLICIES[policy].uses_karma:
+                # Karma settings do not change these policies: sweep them once only.
+                for f in KARMA_FIELDS:
+                    cfg_fields.pop(f, None)
+            for seed in sc_seeds:
+                try:
+                    run = Run(label, SimConfig(**cfg_fields, policy=policy, seed=seed))
+                except (TypeError, ValueError) as exc:
+                    fail(f"scenario {label!r}: {exc}")
+                if run.key not in seen:
+                    seen.add(run.key)
+                    runs.append(run)
+    return label, runs
+
+
 def parse(data: dict[str, Any], origin: str = "experiment") -> Experiment:
     """Validate an experiment given as a mapping."""
     def fail(msg: str) -> None:
@@ -120,41 +155,10 @@ def parse(data: dict[str, Any], origin: str = "experiment") -> Experiment:
         fail("at least one [[scenario]] table is needed")
     runs: list[Run] = []
     labels: list[str] = []
-    seen: set[str] = set()
     for k, sc in enumerate(scenarios, 1):
-        sc = dict(sc)
-        label = sc.pop("label", f"scenario {k}")
-        if not isinstance(label, str):
-            fail(f"scenario {k}: label must be text")
-        if label in labels:
-            fail(f"scenario label {label!r} is used twice")
+        label, sc_runs = _scenario_runs(k, dict(sc), base, policies, seeds, labels, fail)
         labels.append(label)
-        try:
-            sc_policies = parse_policies(sc.pop("policies")) if "policies" in sc else policies
-            sc_seeds = parse_seeds(sc.pop("seeds")) if "seeds" in sc else seeds
-        except ScenarioError as exc:
-            fail(f"scenario {label!r}: {exc}")
-        bad = sorted(set(sc) - _CONFIG_FIELDS)
-        if bad:
-            fail(f"scenario {label!r}: unknown setting(s) {', '.join(bad)}")
-        for combo in _product(sc):
-            settings = {**base, **combo}
-            for policy in sc_policies:
-                cfg_fields = dict(settings)
-                if not POLICIES[policy].uses_karma:
-                    # Karma settings do not change these policies: sweep them once only.
-                    for f in KARMA_FIELDS:
-                        cfg_fields.pop(f, None)
-                for seed in sc_seeds:
-                    try:
-                        cfg = SimConfig(**cfg_fields, policy=policy, seed=seed)
-                    except (TypeError, ValueError) as exc:
-                        fail(f"scenario {label!r}: {exc}")
-                    run = Run(label, cfg)
-                    ident = label + run.key
-                    if ident not in seen:
-                        seen.add(ident)
-                        runs.append(run)
+        runs.extend(sc_runs)
     used = tuple(dict.fromkeys(r.config.policy for r in runs))
     return Experiment(name, kind, title, tuple(runs), tuple(labels), used, origin)
 

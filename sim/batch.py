@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
@@ -44,30 +43,12 @@ def _run_one(args: tuple) -> RunResult:
     return result
 
 
-class Progress:
-    """A one-line progress bar with an ETA on stderr (silent when stderr is not a terminal)."""
+def progress_bar(total: int, enabled: bool | None = None, label: str = "runs"):
+    """A progress bar with rate and ETA on stderr (tqdm; by default only when stderr is a terminal)."""
+    from tqdm import tqdm
 
-    def __init__(self, total: int, enabled: bool | None = None, label: str = "runs") -> None:
-        self.total = total
-        self.done = 0
-        self.t0 = time.monotonic()
-        self.label = label
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-
-    def step(self) -> None:
-        """One more unit finished."""
-        self.done += 1
-        if not self.enabled:
-            return
-        elapsed = time.monotonic() - self.t0
-        eta = elapsed / self.done * (self.total - self.done)
-        width = 30
-        filled = int(width * self.done / max(1, self.total))
-        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
-                         f"{self.label}  {elapsed:5.1f}s elapsed, ETA {eta:5.1f}s ")
-        if self.done == self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+    return tqdm(total=total, desc=label, unit="run", file=sys.stderr, dynamic_ncols=True, smoothing=0.1,
+                disable=not (sys.stderr.isatty() if enabled is None else enabled))
 
 
 def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bool = False,
@@ -81,14 +62,15 @@ def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bo
     """
     jobs = jobs or os.cpu_count() or 1
     views = views or [None] * len(configs)
-    bar = Progress(len(configs), progress)
+    bar = progress_bar(len(configs), progress)
     results: list[RunResult | None] = [None] * len(configs)
     if jobs <= 1 or len(configs) <= 1:
         for k, cfg in enumerate(configs):
             results[k] = _run_one((cfg, keep_records, views[k]))
             if on_result:
                 on_result(results[k])
-            bar.step()
+            bar.update()
+        bar.close()
         return results  # type: ignore[return-value]
     with ProcessPoolExecutor(max_workers=min(jobs, len(configs))) as pool:
         futures = {pool.submit(_run_one, (cfg, keep_records, views[k])): k for k, cfg in enumerate(configs)}
@@ -97,7 +79,8 @@ def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bo
             results[k] = fut.result()
             if on_result:
                 on_result(results[k])
-            bar.step()
+            bar.update()
+    bar.close()
     return results  # type: ignore[return-value]
 
 

@@ -143,6 +143,24 @@ def format_table(summary: dict, base: SimConfig, n_seeds: int) -> str:
     return "\n".join(lines)
 
 
+def _writable(parser, path: str | None, mode: str = "a"):
+    """An open file for ``path`` (None without one), or one line and exit 2 if it cannot be written."""
+    if not path:
+        return None
+    try:
+        return open(path, mode, encoding="utf-8")
+    except OSError as exc:
+        parser.error(f"cannot write {path}: {exc.strerror or exc}")
+
+
+def write_json(path: str, results, summary) -> None:
+    """Every run's row and the summary per policy, as ``--json`` writes them."""
+    doc = {"runs": [{"config": r.config.to_dict(), **r.row(), "wall_seconds": r.wall_seconds} for r in results],
+           "summary": summary}
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(doc, fh, indent=1, allow_nan=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-sim``."""
     parser = build_parser()
@@ -155,25 +173,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--jobs must be at least 1")
     configs = expand(base, policies, seeds)
     views = _views(args, configs, parser)
-    events_fh = None
-    if args.events:
-        try:
-            events_fh = open(args.events, "w", encoding="utf-8")
-        except OSError as exc:
-            parser.error(f"cannot write {args.events}: {exc.strerror or exc}")
-    if args.json:
-        try:
-            open(args.json, "a", encoding="utf-8").close()
-        except OSError as exc:
-            parser.error(f"cannot write {args.json}: {exc.strerror or exc}")
+    events_fh = _writable(parser, args.events, "w")
+    json_fh = _writable(parser, args.json)  # checked now: a long batch must not fail at its end
+    if json_fh is not None:
+        json_fh.close()
 
     def write_events(result) -> None:
         # written as each run finishes, so an interrupted batch keeps what it recorded
-        if events_fh is None:
-            return
-        for rec in result.records:
-            events_fh.write(record_line(result.config.policy, result.config.seed, rec))
-        events_fh.flush()
+        if events_fh is not None:
+            for rec in result.records:
+                events_fh.write(record_line(result.config.policy, result.config.seed, rec))
+            events_fh.flush()
 
     try:
         results = run_many(configs, jobs=args.jobs, keep_records=events_fh is not None,
@@ -186,13 +196,7 @@ def main(argv: list[str] | None = None) -> int:
             events_fh.close()
     summary = summary_by_policy(results)
     if args.json:
-        doc = {
-            "runs": [{"config": r.config.to_dict(), **r.row(), "wall_seconds": r.wall_seconds}
-                     for r in results],
-            "summary": summary,
-        }
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(doc, fh, indent=1, allow_nan=True)
+        write_json(args.json, results, summary)
     if not args.quiet:
         print(format_table(summary, base, len(seeds)))
         if args.record:
@@ -202,13 +206,17 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         sys.stderr.write(f"karma-sim: {bad} safety violation(s) recorded\n")
     if args.serve:
-        sys.stderr.write("karma-sim: serving the recording(s); press Ctrl-C to stop\n")
-        try:
-            while True:
-                time.sleep(3600)
-        except KeyboardInterrupt:
-            pass
+        _serve_forever()
     return 0
+
+
+def _serve_forever() -> None:
+    sys.stderr.write("karma-sim: serving the recording(s); press Ctrl-C to stop\n")
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
 
 
 if __name__ == "__main__":

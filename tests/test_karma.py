@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from engine.config import SimConfig
+from engine.karma import PAYMENTS, Deal, Levy, Limits, apply, settle, society_share
 from sim.run import simulate
 
 
@@ -47,3 +50,54 @@ def test_no_karma_moves_under_the_other_policies():
     for policy in ("token_passing", "egoistic", "utilitarian"):
         r = simulate(SimConfig(policy=policy, grid=5, agents=10, ticks=60, seed=41))
         assert r.karma_balances == [20] * 10
+
+
+# ---------------------------------------------------------------------- the ledger, as properties
+balances = st.integers(0, 60).map(float)
+deltas = st.integers(-5, 30)
+
+
+@settings(max_examples=300, deadline=None)
+@given(yields=st.booleans(), di=deltas, dj=deltas, bi=balances, bj=balances, lo=st.integers(0, 10),
+       hi=st.one_of(st.none(), st.integers(40, 80)))
+def test_a_peer_payment_is_received_exactly_as_paid_and_keeps_both_within_limits(yields, di, dj, bi, bj, lo, hi):
+    limits = Limits(lo, hi)
+    bi, bj = max(bi, lo), max(bj, lo)
+    if hi is not None:
+        bi, bj = min(bi, hi), min(bj, hi)
+    deal = Deal(1, 2, yields, di, dj, bi, bj)
+    transfers = settle("peer", deal, limits)
+    after_i, after_j = apply(1, bi, transfers, limits, 5), apply(2, bj, transfers, limits, 5)
+    assert bi - after_i == after_j - bj  # what one pays, the other receives
+    paid = bi - after_i if yields else bj - after_j  # only the winner pays, never more than the yielder's Δ
+    assert 0 <= paid <= max(0, dj if yields else di)
+    for b in (after_i, after_j):
+        assert b >= lo and (hi is None or b <= hi)
+    assert apply(3, 7.0, transfers, limits, 5) == 7.0  # nobody else is touched
+
+
+@settings(max_examples=300, deadline=None)
+@given(n=st.integers(2, 12), delta=st.integers(0, 30), yielder=st.integers(1, 12), yields=st.booleans(),
+       rich=st.floats(30, 100))
+def test_a_levy_is_shared_by_all_others_and_conserves_while_no_limit_binds(n, delta, yielder, yields, rich):
+    yielder = 1 + (yielder - 1) % n
+    other = 1 + yielder % n
+    deal = Deal(yielder if yields is False else other, yielder if yields else other, True, delta, delta, rich, rich)
+    (levy,) = settle("society", deal, Limits())
+    assert levy == Levy(deal.yielder, delta)
+    assert sum(society_share(delta, n) for _ in range(n - 1)) == pytest.approx(delta)  # the shares sum to Δ
+    before = {a: rich for a in range(1, n + 1)}
+    after = {a: apply(a, b, (levy,), Limits(), n) for a, b in before.items()}
+    assert sum(after.values()) == pytest.approx(sum(before.values()), abs=1e-9)
+    assert after[deal.yielder] == rich + delta
+
+
+def test_a_levy_never_takes_a_payer_below_its_floor():
+    (levy,) = settle("society", Deal(1, 2, True, 3, 9, 20.0, 20.0), Limits())
+    assert apply(3, 0.5, (levy,), Limits(), 4) == 0.0 and apply(3, 10.0, (levy,), Limits(), 4) == 7.0
+
+
+def test_the_payment_rules_are_a_registry():
+    assert set(PAYMENTS) == {"peer", "society"}
+    with pytest.raises(ValueError, match="unknown payment rule 'bank'"):
+        SimConfig(payment="bank")

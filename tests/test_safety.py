@@ -23,19 +23,27 @@ def test_checker_reports_each_kind_as_data():
     assert v.kind == "vertex" and v.agents == (1, 2)
 
 
+def _unsafe(configs, jobs=None):
+    results = run_many(configs, jobs=jobs, progress=False)
+    return [(r.config.policy, r.config.seed, r.violations[:2], r.starving) for r in results
+            if r.violations or r.starving]
+
+
+@pytest.mark.parametrize("grid, agents", [(5, 10), (10, 30)])
+def test_no_violation_and_no_starving_agent(grid, agents):
+    assert _unsafe(expand(SimConfig(grid=grid, agents=agents, ticks=100), POLICIES, range(41, 44)), jobs=1) == []
+
+
+@pytest.mark.heavy
 @pytest.mark.parametrize("grid, agents, seeds", [(5, 10, range(41, 61)), (10, 30, range(41, 61))])
-def test_no_violation_and_no_starving_agent(grid, agents, seeds):
-    configs = expand(SimConfig(grid=grid, agents=agents, ticks=100), POLICIES, seeds)
-    results = run_many(configs, jobs=1, progress=False)
-    bad = [(r.config.policy, r.config.seed, r.violations[:2], r.starving)
-           for r in results if r.violations or r.starving]
-    assert bad == []
+def test_no_violation_and_no_starving_agent_over_20_seeds(grid, agents, seeds):
+    # for the benchmark run (benchmarks/safety_sweep.py, or pytest -m heavy)
+    assert _unsafe(expand(SimConfig(grid=grid, agents=agents, ticks=100), POLICIES, seeds)) == []
 
 
+@pytest.mark.heavy
 def test_no_violation_and_no_starving_agent_on_the_largest_scenario():
-    configs = expand(SimConfig(grid=15, agents=80, ticks=100), POLICIES, range(41, 44))
-    results = run_many(configs, progress=False)
-    assert [(r.config.policy, r.config.seed) for r in results if r.violations or r.starving] == []
+    assert _unsafe(expand(SimConfig(grid=15, agents=80, ticks=100), POLICIES, range(41, 44))) == []
 
 
 @pytest.mark.parametrize("policy", ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"])

@@ -56,7 +56,8 @@ def test_the_recording_has_every_part_of_the_view(recorded):
     for e in ("/world/floor", "/world/floor/cells", "/world/agents", "/world/agents/heading",
               "/world/agents/body", "/world/paths",
               "/world/tasks/pickups", "/world/tasks/deliveries", "/world/tasks/links", "/world/negotiations",
-              "/world/violations", "/events/negotiations", "/metrics/completed", "/metrics/std_cumulative_delay",
+              "/world/violations", "/events/negotiations", "/metrics/tasks/completed",
+              "/metrics/delay/std_cumulative_delay",
               "/karma/balance/1", "/karma/balance/10"):
         assert e in have, e
 

@@ -13,6 +13,9 @@ from protocol.transport import zenoh_config
 
 log = logging.getLogger(__name__)
 
+#: The viewer's own id on the wire: no agent and not the coordinator (it sends nothing).
+VIEWER = -2
+
 
 def import_viz():
     """The viz package, or a clear SystemExit saying how to install it."""
@@ -25,6 +28,95 @@ def import_viz():
                          "pip install 'karma-dmapf[viz]'  (or: python3 dev.py sim, which does)\n")
         raise SystemExit(2) from None
     return sink
+
+
+class Watcher:
+    """Follows one world's broadcasts and event records into a Rerun sink, each tick once and in
+    order; the history queryable fills in what went by before this viewer listened."""
+
+    def __init__(self, link, world: str, sink) -> None:
+        from protocol import keys
+
+        self.link, self.world, self.sink = link, world, sink
+        self.events_key = keys.events(world)
+        self.history_key = keys.history(world)
+        self.start_key = keys.start(world)
+        self.started = False
+        self.pending = []  # records that came before the Start
+        self.logged: set[int] = set()
+        self.last_tick, self.ticks, self.ended = 0, None, None
+
+    def over(self) -> bool:
+        """Whether the run is over and its last record is in (or is not coming)."""
+        return self.ended is not None and (self.last_tick >= (self.ticks or 0) or time.monotonic() - self.ended > 2.0)
+
+    def _history(self) -> list:
+        from protocol.codec import ProtocolError, decode_records
+
+        past = []
+        for data in self.link.fetch(self.history_key, timeout=1.0):
+            try:
+                past.extend(decode_records(data))
+            except ProtocolError as exc:
+                log.warning("ignored the history: %s", exc)
+        return past
+
+    def log_records(self, records) -> None:
+        """Log records in tick order, each tick once (live records and the history may overlap)."""
+        for r in sorted(records, key=lambda r: r.tick):
+            if r.tick in self.logged:
+                continue
+            if r.tick > (max(self.logged) if self.logged else 0) + 1:
+                # a record went by before this viewer was subscribed
+                self.log_records([p for p in self._history() if p.tick < r.tick])
+            self.logged.add(r.tick)
+            self.sink.on_record(r)
+
+    def _begin(self, start) -> None:
+        self.sink.on_message(start)
+        self.started = True
+        self.log_records(self._history() + self.pending)
+        self.pending.clear()
+
+    def ask_for_start(self) -> None:
+        """The Start from the coordinator's queryable, if the run has begun."""
+        from protocol import messages as m
+        from protocol.codec import ProtocolError, decode
+
+        for data in self.link.fetch(self.start_key, timeout=0.2):
+            try:
+                msg = decode(data)
+            except ProtocolError:
+                continue
+            if isinstance(msg, m.Start):
+                self._begin(msg)
+                return
+
+    def take(self, key: str, data: bytes) -> None:
+        """One sample from the world's keys."""
+        from protocol import messages as m
+        from protocol.codec import ProtocolError, decode, decode_record
+
+        try:
+            if key == self.events_key:
+                record = decode_record(data)
+                if self.started:
+                    self.log_records([record])
+                else:
+                    self.pending.append(record)
+                self.last_tick = max(self.last_tick, record.tick)
+                return
+            msg = decode(data)
+        except ProtocolError as exc:
+            log.warning("ignored: %s", exc)
+            return
+        if isinstance(msg, m.Start):
+            if not self.started:
+                self._begin(msg)
+        elif isinstance(msg, m.End):
+            self.ended, self.ticks = time.monotonic(), msg.tick
+        else:
+            self.sink.on_message(msg)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,96 +134,29 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(exc))
     sink_mod = import_viz()
     from protocol import keys
-    from protocol import messages as m
-    from protocol.codec import ProtocolError, decode, decode_record, decode_records
     from protocol.transport import Link
 
     def stop(*_):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, stop)
-    link = Link(args.world, -2, zconf)
+    link = Link(args.world, VIEWER, zconf)
     link.subscribe(keys.everyone(args.world))
     link.subscribe(keys.events(args.world))
     rec = sink_mod.open_recording(f"{args.world}", record=args.record, spawn=args.spawn, serve=args.serve,
                                   connect=args.connect_viewer)
     sink = sink_mod.RerunSink(rec, batch=bool(args.record))
-    started, pending, logged = False, [], set()
-    last_tick, ticks, ended = 0, None, None
-
-    def log_records(records) -> None:
-        # in tick order, each tick once: live records and the history may overlap
-        for r in sorted(records, key=lambda r: r.tick):
-            if r.tick in logged:
-                continue
-            if r.tick > (max(logged) if logged else 0) + 1:
-                fill_gap(r.tick)  # a record went by before this viewer was subscribed
-            logged.add(r.tick)
-            sink.on_record(r)
-
-    def fill_gap(upto: int) -> None:
-        for data in link.fetch(keys.history(args.world), timeout=1.0):
-            try:
-                past = decode_records(data)
-            except ProtocolError as exc:
-                log.warning("ignored the history: %s", exc)
-                continue
-            for r in sorted(past, key=lambda r: r.tick):
-                if r.tick < upto and r.tick not in logged:
-                    logged.add(r.tick)
-                    sink.on_record(r)
-
-    def catch_up() -> None:
-        past = []
-        for data in link.fetch(keys.history(args.world), timeout=1.0):
-            try:
-                past.extend(decode_records(data))
-            except ProtocolError as exc:
-                log.warning("ignored the history: %s", exc)
-        log_records(past + pending)
-        pending.clear()
+    watch = Watcher(link, args.world, sink)
     deadline = time.monotonic() + args.timeout if args.timeout else None
     try:
-        while deadline is None or time.monotonic() < deadline:
-            if ended is not None and (last_tick >= (ticks or 0) or time.monotonic() - ended > 2.0):
-                break  # the run is over and its last record is in (or is not coming)
-            if not started:
-                for data in link.fetch(keys.start(args.world), timeout=0.2):
-                    try:
-                        msg = decode(data)
-                    except ProtocolError:
-                        continue
-                    if isinstance(msg, m.Start):
-                        sink.on_message(msg)
-                        started = True
-                        ticks = None
-                        catch_up()
+        while (deadline is None or time.monotonic() < deadline) and not watch.over():
+            if not watch.started:
+                watch.ask_for_start()
             try:
                 kind, key, data = link.inbox.get(timeout=0.1)
             except queue.Empty:
                 continue
-            if kind != "msg":
-                continue
-            try:
-                if key.endswith("/events"):
-                    record = decode_record(data)
-                    if started:
-                        log_records([record])
-                    else:
-                        pending.append(record)
-                    last_tick = max(last_tick, record.tick)
-                    continue
-                msg = decode(data)
-            except ProtocolError as exc:
-                log.warning("ignored: %s", exc)
-                continue
-            if isinstance(msg, m.Start) and not started:
-                sink.on_message(msg)
-                started = True
-                catch_up()
-            elif isinstance(msg, m.End):
-                ended, ticks = time.monotonic(), msg.tick
-            else:
-                sink.on_message(msg)
+            if kind == "msg":
+                watch.take(key, data)
     except KeyboardInterrupt:
         pass
     finally:

@@ -30,7 +30,9 @@ def blueprint() -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.Spatial2DView(origin="world", name="warehouse"),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="metrics", name="metrics"),
+                # counts and delays differ by an order of magnitude: one axis each
+                rrb.TimeSeriesView(origin="metrics/tasks", name="completed tasks"),
+                rrb.TimeSeriesView(origin="metrics/delay", name="delay (ticks)"),
                 rrb.TimeSeriesView(origin="karma", name="Karma balances"),
                 rrb.TextLogView(origin="events", name="negotiations and violations"),
             ),
@@ -151,10 +153,10 @@ class RerunSink:
             emit("events/violations", rr.TextLog, t, text=f"t={t}: {v.kind} of agents {v.agents} at ({v.x}, {v.y})",
                  level="ERROR")
         cums = list(self.delays.values())
-        emit("metrics/completed", rr.Scalars, t, scalars=float(self.completed))
-        emit("metrics/mean_task_delay", rr.Scalars, t,
+        emit("metrics/tasks/completed", rr.Scalars, t, scalars=float(self.completed))
+        emit("metrics/delay/mean_task_delay", rr.Scalars, t,
              scalars=(sum(cums) / max(1, self.completed)) if cums else math.nan)
-        emit("metrics/std_cumulative_delay", rr.Scalars, t, scalars=float(np.std(cums)) if cums else math.nan)
+        emit("metrics/delay/std_cumulative_delay", rr.Scalars, t, scalars=float(np.std(cums)) if cums else math.nan)
         if self.batch:
             # one row of every balance per tick, split into per-agent series at the end
             self._balances.append((t, [(a.agent, float(a.balance)) for a in rec.agents]))
