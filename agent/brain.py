@@ -435,7 +435,7 @@ class AgentBrain:
 
     def _decision(self, settled: Settled, heard: bool) -> list[Envelope]:
         n = settled.record
-        self.balance = karma.apply(self.id, self.balance, settled.transfers, self.rules.limits, self.rules.n_agents)
+        self.balance = settled.balance
         out = [self._send(n.other, m.Decision, to=n.other, round=n.round, other_yields=n.other_yields, coin=n.coin,
                           version=settled.version, payment=n.payment, heard=heard)]
         for t in settled.transfers:

@@ -70,6 +70,7 @@ class Settled(NamedTuple):
     record: NegotiationRecord
     transfers: tuple[karma.Transfer, ...]
     version: int  # the version the partner's alternative gets (0: the partner keeps its route)
+    balance: float = 0.0  # the planner's balance after the transfers
 
 
 @dataclass
@@ -113,9 +114,10 @@ def plan_turn(view: TrajectoryView, planner: Planner, streams, rules: Rules, me:
             known = view.trajectories.get(j)  # gone, if j stopped while i waited for its bid
             settled = decide(rules, streams, tick, me, j, it, delta_i, balance, bid,
                              0 if known is None else known.version + 1)
-            balance = karma.apply(me, balance, settled.transfers, rules.limits, rules.n_agents)
+            if settled.transfers:
+                balance = karma.apply(me, balance, settled.transfers, rules.limits, rules.n_agents)
             outcome.negotiations.append(settled.record)
-            yield settled
+            yield settled._replace(balance=balance)
             if settled.record.other_yields:
                 yielded.setdefault(j, view.remaining(j))
                 view.update(Trajectory.build(grid, j, settled.version, tick, *view.pose(j),
