@@ -23,9 +23,10 @@ from engine.reservations import Trajectory as Traj
 from engine.reservations import TrajectoryView
 from engine.steps import STEP_ORDERS
 from engine.streams import make_streams
-from engine.turn import SILENT, Ask, Bid, Rules, Settled, TurnOutcome, bid_for, plan_turn, transfers_of
+from engine.turn import SILENT, Ask, Bid, Rules, Settled, TurnOutcome, bid_for, decide, plan_turn
 from engine.types import INF, Status
 from protocol import messages as m
+from protocol.checks import Refusals
 from protocol.messages import ALL, COORDINATOR, COUNTED, Envelope
 
 log = logging.getLogger(__name__)
@@ -95,6 +96,11 @@ class AgentBrain:
         # the other side: bids given, settled when their Decision comes
         self._offers: dict[tuple[int, int, int], tuple[m.Offer, Bid]] = {}  # (tick, planner, round)
         self._settled: set[tuple[int, int, int]] = set()
+        self._gave_way: dict[tuple[int, int], tuple[int, ...]] = {}  # (tick, planner) -> the route given up
+        self._levies: set[tuple[int, int, int]] = set()  # (tick, planner, round) of the levies taken
+        self._task_cells = frozenset(self.grid.task_cells)
+        #: messages this brain turned away because they contradict what it knows
+        self.refusals = Refusals(f"agent {agent_id}")
 
     # ------------------------------------------------------------------ helpers
     def _msg(self, cls, **kw) -> m.Message:
@@ -160,12 +166,20 @@ class AgentBrain:
         handler = self._HANDLERS.get(kind)
         if handler is None:
             return []
+        if not self.tick - 1 <= msg.tick <= self.tick + 1 and kind is not m.Start:
+            return self._refuse(msg, "tick", f"tick {msg.tick} while this agent is at tick {self.tick}")
         request = _REQUEST_KEYS.get(kind)
         if request is not None:
             key = request(msg)
             seen = self._requests.setdefault(msg.tick, {})
             if key in seen:
                 return self._replay(seen[key])
+        vet = _VET.get(kind)
+        if vet is not None:
+            wrong = vet(self, msg)
+            if wrong is not None:
+                return self._refuse(msg, *wrong)
+        if request is not None:
             seen[key] = []
         if kind in COUNTED and msg.sender != self.id:
             self._got[msg.tick] += 1
@@ -176,6 +190,10 @@ class AgentBrain:
         if self._waiting and kind in COUNTED:
             out.extend(self._resume_waiting())
         return out
+
+    def _refuse(self, msg: m.Message, reason: str, detail: str = "") -> list[Envelope]:
+        self.refusals.refuse(type(msg).__name__, msg.sender, reason, detail)
+        return []
 
     def _replay(self, answers: list[Envelope]) -> list[Envelope]:
         """The answers given to a request seen before, numbered anew (the receiver may have seen
@@ -258,6 +276,13 @@ class AgentBrain:
         known = self.view.trajectories.get(msg.agent)
         if known is not None and known.version >= msg.version:
             return
+        if known is not None and msg.version == known.version + 1:
+            # the next route of an agent starts where its last one has it at that tick
+            if msg.t0 < known.t0 or (known.cells[known.offset(msg.t0)], known.heads[known.offset(msg.t0)]) != \
+                    (self.grid.cell(msg.x, msg.y), msg.heading):
+                self._refuse(msg, "route", f"agent {msg.agent}'s route {msg.version} does not start where "
+                             f"route {known.version} has it at tick {msg.t0}")
+                return
         self.view.update(Traj.build(self.grid, msg.agent, msg.version, msg.t0,
                                     self.grid.cell(msg.x, msg.y), msg.heading, msg.actions))
 
@@ -268,7 +293,7 @@ class AgentBrain:
         if len(self._requests) > 2:  # a resumed run goes back one tick at most
             for old in [k for k in self._requests if k < t - 1]:
                 del self._requests[old]
-        if self._settled or self._offers:
+        if self._settled or self._offers or self._gave_way or self._levies:
             self._forget_negotiations_before(t - 1)
         tr = self.view.trajectories[self.id]
         k = tr.offset(t)
@@ -288,10 +313,11 @@ class AgentBrain:
         self._settled = {k for k in self._settled if k[0] >= tick}
         for old in [k for k in self._offers if k[0] < tick]:
             del self._offers[old]  # a planner that never decided (it stopped)
+        self._gave_way = {k: v for k, v in self._gave_way.items() if k[0] >= tick}
+        self._levies = {k for k in self._levies if k[0] >= tick}
 
     def _on_release(self, msg: m.Release) -> list[Envelope]:
-        if msg.task == self.task:
-            self.status, self.task, self.pickup, self.delivery = Status.IDLE, None, -1, -1
+        self.status, self.task, self.pickup, self.delivery = Status.IDLE, None, -1, -1
         return []
 
     def _on_assign(self, msg: m.Assign) -> list[Envelope]:
@@ -319,7 +345,7 @@ class AgentBrain:
         return []
 
     def _on_gone(self, msg: m.Gone) -> list[Envelope]:
-        self.view.make_ghost(msg.agent, [self.grid.cell(x, y) for x, y in msg.cells])
+        self.view.make_ghost(msg.agent, [self.grid.cell(x, y) for x, y in msg.cells])  # more cells join
         out = []
         if self._asking is not None and self._asking[0] == msg.agent:
             out.extend(self.bid_timed_out())
@@ -335,9 +361,16 @@ class AgentBrain:
     # ------------------------------------------------------------------ the other side
     def _on_offer(self, msg: m.Offer) -> list[Envelope]:
         """j's side: Δ_j and an alternative avoiding the planner's path."""
+        key = (msg.tick, msg.sender, msg.round)
+        if msg.sender not in self.view.trajectories:
+            return self._refuse(msg, "sender", f"agent {msg.sender} is not in this agent's view")
+        if self._turn is not None:
+            return self._refuse(msg, "busy", "an offer while this agent plans its own turn")
+        if key in self._offers or key in self._settled:
+            return self._refuse(msg, "repeat", f"a second offer for round {msg.round}")
         bid = bid_for(self.view, self.planner, self.id, self.target, msg.sender, msg.actions,
                       self.status == Status.IDLE, self.balance)
-        self._offers[(msg.tick, msg.sender, msg.round)] = (msg, bid)
+        self._offers[key] = (msg, bid)
         return [(msg.sender, self._msg(m.Bid, to=msg.sender, round=msg.round, delta_j=_wire(bid.delta_j),
                                        has_alternative=bid.alternative is not None,
                                        alternative=list(bid.alternative or ()), idle=bid.idle,
@@ -349,28 +382,56 @@ class AgentBrain:
         key = (msg.tick, msg.sender, msg.round)
         asked = self._offers.pop(key, None)
         if asked is None:
-            return []
+            return self._refuse(msg, "decision", f"no bid of this agent in round {msg.round}")
         offer, bid = asked
         self._settled.add(key)
         if not msg.heard:
             return []  # the planner decided without this bid (it came too late): nothing changes
-        transfers = transfers_of(self.rules, msg.sender, self.id, msg.other_yields, _unwire(offer.delta_i),
-                                 offer.balance, bid)
-        if karma.paid_to_other(transfers, msg.sender, self.id) != msg.payment:
-            log.warning("agent %d: the payment %r of agent %d's decision (tick %d, round %d) is not the rule's",
-                        self.id, msg.payment, msg.sender, msg.tick, msg.round)
+        settled = self._verdict(offer, bid, msg)
+        transfers = settled.transfers
+        if (settled.record.other_yields, settled.record.coin, settled.record.payment) != \
+                (msg.other_yields, msg.coin, msg.payment):
+            self._refuse(msg, "rule", f"{msg.other_yields}/{msg.coin}/{msg.payment} where the rule gives "
+                         f"{settled.record.other_yields}/{settled.record.coin}/{settled.record.payment}")
+            # give way if told to (safety first), but move no Karma the rule does not move
+            transfers = () if settled.record.other_yields != msg.other_yields else transfers
         self.balance = karma.apply(self.id, self.balance, transfers, self.rules.limits, self.rules.n_agents)
         if msg.other_yields and bid.alternative is not None:
+            self._gave_way.setdefault((msg.tick, msg.sender), self.view.remaining(self.id))
             return [self._commit(bid.alternative, version=msg.version)]
         return []
 
+    def _verdict(self, offer: m.Offer, bid: Bid, msg: m.Decision) -> Settled:
+        """What the planner's decision must be: the rule applied to the Offer, this agent's Bid
+        and the keyed coin (the reference mode's one generator is not drawn from twice: there the
+        planner's coin is taken as it came)."""
+        streams = self.streams
+        if streams.mode == "reference":
+            coin = msg.coin
+
+            class _Told:  # the tossed coin, as the planner says it fell
+                @staticmethod
+                def coin(*_):
+                    return _Fixed(coin)
+            streams = _Told
+        return decide(self.rules, streams, msg.tick, msg.sender, self.id, msg.round, _unwire(offer.delta_i),
+                      offer.balance, bid, msg.version)
+
     def _on_restore(self, msg: m.Restore) -> list[Envelope]:
-        return [self._commit(msg.actions, version=msg.version)]
+        given_up = self._gave_way.pop((msg.tick, msg.sender), None)
+        if given_up is None or tuple(msg.actions) != given_up:
+            return self._refuse(msg, "restore", f"agent {msg.sender} restores a route this agent did not give it")
+        return [self._commit(given_up, version=msg.version)]
 
     def _on_levy(self, msg: m.Levy) -> list[Envelope]:
         # the two parties settled the levy with their negotiation; everyone else does it now
         key = (msg.tick, msg.sender, msg.round)
-        if msg.sender != self.id and key not in self._settled and key not in self._offers:
+        if not (self.rules.policy.uses_karma and self.rules.payment == "society"):
+            return self._refuse(msg, "levy", "a levy in a run without pay-to-society")
+        if key in self._levies:
+            return self._refuse(msg, "repeat", f"a second levy for round {msg.round}")
+        self._levies.add(key)
+        if key not in self._settled and key not in self._offers:
             self.balance = karma.apply(self.id, self.balance, (karma.Levy(msg.yielder, msg.delta),),
                                        self.rules.limits, self.rules.n_agents)
         return []
@@ -475,3 +536,54 @@ class AgentBrain:
         m.Freeze: _on_freeze,
         m.Finished: _on_finished,
     }
+
+
+class _Fixed:
+    """A 'generator' whose one draw is a coin already tossed (see ``AgentBrain._verdict``)."""
+
+    def __init__(self, value: bool | None) -> None:
+        self.value = value
+
+    def choice(self, options):
+        return options[0] if self.value else options[1]
+
+
+# ---------------------------------------------------------------------- what the brain's state rules out
+def _vet_assign(brain: AgentBrain, msg: m.Assign) -> tuple[str, str] | None:
+    if msg.agent != brain.id:
+        return "address", f"an assignment for agent {msg.agent}"
+    if brain.status != Status.IDLE:
+        return "busy", f"task {msg.task} while it drives task {brain.task}"
+    pickup, delivery = brain.grid.cell(msg.pickup_x, msg.pickup_y), brain.grid.cell(msg.delivery_x, msg.delivery_y)
+    if pickup == delivery or pickup not in brain._task_cells or delivery not in brain._task_cells:
+        return "cells", f"task cells {(msg.pickup_x, msg.pickup_y)}, {(msg.delivery_x, msg.delivery_y)}"
+    return None
+
+
+def _vet_release(brain: AgentBrain, msg: m.Release) -> tuple[str, str] | None:
+    if msg.agent != brain.id or msg.task != brain.task:
+        return "task", f"a release of task {msg.task}, which this agent does not hold"
+    delivered = brain.status == Status.CARRY and brain.cell() == brain.delivery
+    blocked = {c for cells in brain.view.ghosts.values() for c in cells}
+    if not delivered and brain.pickup not in blocked and brain.delivery not in blocked:
+        return "release", f"task {msg.task} is neither delivered nor blocked by a stopped robot"
+    return None
+
+
+def _vet_turn(brain: AgentBrain, msg: m.Turn) -> tuple[str, str] | None:
+    if msg.agent != brain.id:
+        return "address", f"the turn of agent {msg.agent}"
+    if brain._turn is not None:
+        return "turn", "a turn while another one is under way"
+    return None
+
+
+def _vet_gone(brain: AgentBrain, msg: m.Gone) -> tuple[str, str] | None:
+    if msg.agent in brain.view.trajectories and msg.agent != brain.id:
+        cells = {brain.grid.cell(x, y) for x, y in msg.cells}
+        if brain.view.cell(msg.agent) not in cells:
+            return "cells", f"agent {msg.agent} stands elsewhere than {msg.cells}"
+    return None
+
+
+_VET = {m.Assign: _vet_assign, m.Release: _vet_release, m.Turn: _vet_turn, m.Gone: _vet_gone}

@@ -6,17 +6,17 @@ import logging
 import signal
 import sys
 
-from cli.options import OneLineParser, add_zenoh_arguments
-from protocol.transport import zenoh_config
+from cli.options import OneLineParser, add_zenoh_arguments, positive_int, seconds
+from protocol.transport import zenoh_config, zenoh_error
 
 
 def build_parser() -> OneLineParser:
     """The command line of ``karma-agent``."""
     p = OneLineParser(prog="karma-agent", description="One robot: plans, negotiates and drives over Zenoh.")
-    p.add_argument("--id", type=int, required=True, help="agent id, 1..n")
-    p.add_argument("--orphan-timeout", type=float, default=60.0,
+    p.add_argument("--id", type=positive_int, required=True, help="agent id, 1..n")
+    p.add_argument("--orphan-timeout", type=seconds, default=60.0,
                    help="seconds without a coordinator before the agent leaves")
-    p.add_argument("--bid-timeout", type=float, default=2.0,
+    p.add_argument("--bid-timeout", type=seconds, default=2.0,
                    help="seconds to wait for a Bid; an agent that does not answer is an obstacle for that decision")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
@@ -39,16 +39,17 @@ def run(p: OneLineParser, args, runtime=None) -> int:
         zconf = zenoh_config(args)
     except ValueError as exc:
         p.error(str(exc))
-    if runtime is None:
-        from agent.runtime import AgentRuntime as runtime  # zenoh session start-up after argument checks
+    from agent.runtime import AgentRuntime, DuplicateIdentity  # zenoh starts only after the checks
+
+    runtime = runtime or AgentRuntime
 
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         rt = runtime(args.id, args.world, zconf, orphan_timeout=args.orphan_timeout, bid_timeout=args.bid_timeout)
-    except ValueError as exc:
+    except (ValueError, DuplicateIdentity) as exc:
         p.error(str(exc))
     except Exception as exc:  # a zenoh error opening the session: say it in one line
-        sys.stderr.write(f"karma-agent: cannot open the zenoh session: {exc}\n")
+        sys.stderr.write(f"karma-agent: cannot open the zenoh session: {zenoh_error(exc)}\n")
         return 1
     try:
         return rt.run()

@@ -1,4 +1,10 @@
-"""The agent runtime: one robot's brain on its own Zenoh session."""
+"""The agent runtime: one robot's brain on its own Zenoh session.
+
+Everything that arrives is admitted by the link first (decoded, of this run, from the sender
+its key names, not a repeat, fitting the run's dimensions); the brain checks what needs its
+state; and an exception inside the brain is contained: the message is counted as refused, the
+process goes on.
+"""
 
 from __future__ import annotations
 
@@ -10,10 +16,16 @@ from agent.brain import AgentBrain
 from engine.config import SimConfig
 from protocol import keys
 from protocol import messages as m
+from protocol.checks import World, problem
 from protocol.codec import encode
-from protocol.transport import Dedup, Link
+from protocol.messages import COORDINATOR
+from protocol.transport import Link
 
 log = logging.getLogger(__name__)
+
+
+class DuplicateIdentity(RuntimeError):
+    """Another process is already alive under this agent's id in this world."""
 
 
 class AgentRuntime:
@@ -30,16 +42,21 @@ class AgentRuntime:
         self.link = Link(world, agent_id, zconf)
         self.brain: AgentBrain | None = None
         self.run_id: str | None = None
-        self._early: list[m.Message] = []
-        self._dedup = Dedup()
+        self.bid_timeouts = 0
+        self._early: list[m.Message] = []  # what came before the Start, checked once the run is known
         self._waiting_since: float | None = None
+        self._told_not_mine: set[str] = set()
+        if self.link.present(keys.alive(world, agent_id)):
+            self.link.close()
+            raise DuplicateIdentity(f"agent {agent_id} is already alive in world {world!r}; "
+                                    "each id may run once")
         # Subscribe before announcing presence: the coordinator starts the run once every
         # agent is alive, and by then every agent hears every broadcast.
-        self.link.subscribe(keys.everyone(world))
-        self.link.subscribe(keys.agent(world, agent_id))
-        self.link.watch_liveliness(keys.alive_coordinator(world))
+        for key in keys.inbox(world, agent_id):
+            self.link.subscribe(key)
+        self.link.watch_liveliness(keys.alive(world, COORDINATOR))
         self.link.serve(keys.trajectory(world, agent_id), self._serve_trajectory)
-        self.link.declare_token(keys.alive_agent(world, agent_id))
+        self.link.declare_token(keys.alive(world, agent_id))
 
     def _serve_trajectory(self) -> bytes | None:
         brain = self.brain
@@ -47,26 +64,40 @@ class AgentRuntime:
         return None if traj is None else encode(traj)
 
     def _start(self, msg: m.Start) -> None:
-        config = SimConfig.from_dict(msg.config)
+        try:
+            config = SimConfig.from_dict(msg.config)
+        except (TypeError, ValueError) as exc:
+            self.link.refusals.refuse("Start", msg.sender, "config", str(exc))
+            return
+        bad = problem(msg, World.of(config), self.id)
+        if bad is not None:
+            self.link.refusals.refuse("Start", msg.sender, *bad)
+            return
         if not any(p.agent == self.id for p in msg.poses):
-            raise ValueError(f"agent {self.id} is not part of this run ({config.agents} agents)")
+            if msg.run not in self._told_not_mine:
+                self._told_not_mine.add(msg.run)
+                log.warning("agent %d is not part of run %s (%d agents); waiting for a run that has it",
+                            self.id, msg.run, config.agents)
+            return
         self.run_id = msg.run
+        self.link.dims = World.of(config)
         self.brain = AgentBrain(self.id, config, run=msg.run)
         log.info("agent %d joined run %s", self.id, msg.run)
-        self.link.send_all(self.brain.handle(msg))
+        self.link.send_all(self.handle(msg))
         early, self._early = self._early, []
         for e in early:
-            self._deliver(e)
+            bad = problem(e, self.link.dims, self.id)
+            if bad is not None:
+                self.link.refusals.refuse(type(e).__name__, e.sender, *bad)
+            elif e.run == msg.run:
+                self._deliver(e)
 
     def _deliver(self, msg: m.Message) -> bool:
         """Hand a message to the brain; True when the run is over for this agent."""
-        if not self._dedup.first_time(msg.sender, msg.seq):
-            self.link.counters.duplicates += 1
-            return False
         if log.isEnabledFor(logging.DEBUG):
             log.debug("handle %s t=%d from %d seq %d", type(msg).__name__, msg.tick, msg.sender, msg.seq)
         if isinstance(msg, m.End):
-            self.brain.wire_stats = self.link.counters.totals()
+            self.brain.wire_stats = self.wire_stats()
         if isinstance(msg, m.Gone) and msg.agent == self.id:
             log.error("agent %d was declared stopped by the coordinator; leaving", self.id)
             return True
@@ -74,15 +105,44 @@ class AgentRuntime:
         return self.brain.finished
 
     def handle(self, msg: m.Message) -> list[m.Envelope]:
-        """The brain's answer to one message (the one place a subclass may step in: the fault
-        tests make agents that never answer or hang)."""
-        return self.brain.handle(msg)
+        """The brain's answer to one message, with any exception inside the brain contained (the
+        one place a subclass may step in: the fault tests make agents that never answer or hang)."""
+        try:
+            return self.brain.handle(msg)
+        except Exception as exc:  # a message the checks let through must never end the process
+            self.link.counters.rejected += 1
+            self.link.refusals.refuse(type(msg).__name__, msg.sender, "brain error", repr(exc))
+            log.debug("the brain failed on %r", msg, exc_info=True)
+            return []
+
+    def wire_stats(self) -> dict[str, int]:
+        """The transport counters and every refusal, for the final Report."""
+        out = self.link.counters.totals() | {"bid timeouts": self.bid_timeouts}
+        for key, n in self.link.refusals.counts.items():
+            out[f"refused {key}"] = n
+        if self.brain is not None:
+            for key, n in self.brain.refusals.counts.items():
+                out[f"refused {key}"] = out.get(f"refused {key}", 0) + n
+        return out
 
     def _fetch_missing(self) -> None:
         wanted = [keys.trajectory(self.world, aid) for aid in self.brain.wanted()]
         for msg in self.link.query(wanted, self.run_id, timeout=0.5):
             if isinstance(msg, m.Trajectory):
-                self.link.send_all(self.brain.handle(msg))
+                self.link.send_all(self.handle(msg))
+
+    def _take(self, key: str, data: bytes) -> bool:
+        """One sample; True when the run is over for this agent."""
+        msg = self.link.admit(key, data, self.run_id)
+        if msg is None:
+            return False
+        if self.brain is not None:
+            return self._deliver(msg)
+        if isinstance(msg, m.Start):
+            self._start(msg)
+        elif not isinstance(msg, (m.Tick, m.End)) and len(self._early) < 10_000:
+            self._early.append(msg)
+        return False
 
     def run(self) -> int:
         """Serve until the coordinator ends the run (0) or stays away too long (1)."""
@@ -98,41 +158,37 @@ class AgentRuntime:
                 log.warning("agent %d: the coordinator is gone; holding still", self.id)
             elif kind == "alive":
                 gone_since = None
-            elif kind == "msg":
-                msg = self.link.decode(data, self.run_id)
-                if msg is not None:
-                    if self.brain is None:
-                        if isinstance(msg, m.Start):
-                            self._start(msg)
-                        elif not isinstance(msg, (m.Tick, m.End)):
-                            self._early.append(msg)
-                    elif self._deliver(msg):
-                        return 0
+            elif kind == "msg" and self._take(key, data):
+                return 0
             if self.brain is None:
                 if kind is None:
                     self._ask_for_start()
                 continue
-            if self.brain.asking is not None:
-                if self._asked_since is None:
-                    self._asked_since = now
-                elif now - self._asked_since > self.bid_timeout:
-                    self.link.send_all(self.brain.bid_timed_out())
-                    self._asked_since = None
-            else:
-                self._asked_since = None
-            if self.brain.wanted():
-                if self._waiting_since is None:
-                    self._waiting_since = now
-                elif now - self._waiting_since > self.fetch_after:
-                    log.info("agent %d waits for trajectories of %s; asking for them", self.id,
-                             self.brain.wanted())
-                    self._fetch_missing()
-                    self._waiting_since = now
-            else:
-                self._waiting_since = None
+            self._watch_waits(now)
             if gone_since is not None and now - gone_since > self.orphan_timeout:
                 log.error("agent %d: no coordinator for %.0f s; leaving", self.id, self.orphan_timeout)
                 return 1
+
+    def _watch_waits(self, now: float) -> None:
+        """A partner that does not bid in time is an obstacle; missing trajectories are fetched."""
+        if self.brain.asking is not None:
+            if self._asked_since is None:
+                self._asked_since = now
+            elif now - self._asked_since > self.bid_timeout:
+                self.bid_timeouts += 1
+                self.link.send_all(self.brain.bid_timed_out())
+                self._asked_since = None
+        else:
+            self._asked_since = None
+        if self.brain.wanted():
+            if self._waiting_since is None:
+                self._waiting_since = now
+            elif now - self._waiting_since > self.fetch_after:
+                log.info("agent %d waits for trajectories of %s; asking for them", self.id, self.brain.wanted())
+                self._fetch_missing()
+                self._waiting_since = now
+        else:
+            self._waiting_since = None
 
     def _ask_for_start(self) -> None:
         for msg in self.link.query(keys.start(self.world), None, timeout=0.2):

@@ -5,11 +5,15 @@ engine."""
 from __future__ import annotations
 
 import argparse
+import ipaddress
+import math
+import re
 import sys
 import typing
 from dataclasses import fields
 
 from engine.config import FIELD_HELP, SimConfig
+from protocol.keys import check_world
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -18,6 +22,76 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str) -> typing.NoReturn:  # no usage dump, no traceback
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
+
+
+# ---------------------------------------------------------------------- value types
+def seconds(text: str) -> float:
+    """A duration: a finite number of seconds, not negative."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number of seconds, not negative")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """A whole number of at least 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return v
+
+
+def port(text: str) -> int:
+    """A TCP port, 1-65535."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"port {v} is not between 1 and 65535")
+    return v
+
+
+def world(text: str) -> str:
+    """A world name that is safe inside a key expression."""
+    try:
+        return check_world(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})([?#].*)?$")
+
+
+def endpoint(text: str) -> str:
+    """A Zenoh endpoint, <protocol>/<host>:<port> (tcp, udp, tls, quic or ws), checked before Zenoh sees it."""
+    m = _ENDPOINT.match(text)
+    if m is None:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not an endpoint: use <protocol>/<host>:<port>, e.g. tcp/127.0.0.1:7447")
+    if int(m.group(3)) > 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: port {m.group(3)} is not between 0 and 65535")
+    return text
+
+
+def is_loopback(endpoint_text: str) -> bool:
+    """Whether an endpoint only listens on this machine."""
+    m = _ENDPOINT.match(endpoint_text)
+    if m is None:
+        return False
+    host = m.group(2).strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def _option_type(name: str):
@@ -72,15 +146,16 @@ def add_viewer_arguments(parser, record_metavar: str = "FILE.rrd", record_help: 
 def add_zenoh_arguments(parser) -> None:
     """The Zenoh flags every program takes (as zenoh-python's examples do)."""
     g = parser.add_argument_group("zenoh")
-    g.add_argument("--world", default="default", help="world name: the key prefix karma/<world>/")
-    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+    g.add_argument("--world", default="default", type=world, help="world name: the key prefix karma/<world>/")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                    help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0)")
     g.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode")
     g.add_argument("--multicast-scouting", action="store_true",
                    help="enable multicast scouting (off by default: use explicit endpoints)")
     g.add_argument("--no-gossip", action="store_true", help="disable gossip scouting between peers")
-    g.add_argument("--lease-ms", type=int, default=None, help="transport lease in ms (link-loss detection)")
+    g.add_argument("--lease-ms", type=positive_int, default=None,
+                   help="transport lease in ms (link-loss detection)")
     g.add_argument("--cfg", action="append", default=[], metavar="KEY:JSON",
                    help="any zenoh configuration key, e.g. transport/link/tx/lease:2000")

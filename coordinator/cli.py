@@ -10,10 +10,11 @@ import sys
 import time
 import uuid
 
-from cli.options import OneLineParser, add_config_arguments, add_zenoh_arguments, config_from_args
+from cli.files import check_writable
+from cli.options import OneLineParser, add_config_arguments, add_zenoh_arguments, config_from_args, seconds
 from engine.config import SimConfig
 from engine.metrics import METRIC_KEYS, summarize
-from protocol.transport import zenoh_config
+from protocol.transport import zenoh_config, zenoh_error
 
 log = logging.getLogger("karma-coordinator")
 
@@ -74,12 +75,12 @@ def build_parser() -> OneLineParser:
     p.add_argument("--resume", action="store_true",
                    help="if the --journal file holds a run, take it over where it ends (its configuration, "
                         "run id and world; the agents hold still meanwhile); otherwise start one")
-    p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for the agents")
-    p.add_argument("--step-timeout", type=float, default=30.0, help="seconds without progress before giving up")
-    p.add_argument("--turn-timeout", type=float, default=10.0,
+    p.add_argument("--join-timeout", type=seconds, default=60.0, help="seconds to wait for the agents")
+    p.add_argument("--step-timeout", type=seconds, default=30.0, help="seconds without progress before giving up")
+    p.add_argument("--turn-timeout", type=seconds, default=10.0,
                    help="seconds a planner may take; one that takes longer is stopped where it stands")
     p.add_argument("--progress", action="store_true", help="show the tick on stderr")
-    p.add_argument("--rate", type=float, default=0.0,
+    p.add_argument("--rate", type=seconds, default=0.0, metavar="HZ",
                    help="ticks per second for live demos (default: as fast as possible)")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
@@ -98,10 +99,13 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--resume needs the --journal to resume from")
         if args.journal and os.path.exists(args.journal) and os.path.getsize(args.journal) > 0:
             resume, config = _take_over(args, config)
+        for path, what in ((args.json, "the result"), (args.events, "the event record"), (args.journal, "the journal")):
+            if path:
+                check_writable(path, what)
         zconf = zenoh_config(args)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
-    from coordinator.runtime import CoordinatorRuntime, StuckError
+    from coordinator.runtime import CoordinatorRuntime, DuplicateIdentity, StuckError
 
     _sigterm_is_interrupt()
     try:
@@ -109,12 +113,12 @@ def main(argv: list[str] | None = None) -> int:
                                 join_timeout=args.join_timeout, step_timeout=args.step_timeout,
                                 events_path=args.events, progress=args.progress, turn_timeout=args.turn_timeout,
                                 rate=args.rate, journal_path=args.journal, resume=resume)
-    except ValueError as exc:
+    except (ValueError, DuplicateIdentity) as exc:
         p.error(str(exc))
     except OSError as exc:
         p.error(f"cannot write {exc.filename or args.events}: {exc.strerror or exc}")
     except Exception as exc:
-        sys.stderr.write(f"karma-coordinator: cannot open the zenoh session: {exc}\n")
+        sys.stderr.write(f"karma-coordinator: cannot open the zenoh session: {zenoh_error(exc)}\n")
         return SESSION_FAILED
     try:
         result = rt.run()
@@ -158,7 +162,7 @@ def hub_main(argv: list[str] | None = None) -> int:
     try:
         session = zenoh.open(zconf)
     except Exception as exc:
-        sys.stderr.write(f"karma-hub: cannot open the zenoh router: {exc}\n")
+        sys.stderr.write(f"karma-hub: cannot open the zenoh router: {zenoh_error(exc)}\n")
         return SESSION_FAILED
     print(f"karma-hub: routing on {', '.join(args.listen)}", flush=True)
     try:

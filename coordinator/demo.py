@@ -15,7 +15,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from cli.options import OneLineParser, add_config_arguments, config_from_args, config_to_args
+from cli.files import check_writable
+from cli.options import OneLineParser, add_config_arguments, config_from_args, config_to_args, port, seconds, world
 
 
 def free_port() -> int:
@@ -161,15 +162,18 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-demo``."""
     p = OneLineParser(prog="karma-demo", description=__doc__.splitlines()[0])
     add_config_arguments(p)
-    p.add_argument("--world", default="demo")
+    p.add_argument("--world", default="demo", type=world, help="world name: the key prefix karma/<world>/")
     p.add_argument("--hub", action="store_true", help="route through a karma-hub instead of a peer mesh")
-    p.add_argument("--port", type=int, help="TCP port on 127.0.0.1 (default: a free one)")
-    p.add_argument("--json", metavar="FILE")
-    p.add_argument("--events", metavar="FILE")
-    p.add_argument("--timeout", type=float, default=600.0)
+    p.add_argument("--port", type=port, help="TCP port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--json", metavar="FILE", help="write the run's metrics as JSON (as karma-sim does)")
+    p.add_argument("--events", metavar="FILE", help="write the per-tick event record as JSON Lines")
+    p.add_argument("--timeout", type=seconds, default=600.0, help="seconds the whole run may take")
     args = p.parse_args(argv)
     try:
         cfg = config_from_args(args)
+        for path, what in ((args.json, "the result"), (args.events, "the event record")):
+            if path:
+                check_writable(path, what)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
     try:

@@ -85,6 +85,8 @@ class Resumed(msgspec.Struct):
 
 def load(path: str) -> Resumed:
     """Read a journal; a last line torn by a crash is dropped, any other damage is an error."""
+    if os.path.exists(path) and not os.path.isfile(path):
+        raise JournalError(f"the journal {path} is not a regular file")
     try:
         with open(path, "rb") as fh:
             data = fh.read()

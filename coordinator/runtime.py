@@ -14,14 +14,19 @@ from engine.config import SimConfig
 from engine.results import RunResult
 from protocol import keys
 from protocol import messages as m
+from protocol.checks import World
 from protocol.codec import encode, encode_record, record_line
-from protocol.transport import Dedup, Link
+from protocol.transport import Link
 
 log = logging.getLogger(__name__)
 
 
 class StuckError(RuntimeError):
     """A run that made no progress within the step timeout."""
+
+
+class DuplicateIdentity(RuntimeError):
+    """Another coordinator is already alive in this world."""
 
 
 class CoordinatorRuntime:
@@ -62,23 +67,28 @@ class CoordinatorRuntime:
             self._events.flush()
         self._journaled = len(self.brain.records)
         self.link = Link(world, m.COORDINATOR, zconf)
+        # a predecessor killed a moment ago may still be seen for a little while
+        if self.link.present(keys.alive(world, m.COORDINATOR), linger=5.0 if self.resumed else 0.0):
+            self.link.close()
+            raise DuplicateIdentity(f"a coordinator is already alive in world {world!r}")
+        self.link.dims = World.of(config)
         self.alive: set[int] = set()
         self._running = False
         self._start_bytes: bytes | None = None
-        self._dedup = Dedup()
         self.wire: dict[str, int] = {}
         self._held: collections.deque = collections.deque()  # inbox items read ahead of their turn
         self.phase_seconds: dict[str, float] = collections.defaultdict(float)  # wall time per phase
-        self.link.subscribe(keys.coordinator(world))
-        self.link.subscribe(keys.everyone(world))
-        self.link.watch_liveliness(keys.alive_agents(world))
+        # what is sent to it, every broadcast, and (to audit them) the agents' negotiations
+        self.link.subscribe(f"karma/{world}/*/to/*")
+        self.link.subscribe(keys.broadcasts(world))
+        self.link.watch_liveliness(keys.alive_all(world))
         self.link.serve(keys.start(world), lambda: self._start_bytes)
         self.link.serve(keys.history(world), lambda: encode_record(list(self.brain.records[:self._journaled])))
-        self.link.declare_token(keys.alive_coordinator(world))
+        self.link.declare_token(keys.alive(world, m.COORDINATOR))
 
     def _presence(self, kind: str, key: str) -> None:
-        aid = keys.agent_of(key)
-        if aid is None:
+        aid = keys.sender_of(self.world, key)
+        if aid is None or aid == m.COORDINATOR:
             return
         if kind == "alive":
             self.alive.add(aid)
@@ -194,14 +204,17 @@ class CoordinatorRuntime:
             self._presence(kind, key)
             self._last = time.monotonic()
             return
-        msg = self.link.decode(data, self.run_id)
-        if msg is None or msg.sender == m.COORDINATOR:
-            return
-        if not self._dedup.first_time(msg.sender, msg.seq):
-            self.link.counters.duplicates += 1
+        msg = self.link.admit(key, data, self.run_id)
+        if msg is None:
             return
         before = self.brain.tick
-        replies = self.brain.handle(msg)
+        try:
+            replies = self.brain.handle(msg)
+        except Exception as exc:  # a message the checks let through must never end the run
+            self.link.counters.rejected += 1
+            self.link.refusals.refuse(type(msg).__name__, msg.sender, "brain error", repr(exc))
+            log.debug("the brain failed on %r", msg, exc_info=True)
+            return
         if replies or self.brain.done or self.brain.phase is Phase.ENDING:
             self._last = time.monotonic()
         if self.brain.tick != before:

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from cli.options import OneLineParser
+from cli.options import OneLineParser, positive_int
 from experiments import figures, report
 from experiments.runner import run_experiment
 from experiments.spec import ExperimentError, load, with_seeds
@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="run (or resume) an experiment, then write figures and report")
     run.add_argument("file", help="experiment TOML, or the name of a shipped analysis")
     run.add_argument("--out", help="output folder (default: results/<name>)")
-    run.add_argument("--jobs", type=int, help="parallel processes (default: all cores)")
+    run.add_argument("--jobs", type=positive_int, help="parallel processes (default: all cores)")
     run.add_argument("--seeds", help="override the seeds, e.g. 41-43")
     run.add_argument("--fresh", action="store_true", help="forget cached runs")
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
@@ -54,8 +54,6 @@ def main(argv: list[str] | None = None) -> int:
             exp = with_seeds(exp, parse_seeds(args.seeds))
     except (ExperimentError, ScenarioError) as exc:
         p.error(str(exc))
-    if args.jobs is not None and args.jobs < 1:
-        p.error("--jobs must be at least 1")
     out = Path(args.out) if args.out else Path("results") / exp.name
     try:
         records = run_experiment(exp, out, jobs=args.jobs, progress=args.progress, fresh=args.fresh)

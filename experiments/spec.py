@@ -25,6 +25,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from cli.files import InputFileError, read_text
 from engine.config import SimConfig
 from engine.policies import POLICIES
 from sim.scenario import ScenarioError, parse_policies, parse_seeds
@@ -78,10 +79,10 @@ def load(path: str | Path) -> Experiment:
     """Read and validate an experiment file."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ExperimentError(f"cannot read experiment file {path}: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        data = tomllib.loads(read_text(path, "experiment file"))
+    except InputFileError as exc:
+        raise ExperimentError(str(exc)) from None
+    except tomllib.TOMLDecodeError as exc:
         raise ExperimentError(f"{path}: not valid TOML: {exc}") from None
     return parse(data, str(path))
 

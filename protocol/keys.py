@@ -1,89 +1,117 @@
 """Every Zenoh key expression of the system, built in one place, under ``karma/<world>/``.
 
-Many worlds can share one Zenoh network: nothing of one world matches a key of another.
+The key names its sender: everything a process publishes, serves or declares lies under
+``karma/<world>/<identity>/``, where the identity is ``coordinator``, ``agent-<k>`` or
+``viewer`` — the common name of that process's certificate in a secured world. So the access
+control can let each identity write only under its own prefix, and every receiver checks that
+the key a message came on and the sender the message names agree. Many worlds can share one
+Zenoh network: nothing of one world matches a key of another.
 
-| key | published by | carries |
-|---|---|---|
-| ``karma/<w>/all`` | coordinator and agents | Start, Tick, End (coordinator); Trajectory, Levy (agents) |
-| ``karma/<w>/coord`` | agents | State, AssignAck, PlanDone, Report |
-| ``karma/<w>/agent/<id>`` | coordinator, planners | Release, Assign, Turn; Offer, Bid, Decision, Restore |
-| ``karma/<w>/events`` | coordinator | each finished tick's event record (for viewers) |
-| ``karma/<w>/start`` | coordinator (queryable) | the Start message, once every agent is alive |
-| ``karma/<w>/history`` | coordinator (queryable) | every event record so far, for a viewer that joins late |
-| ``karma/<w>/traj/<id>`` | each agent (queryable) | its latest Trajectory, for an agent that missed one |
-| ``karma/<w>/alive/agent/<id>``, ``karma/<w>/alive/coordinator`` | liveliness tokens | presence |
+* ``karma/<w>/<id>/all``: broadcasts (Start, Tick, Gone, Freeze, End, Finished; Trajectory, Levy);
+* ``karma/<w>/<id>/to/<id'>``: to one process (Release, Assign, Turn; State, AssignAck, PlanDone,
+  Report; Offer, Bid, Decision, Restore); the coordinator overhears the agents' negotiations;
+* ``karma/<w>/coordinator/events``: each finished tick's event record, for viewers;
+* ``karma/<w>/coordinator/start`` and ``.../history`` (queryables): the Start message, and the
+  event records so far for a viewer that joins late;
+* ``karma/<w>/agent-<k>/traj`` (queryable): agent k's latest Trajectory, for one who missed it;
+* ``karma/<w>/<id>/alive``: each process's liveliness token.
 """
 
 from __future__ import annotations
 
 import re
 
+from protocol.messages import ALL, COORDINATOR, VIEWER
+
 _WORLD = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_AGENT = re.compile(r"^agent-([1-9][0-9]{0,8})$")
+
+COORDINATOR_NAME = "coordinator"
+VIEWER_NAME = "viewer"
+HUB_NAME = "hub"
 
 
 def check_world(world: str) -> str:
     """A world name that is safe inside a key expression, or ValueError."""
-    if not _WORLD.match(world):
+    if not isinstance(world, str) or not _WORLD.match(world):
         raise ValueError(f"world name {world!r} must be 1-64 letters, digits, '-' or '_'")
     return world
 
 
-def everyone(world: str) -> str:
-    """Broadcasts to every process of the world."""
-    return f"karma/{world}/all"
+def identity(pid: int) -> str:
+    """The name of a process in keys and certificates: ``coordinator``, ``agent-<k>`` or ``viewer``."""
+    if pid == COORDINATOR:
+        return COORDINATOR_NAME
+    return VIEWER_NAME if pid == VIEWER else f"agent-{pid}"
 
 
-def coordinator(world: str) -> str:
-    """The coordinator's inbox."""
-    return f"karma/{world}/coord"
+def pid_of(name: str) -> int | None:
+    """The process id an identity names (None: not the coordinator and not an agent)."""
+    if name == COORDINATOR_NAME:
+        return COORDINATOR
+    m = _AGENT.match(name)
+    return int(m.group(1)) if m else None
 
 
-def agent(world: str, aid: int) -> str:
-    """One agent's inbox."""
-    return f"karma/{world}/agent/{aid}"
+def prefix(world: str, name: str) -> str:
+    """Everything the identity ``name`` may write lies under this prefix."""
+    return f"karma/{world}/{name}"
+
+
+def outbox(world: str, sender: int, dest: int) -> str:
+    """Where ``sender`` publishes a message for ``dest`` (ALL: everyone)."""
+    src = prefix(world, identity(sender))
+    return f"{src}/all" if dest == ALL else f"{src}/to/{identity(dest)}"
+
+
+def inbox(world: str, me: int) -> list[str]:
+    """What process ``me`` subscribes to: what is sent to it, and every broadcast."""
+    return [f"karma/{world}/*/to/{identity(me)}", f"karma/{world}/*/all"]
+
+
+def broadcasts(world: str) -> str:
+    """Every broadcast of the world (a pattern)."""
+    return f"karma/{world}/*/all"
+
+
+def sender_of(world: str, key: str) -> int | None:
+    """The process a key of this world names as its writer (None: not one of ours)."""
+    head = f"karma/{world}/"
+    if not key.startswith(head):
+        return None
+    return pid_of(key[len(head):].split("/", 1)[0])
 
 
 def events(world: str) -> str:
     """The coordinator's per-tick event records."""
-    return f"karma/{world}/events"
+    return f"{prefix(world, COORDINATOR_NAME)}/events"
 
 
 def start(world: str) -> str:
     """The coordinator's queryable that hands out the Start message."""
-    return f"karma/{world}/start"
+    return f"{prefix(world, COORDINATOR_NAME)}/start"
 
 
 def history(world: str) -> str:
     """The coordinator's queryable for the event records so far."""
-    return f"karma/{world}/history"
+    return f"{prefix(world, COORDINATOR_NAME)}/history"
 
 
 def trajectory(world: str, aid: int) -> str:
     """One agent's queryable for its latest trajectory."""
-    return f"karma/{world}/traj/{aid}"
+    return f"{prefix(world, identity(aid))}/traj"
 
 
 def trajectories(world: str) -> str:
     """Every agent's trajectory queryable (a pattern)."""
-    return f"karma/{world}/traj/*"
+    return f"karma/{world}/*/traj"
 
 
-def alive_agent(world: str, aid: int) -> str:
-    """An agent's liveliness token."""
-    return f"karma/{world}/alive/agent/{aid}"
+def alive(world: str, pid: int) -> str:
+    """A process's liveliness token."""
+    return f"{prefix(world, identity(pid))}/alive"
 
 
-def alive_agents(world: str) -> str:
-    """Every agent's liveliness token (a pattern)."""
-    return f"karma/{world}/alive/agent/*"
-
-
-def alive_coordinator(world: str) -> str:
-    """The coordinator's liveliness token."""
-    return f"karma/{world}/alive/coordinator"
-
-
-def agent_of(key: str) -> int | None:
-    """The agent id at the end of an agent key, or None."""
-    tail = key.rsplit("/", 1)[-1]
-    return int(tail) if tail.isdigit() else None
+def alive_all(world: str) -> str:
+    """Every liveliness token of the world (a pattern)."""
+    return f"karma/{world}/*/alive"

@@ -17,6 +17,7 @@ PROTOCOL_VERSION = 2
 #: Addresses: the coordinator, and everyone (a broadcast, never echoed to its sender).
 COORDINATOR = 0
 ALL = -1
+VIEWER = -2  # a viewer's id: it listens and sends nothing
 
 
 class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):

@@ -7,43 +7,61 @@ and one inbox queue that the runtime drains on its own thread: brains never see 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import queue
+import re
+import time
 from dataclasses import dataclass, field
 
 import zenoh
 
 from protocol import keys
+from protocol.checks import Refusals, World, problem
 from protocol.codec import ProtocolError, decode, encode
-from protocol.messages import ALL, COORDINATOR, Message
+from protocol.messages import Message
 
 log = logging.getLogger(__name__)
 
 
+def zenoh_error(exc: BaseException) -> str:
+    """A Zenoh error as one readable line (without the paths into Zenoh's Rust source)."""
+    text = " ".join(str(exc).split())
+    text = re.sub(r",? ?location: Some\(Location \{[^}]*\}\)", "", text)
+    text = re.sub(r" at /\S+?\.rs:\d+\.?", "", text)
+    m = re.search(r'msg: "(.*?)"', text)
+    return (m.group(1) if m else text).rstrip(".") or type(exc).__name__
+
+
+def _insert(conf: zenoh.Config, key: str, value: str, what: str) -> None:
+    try:
+        conf.insert_json5(key, value)
+    except Exception as exc:  # zenoh reports unknown keys and bad values as ZError
+        raise ValueError(f"{what}: {zenoh_error(exc)}") from None
+
+
 def zenoh_config(args, mode: str | None = None, default_listen: bool = True) -> zenoh.Config:
-    """A zenoh.Config from the common flags (ValueError on a bad --cfg)."""
+    """A zenoh.Config from the common flags (ValueError naming the flag on anything Zenoh refuses)."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode or args.mode))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast_scouting)))
+    mode = mode or args.mode
+    _insert(conf, "mode", json.dumps(mode), "--mode")
+    _insert(conf, "scouting/multicast/enabled", json.dumps(bool(args.multicast_scouting)), "--multicast-scouting")
     if args.no_gossip:
-        conf.insert_json5("scouting/gossip/enabled", "false")
-    listen = args.listen or (["tcp/127.0.0.1:0"] if default_listen and (mode or args.mode) != "client" else [])
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+        _insert(conf, "scouting/gossip/enabled", "false", "--no-gossip")
+    listen = args.listen or (["tcp/127.0.0.1:0"] if default_listen and mode != "client" else [])
+    _insert(conf, "listen/endpoints", json.dumps(listen), "--listen")
+    _insert(conf, "connect/endpoints", json.dumps(args.connect), "--connect")
     if args.connect:
         # keep trying in the background: processes of a world may start in any order
-        conf.insert_json5("connect/exit_on_failure", "false")
+        _insert(conf, "connect/exit_on_failure", "false", "--connect")
     if args.lease_ms is not None:
-        conf.insert_json5("transport/link/tx/lease", json.dumps(args.lease_ms))
+        _insert(conf, "transport/link/tx/lease", json.dumps(args.lease_ms), "--lease-ms")
     for item in args.cfg:
         key, sep, value = item.partition(":")
         if not sep or not key:
             raise ValueError(f"--cfg takes KEY:JSON, got {item!r}")
-        try:
-            conf.insert_json5(key, value)
-        except Exception as exc:  # zenoh reports unknown keys and bad values as ZError
-            raise ValueError(f"--cfg {item!r}: {exc}") from None
+        _insert(conf, key, value, f"--cfg {item!r}")
     return conf
 
 
@@ -55,8 +73,8 @@ class Counters:
     sent: int = 0
     bytes_received: int = 0
     bytes_sent: int = 0
-    rejected: int = 0
-    foreign: int = 0
+    rejected: int = 0  # turned away: undecodable, from the wrong key, not fitting the world (see Refusals)
+    foreign: int = 0  # of another run
     duplicates: int = 0
     echoes: int = 0  # own broadcasts heard back (Zenoh delivers them to the local subscriber)
     by_type: dict[str, int] = field(default_factory=dict)
@@ -67,40 +85,50 @@ class Counters:
 
 
 class Dedup:
-    """Remembers (sender, sequence) pairs. A sender's messages on different keys may arrive in
-    any order, so a duplicate is a pair seen before, not a number below the last one."""
+    """Remembers the messages seen, as (sender, sequence, digest of the bytes). A sender's
+    messages on different keys may arrive in any order, so a duplicate is a message seen before,
+    not a number below the last one; and a message that merely reuses another's number is not a
+    duplicate of it (someone else's forgery cannot make a real message look like a repeat)."""
 
     def __init__(self, window: int = 100_000) -> None:
         self.window = window
-        self._seen: dict[int, set[int]] = {}
+        self._seen: dict[int, dict[int, set[bytes]]] = {}
         self._top: dict[int, int] = {}
 
-    def first_time(self, sender: int, seq: int) -> bool:
-        """True the first time a pair is offered (sequence 0, unsequenced, always passes)."""
+    def first_time(self, sender: int, seq: int, data: bytes = b"") -> bool:
+        """True the first time a message is offered (sequence 0, unsequenced, always passes)."""
         if seq <= 0:
             return True
-        seen = self._seen.setdefault(sender, set())
+        seen = self._seen.setdefault(sender, {})
         top = self._top.get(sender, 0)
-        if seq in seen or seq <= top - self.window:
+        if seq <= top - self.window:
             return False
-        seen.add(seq)
+        digest = hashlib.blake2b(data, digest_size=8).digest()
+        same = seen.setdefault(seq, set())
+        if digest in same:
+            return False
+        same.add(digest)
         if seq > top:
             self._top[sender] = seq
             if len(seen) > 2 * self.window:
                 floor = seq - self.window
-                self._seen[sender] = {x for x in seen if x > floor}
+                self._seen[sender] = {k: v for k, v in seen.items() if k > floor}
         return True
 
 
 class Link:
     """A Zenoh session for one process of one world: inbox, publishers, presence."""
 
-    def __init__(self, world: str, me: int, config: zenoh.Config) -> None:
+    def __init__(self, world: str, me: int, config: zenoh.Config, name: str | None = None) -> None:
         self.world = keys.check_world(world)
         self.me = me
         self.session = zenoh.open(config)
         self.inbox: queue.Queue = queue.Queue()
         self.counters = Counters()
+        self.refusals = Refusals(name or keys.identity(me))
+        self.dims: World | None = None  # the run's dimensions, once known: messages must fit them
+        self._dedup = Dedup()
+        self._mine = f"/to/{keys.identity(me)}"
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs = []
         self._tokens = []
@@ -121,38 +149,48 @@ class Link:
             self.inbox.put((kind, str(sample.key_expr), b""))
         self._subs.append(self.session.liveliness().declare_subscriber(pattern, on, history=True))
 
-    def decode(self, data: bytes, run: str | None) -> Message | None:
-        """A message for this run, or None (logged and counted) for anything else."""
-        self.counters.received += 1
-        self.counters.bytes_received += len(data)
+    def admit(self, key: str, data: bytes, run: str | None) -> Message | None:
+        """The message in ``data`` if it may reach the brain; None (counted, and logged once per
+        sender, kind and reason) if it is undecodable, of another run, from another sender than
+        the one its key names, a repeat, or does not fit the run (:func:`protocol.checks.problem`)."""
+        c = self.counters
+        c.received += 1
+        c.bytes_received += len(data)
+        named = keys.sender_of(self.world, key)
         try:
             msg = decode(data)
         except ProtocolError as exc:
-            self.counters.rejected += 1
-            log.warning("rejected a message: %s", exc)
-            return None
+            return self._refuse("?", -1 if named is None else named, "decode", str(exc))
         if run is not None and msg.run != run:
-            self.counters.foreign += 1
+            c.foreign += 1
             return None
+        kind = type(msg).__name__
+        if named != msg.sender:
+            return self._refuse(kind, msg.sender, "key", f"it came on {key}")
         if msg.sender == self.me:
-            self.counters.echoes += 1
-            return msg
-        name = type(msg).__name__
-        self.counters.by_type[name] = self.counters.by_type.get(name, 0) + 1
+            c.echoes += 1
+            return None
+        if not self._dedup.first_time(msg.sender, msg.seq, data):
+            c.duplicates += 1
+            return None
+        broadcast = None if key.endswith("/traj") or key.endswith("/start") else key.endswith("/all")
+        receiver = self.me if key.endswith(self._mine) else None
+        bad = problem(msg, self.dims, receiver, broadcast)
+        if bad is not None:
+            return self._refuse(kind, msg.sender, *bad)
+        c.by_type[kind] = c.by_type.get(kind, 0) + 1
         return msg
 
-    # ------------------------------------------------------------------ sending
-    def key_of(self, dest: int) -> str:
-        """The key expression a destination maps to."""
-        if dest == ALL:
-            return keys.everyone(self.world)
-        if dest == COORDINATOR:
-            return keys.coordinator(self.world)
-        return keys.agent(self.world, dest)
+    def _refuse(self, kind: str, sender: int, reason: str, detail: str = "") -> None:
+        self.counters.rejected += 1
+        self.refusals.refuse(kind, sender, reason, detail)
+        return None
 
+    # ------------------------------------------------------------------ sending
     def send(self, dest: int, msg: Message) -> None:
-        """Publish one message (reliable, blocking when the network is congested)."""
-        self.put(self.key_of(dest), encode(msg))
+        """Publish one message (reliable, blocking when the network is congested) under this
+        process's own prefix."""
+        self.put(keys.outbox(self.world, self.me, dest), encode(msg))
 
     def put(self, key: str, data: bytes) -> None:
         """Publish bytes on a key with the same guarantees (nothing dropped under load)."""
@@ -175,6 +213,17 @@ class Link:
         """A liveliness token held for the life of the link."""
         self._tokens.append(self.session.liveliness().declare_token(key))
 
+    def present(self, key: str, timeout: float = 1.0, linger: float = 0.0) -> bool:
+        """Whether a liveliness token on ``key`` is alive somewhere in the network (and stays so
+        for ``linger`` seconds: one whose process just died disappears within them)."""
+        deadline = time.monotonic() + linger
+        while True:
+            if not any(reply.ok is not None for reply in self.session.liveliness().get(key, timeout=timeout)):
+                return False
+            if time.monotonic() >= deadline:
+                return True
+            time.sleep(0.2)
+
     def serve(self, key: str, answer) -> None:
         """A queryable: ``answer()`` returns bytes or None (no reply)."""
         def on_query(query) -> None:
@@ -183,22 +232,22 @@ class Link:
                 query.reply(key, data)
         self._queryables.append(self.session.declare_queryable(key, on_query))
 
-    def fetch(self, key: str | list[str], timeout: float = 1.0) -> list[bytes]:
-        """Replies of a query, or of several asked at once (possibly none): the wait is the
-        longest one's, not their sum, when some queryable cannot be reached yet."""
+    def fetch(self, key: str | list[str], timeout: float = 1.0) -> list[tuple[str, bytes]]:
+        """(key, bytes) of the replies of a query, or of several asked at once (possibly none):
+        the wait is the longest one's, not their sum, when some queryable cannot be reached yet."""
         pending = [self.session.get(k, timeout=timeout) for k in ([key] if isinstance(key, str) else key)]
         out = []
         for replies in pending:
             for reply in replies:
                 if reply.ok is not None:
-                    out.append(reply.ok.payload.to_bytes())
+                    out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return out
 
     def query(self, key: str | list[str], run: str | None, timeout: float = 1.0) -> list[Message]:
-        """The decoded replies of a query for this run (bad ones are logged and counted)."""
+        """The admitted replies of a query for this run (bad ones are logged and counted)."""
         out = []
-        for data in self.fetch(key, timeout):
-            msg = self.decode(data, run)
+        for reply_key, data in self.fetch(key, timeout):
+            msg = self.admit(reply_key, data, run)
             if msg is not None:
                 out.append(msg)
         return out

@@ -9,7 +9,7 @@ import sys
 import time
 from dataclasses import fields
 
-from cli.options import OneLineParser, add_config_arguments, add_viewer_arguments
+from cli.options import OneLineParser, add_config_arguments, add_viewer_arguments, positive_int
 from engine.config import SimConfig
 from engine.policies import POLICIES
 from protocol.codec import record_line
@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_arguments(p, skip=("policy", "seed"))
     p.add_argument("--json", metavar="FILE", help="write every run's metrics and the summary as JSON")
     p.add_argument("--events", metavar="FILE", help="write the per-tick event record as JSON Lines")
-    p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    p.add_argument("--jobs", type=positive_int, default=None, help="parallel processes (default: all cores)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true", help="print no table")
@@ -169,8 +169,6 @@ def main(argv: list[str] | None = None) -> int:
         base, policies, seeds = _settings(args)
     except ScenarioError as exc:
         parser.error(str(exc))
-    if args.jobs is not None and args.jobs < 1:
-        parser.error("--jobs must be at least 1")
     configs = expand(base, policies, seeds)
     views = _views(args, configs, parser)
     events_fh = _writable(parser, args.events, "w")

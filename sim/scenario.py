@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import fields
-from pathlib import Path
 from typing import Any
 
+from cli.files import InputFileError, read_text
 from engine.config import SimConfig
 from engine.policies import POLICIES
 
@@ -19,6 +19,10 @@ grid = 10
 agents = 30
 ticks = 100
 """
+
+
+#: The most seeds one list may name.
+MAX_SEEDS = 100_000
 
 
 class ScenarioError(ValueError):
@@ -39,23 +43,16 @@ def parse_seeds(spec: Any) -> list[int]:
         raise ScenarioError(f"seeds must be a list, a number or a text like '41-45,50', got {spec!r}")
     out: list[int] = []
     for part in spec.split(","):
-        part = part.strip()
+        lo, dash, hi = part.strip().partition("-")
         try:
-            if "-" in part:
-                lo, hi = part.split("-", 1)
-                a, b = int(lo), int(hi)
-                if b < a or a < 0:
-                    raise ValueError
-                out.extend(range(a, b + 1))
-            else:
-                a = int(part)
-                if a < 0:
-                    raise ValueError
-                out.append(a)
+            a, b = int(lo), int(hi if dash else lo)
         except ValueError:
-            raise ScenarioError(f"bad seed list {spec!r}: use numbers and ranges like 41-45,50") from None
-    if len(out) > 100_000:
-        raise ScenarioError(f"seed list {spec!r} is too long")
+            a = b = -1
+        if a < 0 or b < a:
+            raise ScenarioError(f"bad seed list {spec!r}: use numbers and ranges like 41-45,50")
+        if len(out) + b - a + 1 > MAX_SEEDS:  # bounded before it is expanded
+            raise ScenarioError(f"seed list {spec!r} names more than {MAX_SEEDS} seeds")
+        out.extend(range(a, b + 1))
     return out
 
 
@@ -95,11 +92,8 @@ def load_scenario(text: str, origin: str = "scenario") -> tuple[dict[str, Any], 
 
 def load_scenario_file(path: str) -> tuple[dict[str, Any], list[str], list[int]]:
     """A scenario from a TOML file."""
-    p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(f"scenario file {path} is not UTF-8 text") from None
+        text = read_text(path, "scenario file")
+    except InputFileError as exc:
+        raise ScenarioError(str(exc)) from None
     return load_scenario(text, origin=str(path))

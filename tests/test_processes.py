@@ -136,7 +136,8 @@ def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
             listen, connect = ["tcp/127.0.0.1:0"], [f"tcp/127.0.0.1:{port}"]
         s = zenoh.open(zenoh_config(A()))
         try:
-            targets = [keys.everyone("junk"), keys.coordinator("junk")] + [keys.agent("junk", i) for i in range(1, 7)]
+            targets = ([keys.outbox("junk", 0, -1), keys.outbox("junk", 3, 0)]
+                       + [keys.outbox("junk", 0, i) for i in range(1, 7)])
             junk = [b"", b"\xff\x00garbage", msgspec.msgpack.encode({"type": "Tick", "tick": "x", "sender": 0}),
                     msgspec.msgpack.encode({"type": "State", "tick": 3, "sender": 2, "v": 1}),
                     msgspec.msgpack.encode({"type": "Tick", "tick": 1, "sender": 0, "v": 7})]

@@ -8,13 +8,12 @@ import signal
 import sys
 import time
 
-from cli.options import OneLineParser, add_viewer_arguments, add_zenoh_arguments
+from cli.options import OneLineParser, add_viewer_arguments, add_zenoh_arguments, port, seconds
+from protocol.messages import VIEWER
 from protocol.transport import zenoh_config
 
 log = logging.getLogger(__name__)
 
-#: The viewer's own id on the wire: no agent and not the coordinator (it sends nothing).
-VIEWER = -2
 
 
 def import_viz():
@@ -54,7 +53,7 @@ class Watcher:
         from protocol.codec import ProtocolError, decode_records
 
         past = []
-        for data in self.link.fetch(self.history_key, timeout=1.0):
+        for _key, data in self.link.fetch(self.history_key, timeout=1.0):
             try:
                 past.extend(decode_records(data))
             except ProtocolError as exc:
@@ -70,10 +69,17 @@ class Watcher:
                 # a record went by before this viewer was subscribed
                 self.log_records([p for p in self._history() if p.tick < r.tick])
             self.logged.add(r.tick)
-            self.sink.on_record(r)
+            self._show(self.sink.on_record, r)
+
+    def _show(self, log_it, item) -> None:
+        """Log one record or message; one that the view cannot draw is skipped, never fatal."""
+        try:
+            log_it(item)
+        except Exception as exc:  # a malformed record (off the grid, unknown agents) must not end the viewer
+            self.link.refusals.refuse(type(item).__name__, -1, "view", repr(exc))
 
     def _begin(self, start) -> None:
-        self.sink.on_message(start)
+        self._show(self.sink.on_message, start)
         self.started = True
         self.log_records(self._history() + self.pending)
         self.pending.clear()
@@ -81,13 +87,8 @@ class Watcher:
     def ask_for_start(self) -> None:
         """The Start from the coordinator's queryable, if the run has begun."""
         from protocol import messages as m
-        from protocol.codec import ProtocolError, decode
 
-        for data in self.link.fetch(self.start_key, timeout=0.2):
-            try:
-                msg = decode(data)
-            except ProtocolError:
-                continue
+        for msg in self.link.query(self.start_key, None, timeout=0.2):
             if isinstance(msg, m.Start):
                 self._begin(msg)
                 return
@@ -95,35 +96,35 @@ class Watcher:
     def take(self, key: str, data: bytes) -> None:
         """One sample from the world's keys."""
         from protocol import messages as m
-        from protocol.codec import ProtocolError, decode, decode_record
+        from protocol.codec import ProtocolError, decode_record
 
-        try:
-            if key == self.events_key:
+        if key == self.events_key:
+            try:
                 record = decode_record(data)
-                if self.started:
-                    self.log_records([record])
-                else:
-                    self.pending.append(record)
-                self.last_tick = max(self.last_tick, record.tick)
+            except ProtocolError as exc:
+                self.link.refusals.refuse("TickRecord", -1, "decode", str(exc))
                 return
-            msg = decode(data)
-        except ProtocolError as exc:
-            log.warning("ignored: %s", exc)
+            if self.started:
+                self.log_records([record])
+            else:
+                self.pending.append(record)
+            self.last_tick = max(self.last_tick, record.tick)
             return
+        msg = self.link.admit(key, data, None)
         if isinstance(msg, m.Start):
             if not self.started:
                 self._begin(msg)
         elif isinstance(msg, m.End):
             self.ended, self.ticks = time.monotonic(), msg.tick
-        else:
-            self.sink.on_message(msg)
+        elif msg is not None:
+            self._show(self.sink.on_message, msg)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``karma-viz``."""
     p = OneLineParser(prog="karma-viz", description="Subscribe to a world's keys and log them to Rerun.")
     add_viewer_arguments(p)
-    p.add_argument("--timeout", type=float, default=0.0, help="stop after this many seconds (0: at the run's end)")
+    p.add_argument("--timeout", type=seconds, default=0.0, help="stop after this many seconds (0: at the run's end)")
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
     if not (args.record or args.spawn or args.serve or args.connect_viewer):
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, stop)
     link = Link(args.world, VIEWER, zconf)
-    link.subscribe(keys.everyone(args.world))
+    link.subscribe(keys.broadcasts(args.world))
     link.subscribe(keys.events(args.world))
     rec = sink_mod.open_recording(f"{args.world}", record=args.record, spawn=args.spawn, serve=args.serve,
                                   connect=args.connect_viewer)
@@ -179,7 +180,7 @@ def snapshot_main(argv: list[str] | None = None) -> int:
     p.add_argument("recording", help="an .rrd file")
     p.add_argument("png", help="where the picture goes")
     p.add_argument("--tick", type=int, default=None, help="the tick to show (default: the last)")
-    p.add_argument("--port", type=int, default=9877, help="port of the headless viewer")
+    p.add_argument("--port", type=port, default=9877, help="port of the headless viewer")
     args = p.parse_args(argv)
     import os
     from pathlib import Path

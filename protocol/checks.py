@@ -1,0 +1,267 @@
+"""What every decoded message is checked against before a brain sees it (DESIGN.md "Trust").
+
+:func:`problem` knows the world (how many agents, how large the floor, how deep the table,
+how long the run) and nothing of any brain's state: sender ids in range and allowed to send
+that kind, on the channel that kind travels on, ticks and sequence numbers plausible, cells on
+the grid, headings and actions valid, routes no longer than the reservation table, numbers
+finite and in range, lists bounded. What needs a brain's state (is this my task, did I bid in
+this round, is this the pose your route puts you in) the brains check themselves.
+
+:class:`Refusals` counts what was turned away, by kind, sender and reason, and logs each
+(sender, kind, reason) once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+from engine.config import SimConfig
+from protocol import messages as m
+from protocol.messages import ALL, COORDINATOR
+
+log = logging.getLogger(__name__)
+
+#: What each role may send.
+COORDINATOR_SENDS = frozenset({m.Start, m.Tick, m.Release, m.Assign, m.Turn, m.Gone, m.Freeze, m.End, m.Finished})
+AGENT_SENDS = frozenset({m.Trajectory, m.State, m.AssignAck, m.PlanDone, m.Offer, m.Bid, m.Decision, m.Restore,
+                         m.Levy, m.Report})
+#: The kinds that are broadcast (all others go to one receiver).
+BROADCAST = frozenset({m.Start, m.Tick, m.Gone, m.Freeze, m.End, m.Finished, m.Trajectory, m.Levy})
+#: The kinds that name their one receiver in a ``to`` field.
+ADDRESSED = frozenset({m.Offer, m.Bid, m.Decision, m.Restore})
+_BIG = 2 ** 31
+
+
+@dataclass(frozen=True, slots=True)
+class World:
+    """The dimensions every message must fit."""
+
+    agents: int
+    size: int
+    depth: int
+    ticks: int
+    rounds: int  # the most negotiation rounds of one turn
+    delta: int  # the largest cost to change (a route is at most ``depth`` actions long)
+    balance: float  # the largest balance magnitude a message may carry
+
+    @classmethod
+    def of(cls, config: SimConfig) -> World:
+        """The world of a run."""
+        size = config.size
+        bound = max(abs(config.min_balance), abs(config.max_balance or 0), abs(config.initial_karma)) + 1e6
+        return cls(config.agents, size, config.depth, config.ticks, max(10, 2 * config.agents),
+                   config.depth + 4 * size * size, bound)
+
+
+class Refusals:
+    """Messages turned away: counted by kind, sender and reason; each case logged once."""
+
+    def __init__(self, who: str) -> None:
+        self.who = who
+        self.counts: Counter[str] = Counter()
+        self._told: set[tuple[int, str, str]] = set()
+
+    def refuse(self, kind: str, sender: int, reason: str, detail: str = "") -> None:
+        """Count one message turned away (``reason``: a short word; ``detail``: for the log)."""
+        self.counts[f"{kind} from {sender}: {reason}"] += 1
+        if (sender, kind, reason) not in self._told:
+            self._told.add((sender, kind, reason))
+            log.warning("%s: refused a %s from %d (%s)%s", self.who, kind, sender, reason,
+                        f": {detail}" if detail else "")
+
+    def total(self) -> int:
+        """How many messages were turned away."""
+        return sum(self.counts.values())
+
+
+def problem(msg: m.Message, world: World | None, receiver: int | None, broadcast: bool | None = None
+            ) -> tuple[str, str] | None:
+    """(reason, detail) if ``msg`` does not fit the world, else None. ``receiver``: who the
+    message must be addressed to (None: anyone, for a process that overhears); ``broadcast``:
+    whether it came on a broadcast key (None: not known, for a query's answer)."""
+    kind = type(msg)
+    sender = msg.sender
+    if sender == COORDINATOR:
+        if kind not in COORDINATOR_SENDS:
+            return "kind", f"the coordinator does not send {kind.__name__}"
+    elif kind not in AGENT_SENDS:
+        return "kind", f"an agent does not send {kind.__name__}"
+    if broadcast is not None and broadcast != (kind in BROADCAST):
+        return "channel", f"{kind.__name__} came on a {'broadcast' if broadcast else 'direct'} key"
+    if not (0 <= msg.seq < 2 ** 62) or not (0 <= msg.tick < _BIG):
+        return "header", f"tick {msg.tick}, sequence {msg.seq}"
+    if kind in ADDRESSED and receiver is not None and msg.to != receiver:
+        return "address", f"addressed to {msg.to}"
+    if world is None:
+        return None  # the run is not known yet: the rest is checked once it is
+    if sender != COORDINATOR and not 1 <= sender <= world.agents:
+        return "sender", f"agent {sender} is not in the run"
+    if msg.tick > world.ticks + 1:
+        return "tick", f"tick {msg.tick} of a run of {world.ticks}"
+    detail = _FIELDS[kind](msg, world)
+    return None if detail is None else ("field", detail)
+
+
+# ---------------------------------------------------------------------- field checks
+def _agent(w: World, a) -> str | None:
+    return None if 1 <= a <= w.agents else f"agent {a} is not in the run"
+
+
+def _cell(w: World, x, y) -> str | None:
+    return None if 0 <= x < w.size and 0 <= y < w.size else f"cell {(x, y)} is off the {w.size}x{w.size} grid"
+
+
+def _heading(h) -> str | None:
+    return None if h in (0, 1, 2, 3) else f"heading {h}"
+
+
+def _actions(w: World, actions) -> str | None:
+    if len(actions) > w.depth:
+        return f"a route of {len(actions)} actions (the table is {w.depth} deep)"
+    return None if all(a in (0, 1, 2, 3) for a in actions) else "an action that is not 0-3"
+
+
+def _count(v, top: int, what: str) -> str | None:
+    return None if 0 <= v <= top else f"{what} {v}"
+
+
+def _number(v, top: float, what: str) -> str | None:
+    return None if math.isfinite(v) and abs(v) <= top else f"{what} {v}"
+
+
+def _delta(w: World, d, what: str) -> str | None:
+    return None if d is None or abs(d) <= w.delta else f"{what} {d}"
+
+
+def _pairs(w: World, pairs, top: int, what: str) -> str | None:
+    if len(pairs) > w.agents + 1:
+        return f"{len(pairs)} {what} entries"
+    for a, n in pairs:
+        if not (a == ALL or 1 <= a <= w.agents) or not 0 <= n <= top:
+            return f"{what} entry {(a, n)}"
+    return None
+
+
+def _expect(w: World, pairs) -> str | None:
+    return _pairs(w, pairs, 4 * w.agents * w.rounds + 16, "expect")
+
+
+def _versions(w: World, pairs) -> str | None:
+    return _pairs(w, pairs, _BIG, "version")
+
+
+def _first(*checks) -> str | None:
+    return next((c for c in checks if c is not None), None)
+
+
+def _start(msg: m.Start, w: World) -> str | None:
+    if len(msg.poses) != w.agents or sorted(p.agent for p in msg.poses) != list(range(1, w.agents + 1)):
+        return "the poses do not name every agent once"
+    return _first(*(_first(_cell(w, p.x, p.y), _heading(p.heading)) for p in msg.poses))
+
+
+def _state(msg: m.State, w: World) -> str | None:
+    return _first(_cell(w, msg.x, msg.y), _heading(msg.heading), _count(msg.status, 2, "status"),
+                  None if msg.task is None or msg.task >= 1 else f"task {msg.task}",
+                  _count(msg.remaining, w.depth, "remaining actions"), _number(msg.balance, w.balance, "balance"),
+                  _count(msg.version, _BIG, "version"), _count(msg.min_task, 4 * w.size * w.size, "min task time"),
+                  None if msg.picked is None or msg.picked >= 1 else f"picked task {msg.picked}",
+                  _count(msg.astar_calls, _BIG, "A* calls"))
+
+
+def _trajectory(msg: m.Trajectory, w: World) -> str | None:
+    return _first(None if msg.agent == msg.sender else f"the trajectory of agent {msg.agent}",
+                  _count(msg.version, _BIG, "version"), _count(msg.t0, w.ticks + 1, "start tick"),
+                  _cell(w, msg.x, msg.y), _heading(msg.heading), _actions(w, msg.actions))
+
+
+def _assign(msg: m.Assign, w: World) -> str | None:
+    return _first(_agent(w, msg.agent), None if msg.task >= 1 else f"task {msg.task}",
+                  _cell(w, msg.pickup_x, msg.pickup_y), _cell(w, msg.delivery_x, msg.delivery_y))
+
+
+def _ack(msg: m.AssignAck, w: World) -> str | None:
+    top = 4 * w.size * w.size
+    return _first(None if msg.task >= 1 else f"task {msg.task}", _count(msg.status, 2, "status"),
+                  _count(msg.min_pickup, top, "min pickup time"), _count(msg.min_task, top, "min task time"))
+
+
+def _turn(msg: m.Turn, w: World) -> str | None:
+    return _first(_agent(w, msg.agent), _count(msg.index, w.agents, "turn index"), _versions(w, msg.versions),
+                  _expect(w, msg.expect))
+
+
+def _negotiation(w: World, n, planner: int) -> str | None:
+    return _first(None if n.planner == planner else f"a negotiation of planner {n.planner}", _agent(w, n.other),
+                  _count(n.round, w.rounds, "round"), _delta(w, n.delta_i, "Δi"), _delta(w, n.delta_j, "Δj"),
+                  _number(n.payment, w.delta, "payment"))
+
+
+def _plan_done(msg: m.PlanDone, w: World) -> str | None:
+    if len(msg.negotiations) > w.rounds or len(msg.restores) > w.agents or len(msg.cases) > 16:
+        return "too many negotiations, restores or cases"
+    return _first(None if msg.agent == msg.sender else f"the turn of agent {msg.agent}",
+                  _count(msg.route_len, w.depth, "route length"), _versions(w, msg.versions),
+                  *(_negotiation(w, n, msg.sender) for n in msg.negotiations),
+                  *(_agent(w, a) for a in msg.restores),
+                  *(_count(v, w.rounds, "case count") for v in msg.cases.values()),
+                  _pairs(w, msg.delivered, 4 * w.agents * w.rounds, "delivered"))
+
+
+def _offer(msg: m.Offer, w: World) -> str | None:
+    return _first(_count(msg.round, w.rounds, "round"), _actions(w, msg.actions), _delta(w, msg.delta_i, "Δi"),
+                  _number(msg.balance, w.balance, "balance"), _versions(w, msg.versions),
+                  _count(msg.expect, 4 * w.agents * w.rounds + 16, "expect"))
+
+
+def _bid(msg: m.Bid, w: World) -> str | None:
+    return _first(_count(msg.round, w.rounds, "round"), _delta(w, msg.delta_j, "Δj"),
+                  _actions(w, msg.alternative), _number(msg.balance, w.balance, "balance"))
+
+
+def _decision(msg: m.Decision, w: World) -> str | None:
+    return _first(_count(msg.round, w.rounds, "round"), _count(msg.version, _BIG, "version"),
+                  _number(msg.payment, w.delta, "payment"))
+
+
+def _levy(msg: m.Levy, w: World) -> str | None:
+    return _first(_agent(w, msg.yielder), _delta(w, msg.delta, "Δ"), _count(msg.round, w.rounds, "round"))
+
+
+def _gone(msg: m.Gone, w: World) -> str | None:
+    if not 1 <= len(msg.cells) <= 2:
+        return f"{len(msg.cells)} blocked cells"
+    return _first(_agent(w, msg.agent), *(_cell(w, x, y) for x, y in msg.cells))
+
+
+def _report(msg: m.Report, w: World) -> str | None:
+    if len(msg.wire) > 256:
+        return f"{len(msg.wire)} transport counters"
+    return _first(_count(msg.astar_calls, _BIG, "A* calls"), _number(msg.balance, w.balance, "balance"),
+                  *(_count(v, 2 ** 62, "counter") for v in msg.wire.values()))
+
+
+_FIELDS = {
+    m.Start: _start,
+    m.Tick: lambda msg, w: _expect(w, msg.expect),
+    m.State: _state,
+    m.Trajectory: _trajectory,
+    m.Release: lambda msg, w: _first(_agent(w, msg.agent), None if msg.task >= 1 else f"task {msg.task}"),
+    m.Assign: _assign,
+    m.AssignAck: _ack,
+    m.Turn: _turn,
+    m.PlanDone: _plan_done,
+    m.Offer: _offer,
+    m.Bid: _bid,
+    m.Decision: _decision,
+    m.Restore: lambda msg, w: _first(_count(msg.version, _BIG, "version"), _actions(w, msg.actions)),
+    m.Levy: _levy,
+    m.Gone: _gone,
+    m.Freeze: lambda msg, w: None,
+    m.End: lambda msg, w: _expect(w, msg.expect),
+    m.Report: _report,
+    m.Finished: lambda msg, w: None,
+}
