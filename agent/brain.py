@@ -94,7 +94,7 @@ class AgentBrain:
         self._sent: Counter[int] = Counter()  # counted messages this turn sent, per destination
         self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
         # the other side: bids given, settled when their Decision comes
-        self._offers: dict[tuple[int, int, int], tuple[m.Offer, Bid]] = {}  # (tick, planner, round)
+        self._offers: dict[tuple[int, int, int], tuple[m.Offer, Bid, tuple]] = {}  # (tick, planner, round)
         self._settled: set[tuple[int, int, int]] = set()
         self._gave_way: dict[tuple[int, int], tuple[int, ...]] = {}  # (tick, planner) -> the route given up
         self._levies: set[tuple[int, int, int]] = set()  # (tick, planner, round) of the levies taken
@@ -370,7 +370,8 @@ class AgentBrain:
             return self._refuse(msg, "repeat", f"a second offer for round {msg.round}")
         bid = bid_for(self.view, self.planner, self.id, self.target, msg.sender, msg.actions,
                       self.status == Status.IDLE, self.balance)
-        self._offers[key] = (msg, bid)
+        # the route this agent would give up (the simulator's shared view has changed by the decision)
+        self._offers[key] = (msg, bid, self.view.remaining(self.id))
         return [(msg.sender, self._msg(m.Bid, to=msg.sender, round=msg.round, delta_j=_wire(bid.delta_j),
                                        has_alternative=bid.alternative is not None,
                                        alternative=list(bid.alternative or ()), idle=bid.idle,
@@ -383,7 +384,7 @@ class AgentBrain:
         asked = self._offers.pop(key, None)
         if asked is None:
             return self._refuse(msg, "decision", f"no bid of this agent in round {msg.round}")
-        offer, bid = asked
+        offer, bid, route = asked
         self._settled.add(key)
         if not msg.heard:
             return []  # the planner decided without this bid (it came too late): nothing changes
@@ -397,7 +398,7 @@ class AgentBrain:
             transfers = () if settled.record.other_yields != msg.other_yields else transfers
         self.balance = karma.apply(self.id, self.balance, transfers, self.rules.limits, self.rules.n_agents)
         if msg.other_yields and bid.alternative is not None:
-            self._gave_way.setdefault((msg.tick, msg.sender), self.view.remaining(self.id))
+            self._gave_way.setdefault((msg.tick, msg.sender), route)
             return [self._commit(bid.alternative, version=msg.version)]
         return []
 

@@ -15,6 +15,7 @@ from enum import Enum
 
 import msgspec
 
+from coordinator.audit import Auditor, Fault, Routes
 from coordinator.journal import EPOCH_SEQ, Entry
 from coordinator.state import CoordinatorState
 from engine.assignment import Candidate, OpenTask, assign
@@ -29,6 +30,7 @@ from engine.safety import Violation, check_tick, starving
 from engine.steps import STEP_ORDERS, Stage
 from engine.streams import make_streams
 from engine.tasks import TaskRecord, spawn_agents, spawn_task
+from engine.turn import Rules
 from engine.types import Status
 from protocol import messages as m
 from protocol.messages import ALL, COORDINATOR, COUNTED, Envelope
@@ -44,6 +46,7 @@ class Phase(Enum):
     STATES = "states"  # Tick sent; waiting for every State
     ACKS = "acks"  # tasks handed out; waiting for every AssignAck
     PLANNING = "planning"  # one planning turn after the other; waiting for its PlanDone
+    ROUTES = "routes"  # the tick is over; waiting for the routes it committed before the next Tick
     ENDING = "ending"  # End sent; waiting for every Report
     DONE = "done"  # the result is in
     RESUMED = "resumed"  # rebuilt from a journal; the next call starts the tick again
@@ -65,13 +68,14 @@ class TickScratch:
     delivered: list[TaskRecord] = field(default_factory=list)
     lost: list[TaskRecord] = field(default_factory=list)
     task_rng: object = None
+    done: m.PlanDone | None = None  # a turn's end, held until what it sent has been overheard
 
 
 class CoordinatorBrain:
     """Lockstep clock and task service of one run."""
 
     def __init__(self, config: SimConfig, run: str = "", streams=None,
-                 layout: Layout | None = None) -> None:
+                 layout: Layout | None = None, audit: bool = False) -> None:
         if layout is not None:
             layout.validate(config)
         self.config = config
@@ -82,7 +86,7 @@ class CoordinatorBrain:
         self.policy = POLICIES[config.policy]
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
         self.ids = list(range(1, config.agents + 1))
-        self.s = CoordinatorState(live=set(self.ids))
+        self.s = CoordinatorState(live=set(self.ids), ledger={a: float(config.initial_karma) for a in self.ids})
         self.live = self.s.live  # agents still in the run (the state's own set)
         self.x = TickScratch()
         #: fault injection for the in-process simulator: {tick: [agent, ...]} stop for good
@@ -105,6 +109,16 @@ class CoordinatorBrain:
         self.journaling = False
         self.entries: list[Entry] = []
         self._resend: list[Envelope] = []
+        #: the audit (over processes): every agent's word checked against the books; needs the keyed
+        #: streams, whose coins anyone can derive
+        if audit and config.streams != "keyed":
+            raise ValueError("the audit needs keyed random streams")
+        self.routes = Routes(self.grid)
+        self.auditor = Auditor(self.grid, self.order, Rules.of(config), self.streams, config.initial_karma,
+                               self.s.ledger, self.routes) if audit else None
+        self.faults: list[Fault] = []
+        self._adopted: list[m.Trajectory] = []  # routes a resumed, auditing coordinator takes after its first states
+        self.interlocks = 0  # ticks the committed routes would have made two robots meet: everyone held still
 
     # ------------------------------------------------------------------ small helpers
     @property
@@ -209,6 +223,11 @@ class CoordinatorBrain:
         handler = self._HANDLERS.get(kind)
         if handler is None:
             if kind in self._OVERHEARD:
+                if self.auditor is not None:
+                    self.auditor.overhear(msg)
+                    done = self.x.done
+                    if done is not None and self.auditor.heard_all(done):
+                        return self._turn_done(done)
                 return []
             return self._reject(msg, "not a message for the coordinator")
         phases = self._PHASES.get(kind)
@@ -218,11 +237,18 @@ class CoordinatorBrain:
 
     def _on_trajectory(self, msg: m.Trajectory) -> list[Envelope]:
         s = self.s
-        if msg.agent in s.live and msg.version > s.versions.get(msg.agent, 0):
-            s.versions[msg.agent] = msg.version
+        known = s.trajectories.get(msg.agent)
+        if msg.agent in s.live and (known is None or msg.version > known.version):
+            if self.auditor is not None and known is not None and msg.version == known.version + 1:
+                wrong = self.auditor.check_route(msg, known)
+                if wrong is not None:
+                    return self._fault(msg.agent, *wrong)
             s.trajectories[msg.agent] = msg
+            s.versions[msg.agent] = max(msg.version, s.versions.get(msg.agent, 0))
         if self._all_started():
             return self._begin_tick(1)
+        if self.phase is Phase.ROUTES:
+            return self._next_tick()
         return []
 
     def _all_started(self) -> bool:
@@ -257,9 +283,42 @@ class CoordinatorBrain:
     def _states_complete(self) -> list[Envelope]:
         if not self.s.live <= set(self.s.states):
             return []
+        out = self._audit_states() if self.auditor is not None else []
+        if self._adopted:
+            adopted, self._adopted = self._adopted, []
+            self.adopt_routes(adopted)
         self._book_states()
         self.x.stages = list(self.order.stages)
-        return self._advance()
+        return out + self._advance()
+
+    def _audit_states(self) -> list[Envelope]:
+        """The last tick's Karma settled, then every State held to the agent's route, its task
+        and the ledger; an agent whose State contradicts them is taken out (as if stopped)."""
+        s, audit = self.s, self.auditor
+        faults = []
+        if s.tick == audit.unheard:
+            return []  # a tick run again: the agents answer from memory, routes of later moments mixed in
+        for a in sorted(s.live):
+            st = s.states[a]
+            held = next((t for t in s.tasks if t.agent == a), None)
+            wrong = audit.check_state(st, s.trajectories.get(a), held, s.status.get(a, Status.IDLE))
+            if wrong is None and st.picked is not None:
+                audit.picked_up(a)
+            if wrong is None:
+                wrong = audit.check_balance(a, st.balance)
+            if wrong is None and st.astar_calls < s.last_calls.get(a, 0):
+                wrong = ("calls", f"{st.astar_calls} A* calls after {s.last_calls[a]}")
+            if wrong is not None:
+                faults.append(Fault(a, s.tick, *wrong))
+        audit.reanchor = False
+        out = []
+        for f in faults:
+            s.states.pop(f.agent, None)  # what it said is not taken: it is stopped where it was seen last
+        # the others have moved already: the cells they stand on now cannot be blocked
+        taken = {self.grid.cell(st.x, st.y) for a, st in s.states.items() if a in s.live}
+        for f in faults:
+            out.extend(self._fault(f.agent, f.reason, f.detail, f.tick, wake=False, taken=taken))
+        return out
 
     # ------------------------------------------------------------------ one tick
     def _book_states(self) -> None:
@@ -366,6 +425,12 @@ class CoordinatorBrain:
             return self._reject(msg, f"task {msg.task} was not handed to agent {msg.sender} in this tick")
         if msg.task in self.x.acks:
             return self._reject(msg, f"task {msg.task} is acknowledged already")
+        if self.auditor is not None:
+            wrong = self.auditor.check_ack(msg, self.s.states[msg.sender], task)
+            if wrong is not None:
+                return self._fault(msg.sender, *wrong)
+            if msg.picked:
+                self.auditor.picked_up(msg.sender)
         self.x.acks[msg.task] = msg
         return self._acks_complete()
 
@@ -413,14 +478,30 @@ class CoordinatorBrain:
 
     def _on_plan_done(self, msg: m.PlanDone) -> list[Envelope]:
         x, s = self.x, self.s
-        if msg.tick != s.tick or x.turn == 0 or x.order[x.turn - 1] != msg.sender:
+        if msg.tick != s.tick or x.turn == 0 or x.order[x.turn - 1] != msg.sender or x.done is not None:
             return self._reject(msg, "not the end of the current planning turn")
+        if self.auditor is not None and not self.auditor.heard_all(msg):
+            x.done = msg  # what it says it sent has not all reached the coordinator yet
+            return []
+        return self._turn_done(msg)
+
+    def _turn_done(self, msg: m.PlanDone) -> list[Envelope]:
+        """Book a finished turn; with the audit, what the turn sent counts as heard, not as said."""
+        x, s = self.x, self.s
+        x.done = None
+        delivered = msg.delivered
+        if self.auditor is not None:
+            delivered, wrong = self.auditor.sent_by(msg)
+            if wrong is not None:
+                for dest, n in delivered:  # the next Tick waits for what the agents really got
+                    self._owe(dest, n, sender=msg.sender)
+                return self._fault(msg.sender, *wrong)
         for a, v in msg.versions:
             if a in s.status and v > s.versions.get(a, 0):
                 s.versions[a] = v
         x.negotiations.extend(msg.negotiations)
         x.restores.extend((msg.sender, j) for j in msg.restores)
-        for dest, n in msg.delivered:  # the turn's orders and outcomes the next Tick must wait for
+        for dest, n in delivered:  # the turn's orders and outcomes the next Tick must wait for
             self._owe(dest, n, sender=msg.sender)
         for case, n in msg.cases.items():
             s.cases[case] = s.cases.get(case, 0) + n
@@ -435,10 +516,69 @@ class CoordinatorBrain:
         self.records.append(record)
         if self.on_record is not None:
             self.on_record(record)
-        if self.journaling:
-            self.entries.append(Entry(record, [replace(t) for t in x.delivered], [replace(t) for t in x.lost],
-                                      s.copy()))
-        return self._begin_tick(s.tick + 1)
+        return self._next_tick()
+
+    def _next_tick(self) -> list[Envelope]:
+        """The next Tick, once the coordinator holds every route the tick committed (the
+        interlock below checks them) and, when it audits, every bid it must settle: until then
+        the world waits in the ROUTES phase."""
+        s = self.s
+        if any(s.trajectories[a].version < s.versions.get(a, 0) for a in s.live if a in s.trajectories) or (
+                self.auditor is not None and self.auditor.missing_bids(s.live)):
+            self.phase = Phase.ROUTES
+            return []
+        out = []
+        if self.auditor is not None:  # the tick's Karma, as the agents settled it
+            for f in self.auditor.close_tick(s.tick, s.live):
+                if f.agent in s.live:
+                    out.extend(self._fault(f.agent, f.reason, f.detail, f.tick, wake=False))
+        if s.tick < self.config.ticks and self._interlock():
+            s.freeze = True
+        if self.journaling:  # the state the next tick starts from, with every route it committed
+            x = self.x
+            self.entries.append(Entry(self.records[-1], [replace(t) for t in x.delivered],
+                                      [replace(t) for t in x.lost], s.copy()))
+        return out + self._begin_tick(s.tick + 1)
+
+    def routes_overdue(self) -> list[Envelope]:
+        """The routes the ROUTES phase waits for never came: their agents did not commit what their
+        negotiations gave them, a fault."""
+        s, out = self.s, []
+        for a in sorted(s.live):
+            traj = s.trajectories.get(a)
+            if traj is not None and traj.version < s.versions.get(a, 0):
+                out.extend(self._fault(a, "route", f"route {s.versions[a]} was never published", wake=False))
+        if self.auditor is not None:
+            for planner, partner, rnd in self.auditor.missing_bids(s.live):
+                if planner in s.live:
+                    out.extend(self._fault(planner, "rule", f"a decision on a bid agent {partner} never sent "
+                                                            f"(round {rnd})", wake=False))
+            self.auditor.log = [msg for msg in self.auditor.log if msg.sender in s.live]
+        return out + (self._next_tick() if self.phase is Phase.ROUTES else [])
+
+    def _interlock(self) -> bool:
+        """Whether the committed routes would make two robots meet, swap or run into a stopped one
+        in the next step (the coordinator's last safety net; honest routes never do)."""
+        s, grid, t = self.s, self.grid, self.s.tick + 1
+        now, nxt = {}, {}
+        for a in s.live:
+            x, y, _ = s.poses[a]
+            here = grid.cell(x, y)
+            traj = s.trajectories.get(a)
+            now[a] = here
+            nxt[a] = here if traj is None else self.routes.of(traj).cells_from(t)[0]
+        at = {}
+        for a, c in nxt.items():
+            if c in at or c in s.ghost_cells:
+                break
+            at[c] = a
+        else:
+            was = {c: a for a, c in now.items()}
+            if not any(was.get(c, a) != a and nxt[was[c]] == now[a] for a, c in nxt.items()):
+                return False
+        self.interlocks += 1
+        log.error("the routes committed for tick %d would make robots meet: everyone holds still", t)
+        return True
 
     _STAGES = {Stage.CLOSE: _close, Stage.TOP_UP: _top_up, Stage.ASSIGN: _assign, Stage.PLAN: _plan}
 
@@ -448,10 +588,11 @@ class CoordinatorBrain:
         return self.s.copy()
 
     @classmethod
-    def resume(cls, config: SimConfig, run: str, entries: list[Entry], epoch: int) -> CoordinatorBrain:
+    def resume(cls, config: SimConfig, run: str, entries: list[Entry], epoch: int,
+               audit: bool = False) -> CoordinatorBrain:
         """A brain in the state the journal's last entry left the run in, numbering its messages
         from a fresh epoch; :meth:`resume_tick` then starts the tick after it again."""
-        brain = cls(config, run=run)
+        brain = cls(config, run=run, audit=audit)
         brain.seq = epoch * EPOCH_SEQ
         if not entries:
             return brain
@@ -472,14 +613,33 @@ class CoordinatorBrain:
                              f"({config.agents} agents, {config.ticks} ticks)")
         brain.s = c.copy()
         brain.live = brain.s.live
+        if brain.auditor is not None:
+            brain.auditor.ledger = brain.s.ledger
         brain.by_id.update((task.id, task) for task in brain.s.tasks)
         brain._resend = list(entries[-1].resend)
         brain.phase = Phase.RESUMED
         return brain
 
+    def adopt_routes(self, trajectories) -> None:
+        """Routes committed while no coordinator listened (a resumed one asks the agents for them):
+        a robot that stops later must block the next cell of the route it really had. An
+        auditing coordinator takes them once the states of the tick it runs again are checked:
+        those answer the routes of the journal's checkpoint."""
+        if self.auditor is not None and self.phase is Phase.RESUMED:
+            self._adopted = list(trajectories)
+            return
+        s = self.s
+        for msg in trajectories:
+            known = s.trajectories.get(msg.agent)
+            if type(msg) is m.Trajectory and msg.agent in s.live and (known is None or msg.version > known.version):
+                s.trajectories[msg.agent] = msg
+                s.versions[msg.agent] = max(msg.version, s.versions.get(msg.agent, 0))
+
     def resume_tick(self) -> list[Envelope]:
         """Start the run again where the journal ends: the Start if no tick was finished, else the
         tick after the last finished one (agents answer what they already answered as before)."""
+        if self.auditor is not None:
+            self.auditor.unheard = self.s.tick + 1
         if self.phase is not Phase.RESUMED:
             return self.start()
         again = []
@@ -509,7 +669,16 @@ class CoordinatorBrain:
         return out
 
     # ------------------------------------------------------------------ faults
-    def agent_gone(self, aid: int) -> list[Envelope]:
+    def _fault(self, aid: int, reason: str, detail: str, tick: int | None = None, wake: bool = True,
+               taken: set[int] | None = None) -> list[Envelope]:
+        """An agent said what the books contradict: recorded, and handled like a stopped agent."""
+        fault = Fault(aid, self.s.tick if tick is None else tick, reason, detail)
+        self.faults.append(fault)
+        log.error("agent %d contradicts the books at tick %d (%s): %s; it is taken out", aid, fault.tick, reason,
+                  detail)
+        return self.agent_gone(aid, wake=wake, taken=taken)
+
+    def agent_gone(self, aid: int, wake: bool = True, taken: set[int] | None = None) -> list[Envelope]:
         """An agent stopped for good (crash, kill, lost link, or a turn that never ended).
 
         Its last reported cell and the next cell of its committed route become obstacles for
@@ -521,16 +690,17 @@ class CoordinatorBrain:
         self.s.live.discard(aid)
         if self.phase is Phase.ENDING:  # nothing moves any more: just stop waiting for its report
             return self._finish() if self.s.live <= set(self.reports) else []
-        cells = self._block_cells_of(aid)
+        cells = self._block_cells_of(aid, taken)
         out = self._release_tasks_of(aid)
         self.s.freeze = True
         log.warning("agent %d stopped at tick %d; cells %s blocked", aid, self.s.tick,
                     [self.grid.xy(c) for c in cells])
         out.insert(0, (ALL, self._msg(m.Gone, agent=aid, cells=[self.grid.xy(c) for c in cells])))
-        return out + self._stop_waiting_for(aid)
+        return out + self._stop_waiting_for(aid) if wake else out
 
-    def _block_cells_of(self, aid: int) -> list[int]:
-        """The stopped agent's last cell and the next cell of its route, now obstacles."""
+    def _block_cells_of(self, aid: int, taken: set[int] | None = None) -> list[int]:
+        """The stopped agent's last cell and the next cell of its route, now obstacles (but a
+        cell another robot stands on: ``taken``, by default the last poses)."""
         s, grid = self.s, self.grid
         last = s.states.get(aid)
         x, y, _ = (last.x, last.y, last.heading) if last is not None else s.poses[aid]
@@ -543,7 +713,8 @@ class CoordinatorBrain:
             k = tr.offset(seen)
             if k + 1 < len(tr.cells) and tr.cells[k + 1] not in cells:
                 cells.append(tr.cells[k + 1])
-        taken = {grid.cell(p[0], p[1]) for a, p in s.poses.items() if a in s.live}
+        if taken is None:
+            taken = {grid.cell(p[0], p[1]) for a, p in s.poses.items() if a in s.live}
         cells = [c for c in cells if c not in taken or c == cells[0]]
         for c in cells:
             s.ghost_cells[c] = aid
@@ -581,7 +752,10 @@ class CoordinatorBrain:
             x.acks = {t: a for t, a in x.acks.items() if t in x.assigned}
             return self._acks_complete()
         if self.phase is Phase.PLANNING and x.turn > 0 and x.order[x.turn - 1] == aid:
+            x.done = None  # what it sent reached the others (their counts are at least the Tick's)
             return self._turn_over()
+        if self.phase is Phase.ROUTES:
+            return self._next_tick()
         if self._all_started():
             return self._begin_tick(1)
         return []
@@ -599,6 +773,12 @@ class CoordinatorBrain:
     def _on_report(self, msg: m.Report) -> list[Envelope]:
         if msg.sender not in self.s.status:
             return self._reject(msg, "from an agent that is not in the run")
+        if self.auditor is not None:
+            wrong = self.auditor.check_balance(msg.sender, msg.balance)
+            if wrong is None and msg.astar_calls < self.s.last_calls.get(msg.sender, 0):
+                wrong = ("report", f"{msg.astar_calls} A* calls after {self.s.last_calls[msg.sender]}")
+            if wrong is not None:
+                return self._fault(msg.sender, *wrong)
         self.reports[msg.sender] = msg
         if self.s.live <= set(self.reports):
             return self._finish()
@@ -619,6 +799,7 @@ class CoordinatorBrain:
         self.result = RunResult(
             config=self.config,
             metrics=run_metrics(self.completed, calls, v1_task_time=self.order.task_time_from_spawn),
+            # (with the audit every reported balance is the ledger's: a Report that is not is a fault)
             karma_balances=[self.reports[a].balance if a in self.reports else
                             (s.states[a].balance if a in s.states else self.config.initial_karma)
                             for a in self.ids],
@@ -629,6 +810,10 @@ class CoordinatorBrain:
             completed=self.completed,
             lost_tasks=len(self.lost),
             rejected=dict(self.rejected),
+            faults=[{"agent": f.agent, "tick": f.tick, "reason": f.reason, "detail": f.detail} for f in self.faults],
+            interlocks=self.interlocks,
+            departures={"stopped agents": len(self.ids) - len(s.live) - len(self.faults), "faults": len(self.faults),
+                        "interlocks": self.interlocks, "rejected messages": sum(self.rejected.values())},
         )
         self.phase = Phase.DONE
         return [(ALL, self._msg(m.Finished))]
@@ -647,5 +832,5 @@ class CoordinatorBrain:
         m.PlanDone: (Phase.PLANNING,),
         m.Report: (Phase.ENDING,),
     }
-    #: broadcasts among agents that reach the coordinator too, and need nothing of it
-    _OVERHEARD = frozenset({m.Levy})
+    #: what agents say to each other: the coordinator overhears it (over processes, to audit it)
+    _OVERHEARD = frozenset({m.Levy, m.Offer, m.Bid, m.Decision, m.Restore})

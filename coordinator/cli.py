@@ -95,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     resume = None
     try:
         config = config_from_args(args)
+        if config.streams != "keyed":
+            raise ValueError("processes draw from keyed random streams; the reference streams exist only in karma-sim")
         if args.resume and not args.journal:
             raise ValueError("--resume needs the --journal to resume from")
         if args.journal and os.path.exists(args.journal) and os.path.getsize(args.journal) > 0:
@@ -138,9 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         rt.close()
     r = result.metrics
+    departed = f"; departed from the lockstep model: {result.departures_line()}" if result.departed else ""
     print(f"{config.policy} {config.grid}x{config.grid}/{config.agents} T={config.ticks} seed {config.seed}: "
           f"{r['Completed Tasks']:.0f} tasks, {r['A* Calls']:.0f} A* calls, {len(result.violations)} violations, "
-          f"{result.wall_seconds:.2f} s")
+          f"{result.wall_seconds:.2f} s{departed}")
     return 0
 
 

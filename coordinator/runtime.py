@@ -37,6 +37,8 @@ class CoordinatorRuntime:
                  turn_timeout: float = 10.0, rate: float = 0.0, journal_path: str | None = None,
                  resume: Resumed | None = None) -> None:
         self.turn_timeout = turn_timeout
+        self.turn_timeouts = 0  # planners stopped for taking too long
+        self.routes_overdue = 0  # ticks that waited too long for committed routes or bids
         self.rate = rate  # ticks per second for live demos (0: as fast as possible)
         self._tick_started = time.monotonic()
         self.config = config
@@ -46,10 +48,11 @@ class CoordinatorRuntime:
         self.step_timeout = step_timeout
         self.progress = progress
         self.resumed = resume is not None
+        # over processes nothing an agent says is taken on its word: the coordinator audits
         if resume is None:
-            self.brain = CoordinatorBrain(config, run=run_id)
+            self.brain = CoordinatorBrain(config, run=run_id, audit=True)
         else:
-            self.brain = CoordinatorBrain.resume(config, run_id, resume.entries, resume.epoch)
+            self.brain = CoordinatorBrain.resume(config, run_id, resume.entries, resume.epoch, audit=True)
         self.brain.journaling = journal_path is not None
         self._journal_file: JournalWriter | None = None
         if journal_path is not None:
@@ -146,6 +149,7 @@ class CoordinatorRuntime:
         self._open(want)
         self._last = time.monotonic()
         self._turn_of, self._turn_since = None, time.monotonic()
+        self._routes_since: float | None = None
         self._phase, self._mark = self.brain.phase, time.perf_counter()
         while not self.brain.done:
             self._step()
@@ -225,7 +229,18 @@ class CoordinatorRuntime:
         self._send(replies)
 
     def _turn_overdue(self) -> bool:
-        """Stop a planner that never finishes its turn where it stands."""
+        """Stop a planner that never finishes its turn where it stands; give up on routes and bids
+        that never come."""
+        if self.brain.phase is Phase.ROUTES:
+            if self._routes_since is None:
+                self._routes_since = time.monotonic()
+            elif time.monotonic() - self._routes_since > self.turn_timeout:
+                self._routes_since = None
+                self.routes_overdue += 1
+                self._send(self.brain.routes_overdue())
+                return True
+            return False
+        self._routes_since = None
         planner = self.brain.current_planner
         if planner != self._turn_of:
             self._turn_of, self._turn_since = planner, time.monotonic()
@@ -233,6 +248,7 @@ class CoordinatorRuntime:
         if planner is None or time.monotonic() - self._turn_since <= self.turn_timeout:
             return False
         log.error("agent %d did not finish its turn within %.0f s; it is stopped", planner, self.turn_timeout)
+        self.turn_timeouts += 1
         self._send(self.brain.agent_gone(planner))
         self._last = time.monotonic()
         return True
@@ -279,16 +295,23 @@ class CoordinatorRuntime:
         self.wire = self.link.counters.totals() | {
             "agents": dict(agents), "agents_reporting": sum(1 for r in self.brain.reports.values() if r.wire),
             "phase_seconds": {k: round(v, 4) for k, v in sorted(self.phase_seconds.items())}}
+        # what the processes turned away: the coordinator's link, its brain, and every agent's report
+        for key, n in self.link.refusals.counts.items():
+            result.rejected[f"coordinator: {key}"] = n
+        for aid, report in sorted(self.brain.reports.items()):
+            for key, n in report.wire.items():
+                if key.startswith("refused "):
+                    result.rejected[f"agent {aid}: {key[8:]}"] = n
+        result.departures.update({
+            "bid timeouts": agents.get("bid timeouts", 0), "turn timeouts": self.turn_timeouts,
+            "routes overdue": self.routes_overdue,
+            "rejected messages": sum(result.rejected.values())})
         return result
 
     def _refresh_trajectories(self) -> None:
         # Routes committed while no coordinator listened: a robot that stops later must block
         # the next cell of the route it really had.
-        for msg in self.link.query(keys.trajectories(self.world), self.run_id):
-            if type(msg) is m.Trajectory and msg.agent in self.brain.live:
-                known = self.brain.s.trajectories.get(msg.agent)
-                if known is None or msg.version > known.version:
-                    self.brain.s.trajectories[msg.agent] = msg
+        self.brain.adopt_routes(self.link.query(keys.trajectories(self.world), self.run_id))
 
     def seal(self) -> None:
         """Mark the journal's run as over (call once its result is written)."""

@@ -32,6 +32,7 @@ class CoordinatorState(msgspec.Struct):
     cases: dict[str, int] = msgspec.field(default_factory=dict)  # negotiation cases so far
     last_calls: dict[int, int] = msgspec.field(default_factory=dict)  # A* calls each agent last reported
     owed: dict[int, int] = msgspec.field(default_factory=dict)  # what the next Tick's ``expect`` must say
+    ledger: dict[int, float] = msgspec.field(default_factory=dict)  # every balance, as the audit settled it
 
     def copy(self) -> CoordinatorState:
         """An independent copy (a checkpoint: later ticks change none of its parts)."""

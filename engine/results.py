@@ -109,6 +109,22 @@ class RunResult:
     completed: dict[int, list] = field(default_factory=dict)
     #: messages the coordinator turned away, per "kind: reason"
     rejected: dict[str, int] = field(default_factory=dict)
+    #: contradictions the coordinator's audit found, each agent then taken out like a stopped one
+    faults: list[dict] = field(default_factory=list)
+    #: ticks before which the committed routes would have made robots meet (everyone held still)
+    interlocks: int = 0
+    #: how the run departed from the lockstep model: timeouts, stopped agents, faults, interlocks,
+    #: messages turned away (all 0: it ran as the model says)
+    departures: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def departed(self) -> bool:
+        """Whether anything made the run depart from the lockstep model."""
+        return any(self.departures.values())
+
+    def departures_line(self) -> str:
+        """The departures in a few words ('' when there were none)."""
+        return ", ".join(f"{n} {what}" for what, n in self.departures.items() if n)
 
     def row(self) -> dict:
         """The reference's per-run row: metrics plus balances and case counts."""
@@ -118,4 +134,8 @@ class RunResult:
         out["negotiation_cases"] = dict(self.negotiation_cases)
         out["violations"] = len(self.violations)
         out["starving_agents"] = list(self.starving)
+        out["departed"] = self.departed
+        out["departures"] = dict(self.departures)
+        out["faults"] = list(self.faults)
+        out["rejected"] = dict(self.rejected)
         return out

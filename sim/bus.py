@@ -52,6 +52,8 @@ class Bus:
         queue, agents, order, stopped, counts = self.queue, self.agents, self.order, self.stopped, self.counts
         hooked = type(self).before_delivery is not Bus.before_delivery
         tapped = type(self).coordinator_said is not Bus.coordinator_said
+        # an auditing coordinator overhears what agents say to each other, as over Zenoh
+        overhears = self.coordinator.auditor is not None
         self.post(COORDINATOR, first)
         seen, seen_n = None, -1
         while True:
@@ -82,8 +84,9 @@ class Bus:
                 if dest not in stopped and dest in agents:
                     for env in agents[dest].handle(msg):
                         queue.append((dest, env))
-                continue
-            if dest == COORDINATOR or sender != COORDINATOR:
+                if not (overhears and sender != COORDINATOR):
+                    continue
+            if dest == COORDINATOR or sender != COORDINATOR:  # (overheard, the agents' own messages)
                 tick = self.coordinator.tick
                 out = self.coordinator.handle(msg)
                 if tapped:

@@ -15,12 +15,14 @@ from sim.bus import Bus
 
 
 def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None, sink=None,
-             stops: dict[int, list[int]] | None = None) -> RunResult:
+             stops: dict[int, list[int]] | None = None, audit: bool = False, agent=AgentBrain) -> RunResult:
     """Run a whole simulation in this process and return its result.
 
     ``sink`` (for example a :class:`viz.sink.RerunSink`) sees every message through its
     ``on_message`` and every tick's event record through its ``on_record``. ``stops`` injects
     faults: ``{tick: [agent, ...]}`` stop for good just before that tick, as killed processes would.
+    ``audit`` has the coordinator check every agent's word, as it does over processes; ``agent``
+    makes the agent brains (a test may hand in a liar).
     """
     t0 = time.perf_counter()
     # Over a synchronous bus every agent would hold an identical cache of the committed
@@ -30,8 +32,8 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     # Keyed streams are derived anew by whoever draws; the reference mode's single generator
     # is consumed by every brain in turn, so they must all hold the same one.
     streams = make_streams(config.streams, config.seed)
-    coordinator = CoordinatorBrain(config, streams=streams, layout=layout)
-    agents = {a: AgentBrain(a, config, view=view, streams=streams) for a in coordinator.ids}
+    coordinator = CoordinatorBrain(config, streams=streams, layout=layout, audit=audit)
+    agents = {a: agent(a, config, view=view, streams=streams) for a in coordinator.ids}
     coordinator.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
     bus = Bus(coordinator, agents, wire=wire, observer=sink.on_message if sink is not None else None)
     if sink is not None:
@@ -44,4 +46,8 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     result = coordinator.result
     result.wall_seconds = time.perf_counter() - t0
     result.message_counts = dict(bus.counts)
+    for brain in agents.values():  # what the agents turned away, beside what the coordinator did
+        for key, n in brain.refusals.counts.items():
+            result.rejected[f"agent {brain.id}: {key}"] = n
+    result.departures["rejected messages"] = sum(result.rejected.values())
     return result

@@ -143,7 +143,9 @@ def test_the_tick_runs_its_stages_and_waits_for_every_acknowledgement():
     assert c.handle(done) == [] and "PlanDone: not the end of the current planning turn" in c.rejected
     done = msg(m.PlanDone, sender=1, agent=1, route_len=1, versions=[(1, 2)], negotiations=[], restores=[],
                cases={}, delivered=[(2, 1), (ALL, 2)])
-    out = c.handle(done)
+    # the turn committed route 2 of agent 1: no Tick before the coordinator holds it (the interlock checks it)
+    assert c.handle(done) == [] and c.phase is Phase.ROUTES
+    out = c.handle(msg(m.Trajectory, sender=1, tick=1, agent=1, version=2, t0=1, x=1, y=1, heading=1, actions=[F]))
     assert kinds(out) == [(ALL, "Tick")] and c.tick == 2
     assert out[0][1].expect == [(1, 2), (2, 3)]  # 1: the Assign and the Turn; 2: a Decision and two levies
 

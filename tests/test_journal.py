@@ -27,10 +27,11 @@ class CrashingBus(Bus):
     the journal (the agents keep their state). A resumed coordinator finds the agents the old one
     had stopped missing, as the runtime does when they do not come back."""
 
-    def __init__(self, cfg: SimConfig, crashes, journal: list[Entry], stops) -> None:
+    def __init__(self, cfg: SimConfig, crashes, journal: list[Entry], stops, audit: bool = False) -> None:
         view = TrajectoryView(grid_of(cfg.size), cfg.depth)
         streams = make_streams(cfg.streams, cfg.seed)
-        coord = CoordinatorBrain(cfg, streams=streams)
+        coord = CoordinatorBrain(cfg, streams=streams, audit=audit)
+        self.audit = audit
         coord.journaling = True
         coord.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
         super().__init__(coord, {a: AgentBrain(a, cfg, view=view, streams=streams) for a in coord.ids})
@@ -60,18 +61,20 @@ class CrashingBus(Bus):
                 self.queue.remove(item)
         # the new incarnation: the entries decoded back, as a restarted process reads them
         entries = [msgspec.json.decode(msgspec.json.encode(e), type=Entry) for e in self.journal]
-        coord = self.coordinator = CoordinatorBrain.resume(self.cfg, "", entries, self.epoch)
+        coord = self.coordinator = CoordinatorBrain.resume(self.cfg, "", entries, self.epoch, audit=self.audit)
         coord.journaling = True
         self.handled.clear()
+        # as the runtime asks the agents' queryables for the routes committed meanwhile
+        coord.adopt_routes([b.latest_trajectory() for a, b in sorted(self.agents.items()) if a not in self.stopped])
         out = coord.resume_tick()
         gone = [env for a in sorted(self.stopped & coord.live) for env in coord.agent_gone(a)]
         self.post(m.COORDINATOR, coord.freeze_before(gone + out))
 
 
 def run_with_crashes(cfg: SimConfig, crashes: list[tuple[int, int]], journal: list[Entry] | None = None,
-                     stops: dict[int, list[int]] | None = None):
+                     stops: dict[int, list[int]] | None = None, audit: bool = False):
     """One run over a :class:`CrashingBus`; its result."""
-    bus = CrashingBus(cfg, crashes, [] if journal is None else journal, stops)
+    bus = CrashingBus(cfg, crashes, [] if journal is None else journal, stops, audit)
     bus.run(bus.coordinator.start())
     coord = bus.coordinator
     assert coord.result is not None, f"stuck in phase {coord.phase} at tick {coord.tick}"
@@ -90,6 +93,21 @@ def test_a_coordinator_resumed_from_its_journal_changes_nothing(policy, crashes)
     assert got.negotiation_cases == want.negotiation_cases
     assert got.records == want.records
     assert got.violations == [] and got.starving == []
+
+
+@pytest.mark.parametrize("policy", ["egoistic", "karma"])
+@pytest.mark.parametrize("crashes", [[(30, 0)], [(30, 12)], [(12, 25), (13, 3), (60, 40)], [("ending", 4)]])
+def test_an_audited_coordinator_resumes_without_faulting_anyone(policy, crashes):
+    # the negotiations of the tick it runs again were heard by its predecessor only: it takes that
+    # tick's turns as they say, and its ledger starts anew from the balances reported next
+    cfg = SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=41, payment="society")
+    want = simulate(cfg)
+    got = run_with_crashes(cfg, crashes, audit=True)
+    # (a turn under way when its coordinator died may end while the successor runs the tick again
+    # from its start: that PlanDone is turned away, and the replay of the Turn answers it later)
+    assert got.faults == [] and got.interlocks == 0
+    assert all(k.startswith("PlanDone: not") for k in got.rejected)
+    assert got.metrics == want.metrics and got.records == want.records and got.karma_balances == want.karma_balances
 
 
 @pytest.mark.parametrize("crashes", [[(20, 0)], [(20, 9)], [(35, 14)]])

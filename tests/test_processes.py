@@ -47,6 +47,7 @@ def assert_same(run: dict, records: list[dict], cfg: SimConfig) -> None:
     for got, want in zip(records, expected):
         assert got == want, f"event record of tick {want['tick']} differs"
     assert run["violations"] == 0
+    assert run["faults"] == [] and run["departures"].get("interlocks", 0) == 0
 
 
 @pytest.mark.parametrize("seed", [41, 42])
