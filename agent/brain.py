@@ -293,7 +293,8 @@ class AgentBrain:
         if len(self._requests) > 2:  # a resumed run goes back one tick at most
             for old in [k for k in self._requests if k < t - 1]:
                 del self._requests[old]
-        if self._settled or self._offers or self._gave_way or self._levies:
+        # (their keys hold the tick: old ones are harmless, and forgotten in bulk)
+        if len(self._settled) + len(self._offers) + len(self._gave_way) + len(self._levies) > 256:
             self._forget_negotiations_before(t - 1)
         tr = self.view.trajectories[self.id]
         k = tr.offset(t)

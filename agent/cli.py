@@ -7,6 +7,7 @@ import signal
 import sys
 
 from cli.options import OneLineParser, add_zenoh_arguments, positive_int, seconds
+from protocol import keys
 from protocol.transport import zenoh_config, zenoh_error
 
 
@@ -36,7 +37,7 @@ def run(p: OneLineParser, args, runtime=None) -> int:
         p.error("--id must be at least 1")
     logging.basicConfig(level=args.log.upper(), format=f"agent {args.id}: %(levelname)s %(message)s")
     try:
-        zconf = zenoh_config(args)
+        zconf = zenoh_config(args, identity=keys.identity(args.id))
     except ValueError as exc:
         p.error(str(exc))
     from agent.runtime import AgentRuntime, DuplicateIdentity  # zenoh starts only after the checks

@@ -159,3 +159,9 @@ def add_zenoh_arguments(parser) -> None:
                    help="transport lease in ms (link-loss detection)")
     g.add_argument("--cfg", action="append", default=[], metavar="KEY:JSON",
                    help="any zenoh configuration key, e.g. transport/link/tx/lease:2000")
+    g.add_argument("--keystore", metavar="DIR",
+                   help="a secured world: mutual TLS with this process's certificate from the keystore "
+                        "(karma-keystore create), tls/ endpoints only, the world's access control")
+    g.add_argument("--insecure", action="store_true",
+                   help="allow listening on a non-loopback address without --keystore (anyone who reaches "
+                        "it can then speak for any robot of the world)")

@@ -559,14 +559,15 @@ class CoordinatorBrain:
     def _interlock(self) -> bool:
         """Whether the committed routes would make two robots meet, swap or run into a stopped one
         in the next step (the coordinator's last safety net; honest routes never do)."""
-        s, grid, t = self.s, self.grid, self.s.tick + 1
+        s, grid, t = self.s, self.grid, self.s.tick
         now, nxt = {}, {}
         for a in s.live:
-            x, y, _ = s.poses[a]
+            x, y, h = s.poses[a]
             here = grid.cell(x, y)
-            traj = s.trajectories.get(a)
             now[a] = here
-            nxt[a] = here if traj is None else self.routes.of(traj).cells_from(t)[0]
+            traj = s.trajectories.get(a)
+            k = -1 if traj is None else t - traj.t0  # the action its route takes in the next step
+            nxt[a] = grid.move(here, h, traj.actions[k])[0] if 0 <= k < len(traj.actions) else here
         at = {}
         for a, c in nxt.items():
             if c in at or c in s.ghost_cells:
@@ -577,7 +578,7 @@ class CoordinatorBrain:
             if not any(was.get(c, a) != a and nxt[was[c]] == now[a] for a, c in nxt.items()):
                 return False
         self.interlocks += 1
-        log.error("the routes committed for tick %d would make robots meet: everyone holds still", t)
+        log.error("the routes committed for tick %d would make robots meet: everyone holds still", t + 1)
         return True
 
     _STAGES = {Stage.CLOSE: _close, Stage.TOP_UP: _top_up, Stage.ASSIGN: _assign, Stage.PLAN: _plan}

@@ -14,6 +14,7 @@ from cli.files import check_writable
 from cli.options import OneLineParser, add_config_arguments, add_zenoh_arguments, config_from_args, seconds
 from engine.config import SimConfig
 from engine.metrics import METRIC_KEYS, summarize
+from protocol import keys
 from protocol.transport import zenoh_config, zenoh_error
 
 log = logging.getLogger("karma-coordinator")
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         for path, what in ((args.json, "the result"), (args.events, "the event record"), (args.journal, "the journal")):
             if path:
                 check_writable(path, what)
-        zconf = zenoh_config(args)
+        zconf = zenoh_config(args, identity=keys.COORDINATOR_NAME)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
     from coordinator.runtime import CoordinatorRuntime, DuplicateIdentity, StuckError
@@ -154,9 +155,9 @@ def hub_main(argv: list[str] | None = None) -> int:
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
     if not args.listen:
-        args.listen = ["tcp/127.0.0.1:7447"]
+        args.listen = [f"{'tls' if args.keystore else 'tcp'}/127.0.0.1:7447"]
     try:
-        zconf = zenoh_config(args, mode="router")
+        zconf = zenoh_config(args, mode="router", identity=keys.HUB_NAME)
     except ValueError as exc:
         p.error(str(exc))
     import zenoh

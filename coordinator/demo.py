@@ -8,10 +8,12 @@ or on an error, so nothing is left behind.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -100,17 +102,19 @@ class PortTaken(RuntimeError):
 
 def run_world(config_args: list[str], agents: int, world: str = "demo", hub: bool = False,
               port: int | None = None, json_out: str | None = None, events_out: str | None = None,
-              progress: bool = False, timeout: float = 600.0, extra_agent_args: list[str] | None = None) -> int:
+              progress: bool = False, timeout: float = 600.0, extra_agent_args: list[str] | None = None,
+              keystore: str | None = None) -> int:
     """Start a world, wait for the coordinator, stop everything; the coordinator's exit code.
 
     With no port given, a free one is chosen; if another process takes it first (a race no
-    choice can exclude), the world is started again on another one.
+    choice can exclude), the world is started again on another one. With a ``keystore`` the
+    world is secured: mutual TLS, through a hub that enforces the world's access control.
     """
     rc = 1
     for _ in range(3 if port is None else 1):
         try:
-            rc = _run_world(config_args, agents, world, hub, port or free_port(), json_out, events_out,
-                            progress, timeout, extra_agent_args)
+            rc = _run_world(config_args, agents, world, hub or keystore is not None, port or free_port(), json_out,
+                            events_out, progress, timeout, extra_agent_args, keystore)
         except PortTaken as exc:
             sys.stderr.write(f"karma-demo: {exc}; trying another port\n")
             continue
@@ -121,18 +125,20 @@ def run_world(config_args: list[str], agents: int, world: str = "demo", hub: boo
 
 
 def _run_world(config_args, agents, world, hub, port, json_out, events_out, progress, timeout,
-               extra_agent_args) -> int:
-    endpoint = f"tcp/127.0.0.1:{port}"
+               extra_agent_args, keystore) -> int:
+    endpoint = f"{'tls' if keystore else 'tcp'}/127.0.0.1:{port}"
+    secure = ["--keystore", keystore] if keystore else []
     w = World()
     try:
         if hub:
-            _listening(port, w.start(command("karma-hub") + ["--listen", endpoint, "--world", world]))
+            _listening(port, w.start(command("karma-hub") + ["--listen", endpoint, "--world", world] + secure))
             coord_net = ["--connect", endpoint]
             agent_net = ["--connect", endpoint, "--mode", "client"]
         else:
             coord_net = ["--listen", endpoint]
             agent_net = ["--connect", endpoint]
-        cmd = command("karma-coordinator") + config_args + ["--agents", str(agents), "--world", world] + coord_net
+        cmd = (command("karma-coordinator") + config_args + ["--agents", str(agents), "--world", world] + coord_net
+               + secure)
         if json_out:
             cmd += ["--json", json_out]
         if events_out:
@@ -144,7 +150,7 @@ def _run_world(config_args, agents, world, hub, port, json_out, events_out, prog
             _listening(port, coord)
         for aid in range(1, agents + 1):
             w.start(command("karma-agent") + ["--id", str(aid), "--world", world, "--orphan-timeout", "5"]
-                    + agent_net + (extra_agent_args or []))
+                    + agent_net + secure + (extra_agent_args or []))
         return coord.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         sys.stderr.write(f"karma-demo: the run took longer than {timeout:.0f} s; stopping it\n")
@@ -164,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     add_config_arguments(p)
     p.add_argument("--world", default="demo", type=world, help="world name: the key prefix karma/<world>/")
     p.add_argument("--hub", action="store_true", help="route through a karma-hub instead of a peer mesh")
+    p.add_argument("--secure", action="store_true",
+                   help="a secured world: a fresh keystore, mutual TLS, the hub enforcing the access control")
     p.add_argument("--port", type=port, help="TCP port on 127.0.0.1 (default: a free one)")
     p.add_argument("--json", metavar="FILE", help="write the run's metrics as JSON (as karma-sim does)")
     p.add_argument("--events", metavar="FILE", help="write the per-tick event record as JSON Lines")
@@ -176,12 +184,22 @@ def main(argv: list[str] | None = None) -> int:
                 check_writable(path, what)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
+    keystore = None
     try:
+        if args.secure:
+            from security.keystore import create
+
+            keystore = tempfile.mkdtemp(prefix="karma-keystore-")
+            create(os.path.join(keystore, "keys"), args.world, cfg.agents)
         return run_world(config_to_args(cfg), cfg.agents, world=args.world, hub=args.hub, port=args.port,
-                         json_out=args.json, events_out=args.events, progress=True, timeout=args.timeout)
+                         json_out=args.json, events_out=args.events, progress=True, timeout=args.timeout,
+                         keystore=os.path.join(keystore, "keys") if keystore else None)
     except KeyboardInterrupt:
         sys.stderr.write("karma-demo: interrupted; every process was stopped\n")
         return 130
+    finally:
+        if keystore is not None:
+            shutil.rmtree(keystore, ignore_errors=True)
 
 
 if __name__ == "__main__":

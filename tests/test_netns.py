@@ -18,6 +18,7 @@ import uuid
 import pytest
 
 from cli.options import config_to_args
+from security.keystore import create
 from coordinator.demo import World, command
 from engine.config import SimConfig
 
@@ -69,14 +70,17 @@ def _wait_listening(ns: str, host: str, port: int, timeout: float = 20.0) -> Non
 def test_a_cut_link_stops_one_agent_and_nothing_collides(namespaces, tmp_path):
     ns_a, ns_b, dev_b = namespaces
     cfg = SimConfig(policy="karma", grid=5, agents=8, ticks=120, seed=21)
-    hub = "tcp/10.213.7.1:7447"
-    lease = ["--lease-ms", "1000"]
+    # a secured world (the hub listens beyond loopback): its keystore is made here, for this test
+    keystore = tmp_path / "keys"
+    create(keystore, "cut", cfg.agents, hosts=("10.213.7.1",))
+    hub = "tls/10.213.7.1:7447"
+    lease = ["--lease-ms", "1000", "--keystore", str(keystore)]
     js, ev = tmp_path / "run.json", tmp_path / "run.jsonl"
     args = config_to_args(cfg)
     w = World()
     victim = 8
     try:
-        w.start(["ip", "netns", "exec", ns_a] + command("karma-hub") + ["--listen", hub] + lease)
+        w.start(["ip", "netns", "exec", ns_a] + command("karma-hub") + ["--listen", hub, "--world", "cut"] + lease)
         _wait_listening(ns_a, "10.213.7.1", 7447)
         net = ["--world", "cut", "--mode", "client", "--connect", hub] + lease
         coord = w.start(["ip", "netns", "exec", ns_a] + command("karma-coordinator") + args +

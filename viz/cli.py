@@ -9,6 +9,7 @@ import sys
 import time
 
 from cli.options import OneLineParser, add_viewer_arguments, add_zenoh_arguments, port, seconds
+from protocol import keys
 from protocol.messages import VIEWER
 from protocol.transport import zenoh_config
 
@@ -34,8 +35,6 @@ class Watcher:
     order; the history queryable fills in what went by before this viewer listened."""
 
     def __init__(self, link, world: str, sink) -> None:
-        from protocol import keys
-
         self.link, self.world, self.sink = link, world, sink
         self.events_key = keys.events(world)
         self.history_key = keys.history(world)
@@ -130,11 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.record or args.spawn or args.serve or args.connect_viewer):
         p.error("say where the view goes: --record FILE.rrd, --spawn, --serve or --connect-viewer URL")
     try:
-        zconf = zenoh_config(args)
+        zconf = zenoh_config(args, identity=keys.VIEWER_NAME)
     except ValueError as exc:
         p.error(str(exc))
     sink_mod = import_viz()
-    from protocol import keys
     from protocol.transport import Link
 
     def stop(*_):

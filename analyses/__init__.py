@@ -1,0 +1,1 @@
+"""The paper's analyses as experiment files (karma-experiments run NAME)."""

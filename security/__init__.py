@@ -1,0 +1,1 @@
+"""Identity and permissions: a world's keystore (CA, one certificate per process) and its access control."""
