@@ -18,9 +18,9 @@ import uuid
 import pytest
 
 from cli.options import config_to_args
-from security.keystore import create
 from coordinator.demo import World, command
 from engine.config import SimConfig
+from security.keystore import create
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                 reason="needs root and iproute2 for network namespaces")
