@@ -1,5 +1,5 @@
-# One image for the world's processes (hub, coordinator, agents) without the viewer extra,
-# and a "viewer" target that adds Rerun (about 500 MB) for the viewer slot only.
+# One image for the world's processes (hub, coordinator, agents, the keystore) without the viewer
+# extra, and a "viewer" target that adds Rerun (about 500 MB) for the viewer slot only.
 FROM python:3.11-slim AS runtime
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
 WORKDIR /app
@@ -7,6 +7,7 @@ COPY pyproject.toml README.md ./
 COPY engine ./engine
 COPY protocol ./protocol
 COPY cli ./cli
+COPY security ./security
 COPY agent ./agent
 COPY coordinator ./coordinator
 COPY sim ./sim
@@ -14,7 +15,7 @@ COPY experiments ./experiments
 COPY viz ./viz
 COPY analyses ./analyses
 COPY reference ./reference
-RUN pip install --no-cache-dir . && useradd --create-home karma
+RUN pip install --no-cache-dir . && useradd --create-home karma && mkdir /keys /results && chown karma /keys /results
 USER karma
 CMD ["karma-sim"]
 

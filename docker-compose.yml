@@ -1,71 +1,98 @@
-# The multi-process demo: a Zenoh hub, the coordinator and 10 agent processes, connected by
-# explicit endpoints (Docker has no UDP multicast). Run it with `docker compose up`; the
-# coordinator writes its result and event record to ./results/compose/.
+# The multi-process demo, secured: a keystore made once into a volume, a Zenoh hub that speaks
+# mutual TLS and enforces the world's access control, the coordinator and 10 agent processes, all
+# connected by explicit endpoints (Docker has no UDP multicast). Run it with `docker compose up`;
+# the coordinator writes its result and event record to ./results/compose/.
 #
-# Services find the hub by its service name; in the project's own test each command runs as a
-# local process with the hub at 127.0.0.1 instead.
+# Services find the hub by its service name (its certificate answers to "hub"); in the project's
+# own test each command runs as a local process with the hub at 127.0.0.1 instead.
 
 x-agent: &agent
   image: karma-dmapf:latest
-  depends_on: [hub]
+  depends_on:
+    keys: {condition: service_completed_successfully}
+    hub: {condition: service_started}
   restart: "no"
+  volumes: ["keys:/keys:ro"]
 
 services:
-  hub:
+  # one certificate per process and the hub's access control (kept if the volume has them)
+  keys:
     build: {context: ., target: runtime}
     image: karma-dmapf:latest
-    command: ["karma-hub", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["karma-keystore", "create", "/keys", "--world", "demo", "--agents", "10", "--exist-ok"]
+    volumes: ["keys:/keys"]
+    restart: "no"
+
+  hub:
+    image: karma-dmapf:latest
+    depends_on:
+      keys: {condition: service_completed_successfully}
+    command: ["karma-hub", "--listen", "tls/0.0.0.0:7447", "--world", "demo", "--keystore", "/keys"]
+    volumes: ["keys:/keys:ro"]
 
   coordinator:
     image: karma-dmapf:latest
-    depends_on: [hub]
+    depends_on:
+      keys: {condition: service_completed_successfully}
+      hub: {condition: service_started}
     # journaled: if the coordinator dies, Docker starts it again and it resumes the run
     restart: on-failure
-    command: ["karma-coordinator", "--world", "demo", "--connect", "tcp/hub:7447",
+    command: ["karma-coordinator", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys",
               "--policy", "karma", "--grid", "5", "--agents", "10", "--ticks", "100", "--seed", "41",
               "--json", "/results/result.json", "--events", "/results/events.jsonl",
               "--journal", "/results/journal.jsonl", "--resume", "--progress"]
-    volumes: ["./results/compose:/results"]
+    volumes: ["keys:/keys:ro", "./results/compose:/results"]
 
   agent-1:
     <<: *agent
-    command: ["karma-agent", "--id", "1", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "1", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-2:
     <<: *agent
-    command: ["karma-agent", "--id", "2", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "2", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-3:
     <<: *agent
-    command: ["karma-agent", "--id", "3", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "3", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-4:
     <<: *agent
-    command: ["karma-agent", "--id", "4", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "4", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-5:
     <<: *agent
-    command: ["karma-agent", "--id", "5", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "5", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-6:
     <<: *agent
-    command: ["karma-agent", "--id", "6", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "6", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-7:
     <<: *agent
-    command: ["karma-agent", "--id", "7", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "7", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-8:
     <<: *agent
-    command: ["karma-agent", "--id", "8", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "8", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-9:
     <<: *agent
-    command: ["karma-agent", "--id", "9", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "9", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   agent-10:
     <<: *agent
-    command: ["karma-agent", "--id", "10", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447"]
+    command: ["karma-agent", "--id", "10", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys"]
 
   # The viewer: subscribes to the world's keys and writes a Rerun recording (or serves it live:
   # replace --record by --serve). It alone uses the "viewer" build target with the Rerun extra.
@@ -74,7 +101,12 @@ services:
     build: {context: ., target: viewer}
     image: karma-dmapf-viewer:latest
     profiles: ["viz"]
-    depends_on: [hub]
-    command: ["karma-viz", "--world", "demo", "--mode", "client", "--connect", "tcp/hub:7447",
-              "--record", "/results/live.rrd"]
-    volumes: ["./results/compose:/results"]
+    depends_on:
+      keys: {condition: service_completed_successfully}
+      hub: {condition: service_started}
+    command: ["karma-viz", "--world", "demo", "--mode", "client", "--connect", "tls/hub:7447",
+              "--keystore", "/keys", "--record", "/results/live.rrd"]
+    volumes: ["keys:/keys:ro", "./results/compose:/results"]
+
+volumes:
+  keys:

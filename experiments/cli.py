@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 from cli.options import OneLineParser, positive_int
-from experiments import figures, report
 from experiments.runner import run_experiment
 from experiments.spec import ExperimentError, load, with_seeds
 from sim.scenario import ScenarioError, parse_seeds
@@ -17,6 +16,8 @@ ANALYSES = Path(__file__).resolve().parent.parent / "analyses"
 
 def make_figures(exp, records, out: Path) -> list[Path]:
     """The experiment's figures (PNG and PDF) under out/figures."""
+    from experiments import figures  # matplotlib: only to draw
+
     fig_dir = out / "figures"
     if exp.kind == "efficiency":
         return figures.efficiency(records, exp.labels, fig_dir)
@@ -54,6 +55,12 @@ def main(argv: list[str] | None = None) -> int:
             exp = with_seeds(exp, parse_seeds(args.seeds))
     except (ExperimentError, ScenarioError) as exc:
         p.error(str(exc))
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        p.error("the figures need matplotlib: pip install 'karma-dmapf[experiments]' (python3 dev.py has it)")
+    from experiments import report
+
     out = Path(args.out) if args.out else Path("results") / exp.name
     try:
         records = run_experiment(exp, out, jobs=args.jobs, progress=args.progress, fresh=args.fresh)

@@ -1,10 +1,16 @@
-"""docker-compose.yml: valid for the real Compose binary, and every service's command runs."""
+"""docker-compose.yml and the Dockerfile, as far as a machine without a Docker engine allows: the
+compose file is valid for the real Compose binary, and the image's own files, installed by the
+image's own RUN step into a fresh virtual environment, run every service's command (the secured
+world: keystore, hub, coordinator, agents) on loopback to the simulator's result."""
 
 from __future__ import annotations
 
 import json
+import shlex
+import shutil
 import subprocess
 import sys
+import venv
 from pathlib import Path
 
 import pytest
@@ -24,57 +30,108 @@ def compose_binary() -> Path:
     return Path(compose.__file__).parent / "docker-compose"
 
 
+def compose_config(*extra: str) -> dict:
+    proc = subprocess.run([str(compose_binary()), "-f", "docker-compose.yml", *extra, "config", "--format", "json"],
+                          cwd=ROOT, capture_output=True, text=True, check=True)
+    return json.loads(proc.stdout)["services"]
+
+
 def test_the_compose_file_is_valid():
     proc = subprocess.run([str(compose_binary()), "-f", "docker-compose.yml", "config", "-q"], cwd=ROOT,
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
 
 
-def test_every_service_command_runs_as_a_local_process(tmp_path):
-    proc = subprocess.run([str(compose_binary()), "-f", "docker-compose.yml", "config", "--format", "json"],
-                          cwd=ROOT, capture_output=True, text=True, check=True)
-    services = json.loads(proc.stdout)["services"]
-    prof = subprocess.run([str(compose_binary()), "-f", "docker-compose.yml", "--profile", "viz", "config",
-                           "--format", "json"], cwd=ROOT, capture_output=True, text=True, check=True)
-    viewer = json.loads(prof.stdout)["services"]["viewer"]
-    assert {"hub", "coordinator"} <= set(services) and sum(s.startswith("agent-") for s in services) == 10
+def test_the_world_is_secured_by_default():
+    services = compose_config()
+    assert {"keys", "hub", "coordinator"} <= set(services) and sum(s.startswith("agent-") for s in services) == 10
     for name, svc in services.items():
         assert svc.get("build", {}).get("target", "runtime") == "runtime", name  # no Rerun in the world's images
-    assert viewer["build"]["target"] == "viewer"
+        cmd = svc["command"]
+        if name != "keys":
+            assert "--keystore" in cmd and all(not a.startswith("tcp/") for a in cmd), name
+    assert compose_config("--profile", "viz")["viewer"]["build"]["target"] == "viewer"
+
+
+def runtime_stage() -> tuple[list[tuple[list[str], str]], list[str]]:
+    """The COPY lines (sources, destination) and RUN commands of the Dockerfile's first stage."""
+    copies, runs, stage = [], [], 0
+    for line in (ROOT / "Dockerfile").read_text().splitlines():
+        words = shlex.split(line, comments=True)
+        if not words:
+            continue
+        if words[0] == "FROM":
+            stage += 1
+            if stage > 1:
+                break
+        elif words[0] == "COPY":
+            copies.append((words[1:-1], words[-1]))
+        elif words[0] == "RUN":
+            runs.extend(part.strip() for part in " ".join(words[1:]).split("&&"))
+    return copies, runs
+
+
+@pytest.fixture(scope="module")
+def image(tmp_path_factory) -> Path:
+    """The image's /app as its COPY lines lay it out, installed by its RUN step into a fresh venv."""
+    app = tmp_path_factory.mktemp("image") / "app"
+    app.mkdir()
+    copies, runs = runtime_stage()
+    for sources, dest in copies:
+        for src in sources:
+            target = app / dest if not dest.endswith("/") else app / dest / Path(src).name
+            if (ROOT / src).is_dir():
+                shutil.copytree(ROOT / src, target, ignore=shutil.ignore_patterns("__pycache__"))
+            else:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(ROOT / src, target)
+    env_dir = app.parent / "venv"
+    venv.EnvBuilder(with_pip=True).create(env_dir)
+    pips = [r for r in runs if r.startswith("pip ")]
+    assert pips, "the Dockerfile installs the project with pip"
+    for r in runs:  # the image's user and folders are the container's business, not this machine's
+        assert r.startswith(("pip ", "useradd ", "mkdir ", "chown ")), r
+    for r in pips:
+        subprocess.run([str(env_dir / "bin" / "python"), "-m", *shlex.split(r)], cwd=app, check=True,
+                       stdout=subprocess.DEVNULL)
+    return env_dir / "bin"
+
+
+def test_every_service_runs_from_the_image_install_secured(image, tmp_path):
+    services = compose_config()
     port = free_port()
-    bindir = Path(sys.executable).parent
+    keys, results = tmp_path / "keys", tmp_path / "results"
+    results.mkdir()
 
     def local(cmd: list[str]) -> list[str]:
-        out = [str(bindir / cmd[0])]
+        out = [str(image / cmd[0])]
         for arg in cmd[1:]:
-            arg = arg.replace("tcp/hub:7447", f"tcp/127.0.0.1:{port}").replace("tcp/0.0.0.0:7447",
-                                                                                  f"tcp/127.0.0.1:{port}")
-            out.append(arg.replace("/results", str(tmp_path)))
+            for a, b in (("tls/hub:7447", f"tls/127.0.0.1:{port}"), ("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}"),
+                         ("/results", str(results)), ("/keys", str(keys))):
+                arg = arg.replace(a, b)
+            out.append(arg)
         return out
 
+    subprocess.run(local(services["keys"]["command"]), check=True, capture_output=True)
+    assert subprocess.run(local(services["keys"]["command"]), capture_output=True).returncode == 0  # kept
     w = World()
     try:
         wait_for_port(port, w.start(local(services["hub"]["command"])))
-        view = w.start(local(viewer["command"])) if _has_rerun() else None
         coord = w.start(local(services["coordinator"]["command"]))
         for name in sorted(s for s in services if s.startswith("agent-")):
             w.start(local(services[name]["command"]))
         assert coord.wait(timeout=120) == 0
-        if view is not None:
-            assert view.wait(timeout=30) == 0
     finally:
         w.stop()
-    if view is not None:
-        assert (tmp_path / "live.rrd").stat().st_size > 10_000
-    run = json.loads((tmp_path / "result.json").read_text())["runs"][0]
+    run = json.loads((results / "result.json").read_text())["runs"][0]
     sim = simulate(SimConfig(policy="karma", grid=5, agents=10, ticks=100, seed=41))
     assert run["Completed Tasks"] == sim.metrics["Completed Tasks"] and run["A* Calls"] == sim.metrics["A* Calls"]
-    assert len((tmp_path / "events.jsonl").read_text().splitlines()) == 100
-
-
-def _has_rerun() -> bool:
-    try:
-        import rerun  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    assert run["departed"] is False
+    assert len((results / "events.jsonl").read_text().splitlines()) == 100
+    # the image's install finds its data without the source tree beside it
+    out = subprocess.run([str(image / "karma-experiments"), "list"], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0 and "efficiency" in out.stdout, out.stderr
+    out = subprocess.run([str(image / "python"), "-c", "from sim.reference import load; print(len(load()))"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert out.stdout.strip() == "55", out.stderr
+    assert sys.prefix not in str(image)
