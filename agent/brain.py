@@ -551,6 +551,10 @@ class _Fixed:
 
 
 # ---------------------------------------------------------------------- what the brain's state rules out
+def _vet_start(brain: AgentBrain, msg: m.Start) -> tuple[str, str] | None:
+    return ("repeat", "a second Start of the run") if brain.version else None
+
+
 def _vet_assign(brain: AgentBrain, msg: m.Assign) -> tuple[str, str] | None:
     if msg.agent != brain.id:
         return "address", f"an assignment for agent {msg.agent}"
@@ -588,4 +592,4 @@ def _vet_gone(brain: AgentBrain, msg: m.Gone) -> tuple[str, str] | None:
     return None
 
 
-_VET = {m.Assign: _vet_assign, m.Release: _vet_release, m.Turn: _vet_turn, m.Gone: _vet_gone}
+_VET = {m.Start: _vet_start, m.Assign: _vet_assign, m.Release: _vet_release, m.Turn: _vet_turn, m.Gone: _vet_gone}

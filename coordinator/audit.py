@@ -192,7 +192,8 @@ class Auditor:
                 faults.extend(self._settle(msg, offers, bids, live, levied))
             elif type(msg) is m.Levy and (msg.sender, msg.round) not in parties:
                 faults.append(Fault(msg.sender, msg.tick, "levy", f"a levy in round {msg.round} with no negotiation"))
-                self._levy(karma.Levy(msg.yielder, msg.delta), live, (msg.sender,))
+                if self.rules.policy.uses_karma and self.rules.payment == "society":  # as the agents take it
+                    self._levy(karma.Levy(msg.yielder, msg.delta), live, (msg.sender,))
         return faults
 
     def _settle(self, d: m.Decision, offers: dict, bids: dict, live: set[int], levied: set) -> list[Fault]:

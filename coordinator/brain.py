@@ -119,6 +119,7 @@ class CoordinatorBrain:
         self.faults: list[Fault] = []
         self._adopted: list[m.Trajectory] = []  # routes a resumed, auditing coordinator takes after its first states
         self.interlocks = 0  # ticks the committed routes would have made two robots meet: everyone held still
+        self.stalls = 0  # agents stopped for not answering a phase in time
 
     # ------------------------------------------------------------------ small helpers
     @property
@@ -224,6 +225,8 @@ class CoordinatorBrain:
         if handler is None:
             if kind in self._OVERHEARD:
                 if self.auditor is not None:
+                    if msg.sender != self.current_planner and kind is not m.Bid:
+                        return self._reject(msg, "a negotiation outside its sender's turn")
                     self.auditor.overhear(msg)
                     done = self.x.done
                     if done is not None and self.auditor.heard_all(done):
@@ -271,6 +274,18 @@ class CoordinatorBrain:
             out.extend(self.agent_gone(aid))
         out.append((ALL, self._msg(m.Tick, expect=expect)))
         return self.freeze_before(out)
+
+    def idle(self) -> list[Envelope]:
+        """Run the ticks of a world nobody is left in (no one would ever answer them)."""
+        out: list[Envelope] = []
+        while not self.s.live and not self.done:
+            if self.phase is Phase.STATES:
+                out.extend(self._states_complete())
+            elif self.phase is Phase.ENDING:
+                out.extend(self._finish())
+            else:
+                break
+        return out
 
     def _on_state(self, msg: m.State) -> list[Envelope]:
         if msg.tick != self.s.tick:
@@ -540,6 +555,32 @@ class CoordinatorBrain:
                                       [replace(t) for t in x.lost], s.copy()))
         return out + self._begin_tick(s.tick + 1)
 
+    def overdue(self) -> list[Envelope]:
+        """What the current phase waits for did not come in time (the runtime's watchdog): the
+        agents that owe it are stopped where they stand, and the tick goes on. A tick that cannot
+        complete is reported, never hung."""
+        s, x = self.s, self.x
+        if self.phase is Phase.ROUTES:
+            return self.routes_overdue()
+        if self.phase is Phase.STATES:
+            late = sorted(s.live - set(s.states))
+        elif self.phase is Phase.ACKS:
+            late = sorted({self.by_id[t].agent for t in x.assigned if t not in x.acks})
+        elif self.phase is Phase.ENDING:
+            late = sorted(s.live - set(self.reports))
+        elif self.phase is Phase.PLANNING and self.current_planner is not None:
+            late = [self.current_planner]
+        else:
+            return []
+        out = []
+        for a in late:
+            if a in s.live:
+                log.error("agent %d owes the %s phase of tick %d an answer that never came; it is stopped", a,
+                          self.phase.value, s.tick)
+                self.stalls += 1
+                out.extend(self.agent_gone(a))
+        return out
+
     def routes_overdue(self) -> list[Envelope]:
         """The routes the ROUTES phase waits for never came: their agents did not commit what their
         negotiations gave them, a fault."""
@@ -800,8 +841,10 @@ class CoordinatorBrain:
         self.result = RunResult(
             config=self.config,
             metrics=run_metrics(self.completed, calls, v1_task_time=self.order.task_time_from_spawn),
-            # (with the audit every reported balance is the ledger's: a Report that is not is a fault)
+            # (with the audit every reported balance is the ledger's: a Report that is not is a fault;
+            # an agent that did not report has the ledger's balance, else its last State's)
             karma_balances=[self.reports[a].balance if a in self.reports else
+                            self.auditor.ledger[a] if self.auditor is not None else
                             (s.states[a].balance if a in s.states else self.config.initial_karma)
                             for a in self.ids],
             negotiation_cases=dict(s.cases),
@@ -814,7 +857,8 @@ class CoordinatorBrain:
             faults=[{"agent": f.agent, "tick": f.tick, "reason": f.reason, "detail": f.detail} for f in self.faults],
             interlocks=self.interlocks,
             departures={"stopped agents": len(self.ids) - len(s.live) - len(self.faults), "faults": len(self.faults),
-                        "interlocks": self.interlocks, "rejected messages": sum(self.rejected.values())},
+                        "interlocks": self.interlocks, "stalls": self.stalls,
+                        "rejected messages": sum(self.rejected.values())},
         )
         self.phase = Phase.DONE
         return [(ALL, self._msg(m.Finished))]

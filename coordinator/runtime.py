@@ -150,6 +150,7 @@ class CoordinatorRuntime:
         self._last = time.monotonic()
         self._turn_of, self._turn_since = None, time.monotonic()
         self._routes_since: float | None = None
+        self._waited_for = None  # what the phase watchdog measures: the phase and what came in so far
         self._phase, self._mark = self.brain.phase, time.perf_counter()
         while not self.brain.done:
             self._step()
@@ -202,6 +203,7 @@ class CoordinatorRuntime:
         try:
             kind, key, data = self._held.popleft() if self._held else self.link.inbox.get(timeout=0.1)
         except queue.Empty:
+            self._send(self.brain.idle())
             self._idle()
             return
         if kind != "msg":
@@ -229,15 +231,18 @@ class CoordinatorRuntime:
         self._send(replies)
 
     def _turn_overdue(self) -> bool:
-        """Stop a planner that never finishes its turn where it stands; give up on routes and bids
-        that never come."""
-        if self.brain.phase is Phase.ROUTES:
-            if self._routes_since is None:
-                self._routes_since = time.monotonic()
+        """Stop a planner that never finishes its turn where it stands; give up on states, acks,
+        routes, bids and reports that never come (each phase may wait ``turn_timeout``)."""
+        phase = (self.brain.phase, self.brain.tick, len(self.brain.s.states), len(self.brain.x.acks))
+        if self.brain.phase in (Phase.ROUTES, Phase.STATES, Phase.ACKS):
+            if self._routes_since is None or self._waited_for != phase:
+                self._routes_since, self._waited_for = time.monotonic(), phase
             elif time.monotonic() - self._routes_since > self.turn_timeout:
                 self._routes_since = None
-                self.routes_overdue += 1
-                self._send(self.brain.routes_overdue())
+                if self.brain.phase is Phase.ROUTES:
+                    self.routes_overdue += 1
+                self._send(self.brain.overdue())
+                self._last = time.monotonic()
                 return True
             return False
         self._routes_since = None

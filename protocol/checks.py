@@ -158,6 +158,8 @@ def _first(*checks) -> str | None:
 
 
 def _start(msg: m.Start, w: World) -> str | None:
+    if msg.tick != 0:
+        return f"a Start at tick {msg.tick}"
     if len(msg.poses) != w.agents or sorted(p.agent for p in msg.poses) != list(range(1, w.agents + 1)):
         return "the poses do not name every agent once"
     return _first(*(_first(_cell(w, p.x, p.y), _heading(p.heading)) for p in msg.poses))

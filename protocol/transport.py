@@ -134,32 +134,25 @@ class Counters:
 class Dedup:
     """Remembers the messages seen, as (sender, sequence, digest of the bytes). A sender's
     messages on different keys may arrive in any order, so a duplicate is a message seen before,
-    not a number below the last one; and a message that merely reuses another's number is not a
-    duplicate of it (someone else's forgery cannot make a real message look like a repeat)."""
+    not a number below the last one; and a message that merely reuses another's number, or jumps
+    far ahead, is no duplicate of anything (someone else's forgery cannot make real messages
+    look like repeats). The oldest entries are forgotten beyond ``window`` per sender."""
 
     def __init__(self, window: int = 100_000) -> None:
         self.window = window
-        self._seen: dict[int, dict[int, set[bytes]]] = {}
-        self._top: dict[int, int] = {}
+        self._seen: dict[int, dict[tuple[int, bytes], None]] = {}  # insertion-ordered
 
     def first_time(self, sender: int, seq: int, data: bytes = b"") -> bool:
         """True the first time a message is offered (sequence 0, unsequenced, always passes)."""
         if seq <= 0:
             return True
         seen = self._seen.setdefault(sender, {})
-        top = self._top.get(sender, 0)
-        if seq <= top - self.window:
+        key = (seq, hashlib.blake2b(data, digest_size=8).digest())
+        if key in seen:
             return False
-        digest = hashlib.blake2b(data, digest_size=8).digest()
-        same = seen.setdefault(seq, set())
-        if digest in same:
-            return False
-        same.add(digest)
-        if seq > top:
-            self._top[sender] = seq
-            if len(seen) > 2 * self.window:
-                floor = seq - self.window
-                self._seen[sender] = {k: v for k, v in seen.items() if k > floor}
+        seen[key] = None
+        if len(seen) > self.window:
+            del seen[next(iter(seen))]
         return True
 
 
@@ -169,6 +162,7 @@ class Link:
     def __init__(self, world: str, me: int, config: zenoh.Config, name: str | None = None) -> None:
         self.world = keys.check_world(world)
         self.me = me
+        self._joins = config.get_json("connect/endpoints") not in ("[]", "null", "")  # it connects to someone
         self.session = zenoh.open(config)
         self.inbox: queue.Queue = queue.Queue()
         self.counters = Counters()
@@ -176,6 +170,7 @@ class Link:
         self.dims: World | None = None  # the run's dimensions, once known: messages must fit them
         self._dedup = Dedup()
         self._mine = f"/to/{keys.identity(me)}"
+        self._own: dict[bytes, None] = {}  # digests of what this process sent lately (its echoes)
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs = []
         self._tokens = []
@@ -215,8 +210,10 @@ class Link:
         if named != msg.sender:
             return self._refuse(kind, msg.sender, "key", f"it came on {key}")
         if msg.sender == self.me:
-            c.echoes += 1
-            return None
+            if hashlib.blake2b(data, digest_size=8).digest() in self._own:
+                c.echoes += 1
+                return None
+            return self._refuse(kind, msg.sender, "impersonation", "a message in this process's name it never sent")
         if not self._dedup.first_time(msg.sender, msg.seq, data):
             c.duplicates += 1
             return None
@@ -248,6 +245,9 @@ class Link:
             self._pubs[key] = pub
         self.counters.sent += 1
         self.counters.bytes_sent += len(data)
+        self._own[hashlib.blake2b(data, digest_size=8).digest()] = None
+        if len(self._own) > 100_000:
+            del self._own[next(iter(self._own))]
         pub.put(data)
 
     def send_all(self, envelopes) -> None:
@@ -260,9 +260,22 @@ class Link:
         """A liveliness token held for the life of the link."""
         self._tokens.append(self.session.liveliness().declare_token(key))
 
+    def connected(self, timeout: float = 3.0) -> bool:
+        """Wait until this session reaches another (a peer or a router), for at most ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        info = self.session.info
+        while not (list(info.peers_zid()) or list(info.routers_zid())):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+        return True
+
     def present(self, key: str, timeout: float = 1.0, linger: float = 0.0) -> bool:
         """Whether a liveliness token on ``key`` is alive somewhere in the network (and stays so
         for ``linger`` seconds: one whose process just died disappears within them)."""
+        if not self._joins or not self.connected():
+            return False  # nobody to ask: no world yet, so nobody in it either
+        time.sleep(0.3)  # the tokens the others hold reach a new session as it links up
         deadline = time.monotonic() + linger
         while True:
             if not any(reply.ok is not None for reply in self.session.liveliness().get(key, timeout=timeout)):

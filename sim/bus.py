@@ -60,7 +60,9 @@ class Bus:
             if hooked:
                 self.before_delivery()
             if not queue:
-                return
+                self.post(COORDINATOR, self.coordinator.idle())  # a world with nobody left runs on
+                if not queue:
+                    return
             sender, (dest, msg) = queue.popleft()
             live = self.coordinator.live
             if live is not seen or len(live) != seen_n:  # a stop (or a new coordinator)
