@@ -80,13 +80,13 @@ class AgentRuntime:
                             self.id, msg.run, config.agents)
             return
         self.run_id = msg.run
-        self.link.dims = World.of(config)
+        self.link.gate.dims = World.of(config)
         self.brain = AgentBrain(self.id, config, run=msg.run)
         log.info("agent %d joined run %s", self.id, msg.run)
         self.link.send_all(self.handle(msg))
         early, self._early = self._early, []
         for e in early:
-            bad = problem(e, self.link.dims, self.id)
+            bad = problem(e, self.link.gate.dims, self.id)
             if bad is not None:
                 self.link.refusals.refuse(type(e).__name__, e.sender, *bad)
             elif e.run == msg.run:

@@ -74,7 +74,7 @@ class CoordinatorRuntime:
         if self.link.present(keys.alive(world, m.COORDINATOR), linger=5.0 if self.resumed else 0.0):
             self.link.close()
             raise DuplicateIdentity(f"a coordinator is already alive in world {world!r}")
-        self.link.dims = World.of(config)
+        self.link.gate.dims = World.of(config)
         self.alive: set[int] = set()
         self._running = False
         self._start_bytes: bytes | None = None

@@ -156,6 +156,65 @@ class Dedup:
         return True
 
 
+class Gate:
+    """What a process lets through to its brain: no Zenoh in it, so that tests and the fuzzer
+    drive exactly the runtime's admission."""
+
+    def __init__(self, world: str, me: int, counters: Counters, refusals: Refusals) -> None:
+        self.world, self.me, self.counters, self.refusals = world, me, counters, refusals
+        self.dims: World | None = None  # the run's dimensions, once known: messages must fit them
+        self.dedup = Dedup()
+        self.own: dict[bytes, None] = {}  # digests of what this process sent lately (its echoes)
+        self._mine = f"/to/{keys.identity(me)}"
+
+    def sent(self, data: bytes) -> None:
+        """Remember a message this process sent (its echo is no forgery)."""
+        self.own[hashlib.blake2b(data, digest_size=8).digest()] = None
+        if len(self.own) > 100_000:
+            del self.own[next(iter(self.own))]
+
+    def admit(self, key: str, data: bytes, run: str | None) -> Message | None:
+        """The message in ``data`` if it may reach the brain; None (counted, and logged once per
+        sender, kind and reason) if it is undecodable, of another run, from another sender than
+        the one its key names, in this process's name without being its own, a repeat, or does
+        not fit the run (:func:`protocol.checks.problem`)."""
+        c = self.counters
+        c.received += 1
+        c.bytes_received += len(data)
+        named = keys.sender_of(self.world, key)
+        try:
+            msg = decode(data)
+        except ProtocolError as exc:
+            return self.refuse("?", -1 if named is None else named, "decode", str(exc))
+        if run is not None and msg.run != run:
+            c.foreign += 1
+            return None
+        kind = type(msg).__name__
+        if named != msg.sender:
+            return self.refuse(kind, msg.sender, "key", f"it came on {key}")
+        if msg.sender == self.me:
+            if hashlib.blake2b(data, digest_size=8).digest() in self.own:
+                c.echoes += 1
+                return None
+            return self.refuse(kind, msg.sender, "impersonation", "a message in this process's name it never sent")
+        if not self.dedup.first_time(msg.sender, msg.seq, data):
+            c.duplicates += 1
+            return None
+        broadcast = None if key.endswith("/traj") or key.endswith("/start") else key.endswith("/all")
+        receiver = self.me if key.endswith(self._mine) else None
+        bad = problem(msg, self.dims, receiver, broadcast)
+        if bad is not None:
+            return self.refuse(kind, msg.sender, *bad)
+        c.by_type[kind] = c.by_type.get(kind, 0) + 1
+        return msg
+
+    def refuse(self, kind: str, sender: int, reason: str, detail: str = "") -> None:
+        """Turn a message away, counted."""
+        self.counters.rejected += 1
+        self.refusals.refuse(kind, sender, reason, detail)
+        return None
+
+
 class Link:
     """A Zenoh session for one process of one world: inbox, publishers, presence."""
 
@@ -167,10 +226,7 @@ class Link:
         self.inbox: queue.Queue = queue.Queue()
         self.counters = Counters()
         self.refusals = Refusals(name or keys.identity(me))
-        self.dims: World | None = None  # the run's dimensions, once known: messages must fit them
-        self._dedup = Dedup()
-        self._mine = f"/to/{keys.identity(me)}"
-        self._own: dict[bytes, None] = {}  # digests of what this process sent lately (its echoes)
+        self.gate = Gate(self.world, me, self.counters, self.refusals)
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs = []
         self._tokens = []
@@ -192,43 +248,8 @@ class Link:
         self._subs.append(self.session.liveliness().declare_subscriber(pattern, on, history=True))
 
     def admit(self, key: str, data: bytes, run: str | None) -> Message | None:
-        """The message in ``data`` if it may reach the brain; None (counted, and logged once per
-        sender, kind and reason) if it is undecodable, of another run, from another sender than
-        the one its key names, a repeat, or does not fit the run (:func:`protocol.checks.problem`)."""
-        c = self.counters
-        c.received += 1
-        c.bytes_received += len(data)
-        named = keys.sender_of(self.world, key)
-        try:
-            msg = decode(data)
-        except ProtocolError as exc:
-            return self._refuse("?", -1 if named is None else named, "decode", str(exc))
-        if run is not None and msg.run != run:
-            c.foreign += 1
-            return None
-        kind = type(msg).__name__
-        if named != msg.sender:
-            return self._refuse(kind, msg.sender, "key", f"it came on {key}")
-        if msg.sender == self.me:
-            if hashlib.blake2b(data, digest_size=8).digest() in self._own:
-                c.echoes += 1
-                return None
-            return self._refuse(kind, msg.sender, "impersonation", "a message in this process's name it never sent")
-        if not self._dedup.first_time(msg.sender, msg.seq, data):
-            c.duplicates += 1
-            return None
-        broadcast = None if key.endswith("/traj") or key.endswith("/start") else key.endswith("/all")
-        receiver = self.me if key.endswith(self._mine) else None
-        bad = problem(msg, self.dims, receiver, broadcast)
-        if bad is not None:
-            return self._refuse(kind, msg.sender, *bad)
-        c.by_type[kind] = c.by_type.get(kind, 0) + 1
-        return msg
-
-    def _refuse(self, kind: str, sender: int, reason: str, detail: str = "") -> None:
-        self.counters.rejected += 1
-        self.refusals.refuse(kind, sender, reason, detail)
-        return None
+        """The message in ``data`` if it may reach the brain (see :meth:`Gate.admit`)."""
+        return self.gate.admit(key, data, run)
 
     # ------------------------------------------------------------------ sending
     def send(self, dest: int, msg: Message) -> None:
@@ -245,9 +266,7 @@ class Link:
             self._pubs[key] = pub
         self.counters.sent += 1
         self.counters.bytes_sent += len(data)
-        self._own[hashlib.blake2b(data, digest_size=8).digest()] = None
-        if len(self._own) > 100_000:
-            del self._own[next(iter(self._own))]
+        self.gate.sent(data)
         pub.put(data)
 
     def send_all(self, envelopes) -> None:

@@ -1,0 +1,220 @@
+"""The fuzzer: mutated messages into brains taken from the middle of a run, through exactly the
+admission a process applies (:class:`protocol.transport.Gate`), counting what comes out.
+
+A world is run over the in-memory bus with one view per agent (as processes have) and the
+coordinator auditing; at the chosen moment every brain is copied, and every message each
+received so far (as the bytes and key it came on) is kept as a seed. Each fuzzed message is a
+seed mutated (a field set to an extreme, a wrong type, a list grown or emptied, a tag changed,
+bytes flipped or cut, another sender's key) and handed to a fresh copy of the brain now and
+then; a crash is an exception out of the brain, a hang a message that takes over a second.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import msgspec
+import numpy as np
+
+from agent.brain import AgentBrain
+from coordinator.brain import CoordinatorBrain, Phase
+from engine.config import SimConfig
+from engine.grid import grid_of
+from engine.reservations import TrajectoryView
+from protocol import keys
+from protocol import messages as m
+from protocol.checks import Refusals, World
+from protocol.codec import encode
+from protocol.messages import ALL, COORDINATOR
+from protocol.transport import Counters, Gate
+from sim.bus import Bus
+
+WORLD = "fuzz"
+_KINDS = [t.__name__ for t in m.AnyMessage.__args__]
+
+
+@dataclass
+class Snapshot:
+    """Brains in the middle of a run, and what each received so far."""
+
+    config: SimConfig
+    run: str
+    coordinator: CoordinatorBrain
+    agents: dict[int, AgentBrain]
+    seeds: dict[int, list[tuple[str, bytes]]]  # per receiver: (key, bytes)
+
+
+class _Recorder(Bus):
+    def __init__(self, coordinator, agents, stop) -> None:
+        super().__init__(coordinator, agents)
+        self.stop = stop
+        self.seeds: dict[int, list[tuple[str, bytes]]] = {a: [] for a in [COORDINATOR, *agents]}
+
+    def before_delivery(self) -> None:
+        if self.queue:
+            sender, (dest, msg) = self.queue[0]
+            data, key = encode(msg), keys.outbox(WORLD, sender, dest)
+            for r in ([a for a in self.agents if a != sender] + ([COORDINATOR] if sender != COORDINATOR else [])
+                      if dest == ALL else [dest] + ([COORDINATOR] if sender != COORDINATOR else [])):
+                self.seeds[r].append((key, data))
+        if self.stop(self.coordinator):
+            self.queue.clear()
+
+
+def snapshot(config: SimConfig, tick: int, phase: Phase = Phase.PLANNING, turns: int = 2) -> Snapshot:
+    """The world at ``tick``: in the planning phase after ``turns`` turns began, or in another phase."""
+    grid = grid_of(config.size)
+    run = "fuzz-run"
+    coord = CoordinatorBrain(config, run=run, audit=True)
+    agents = {a: AgentBrain(a, config, view=TrajectoryView(grid, config.depth), run=run) for a in coord.ids}
+
+    def stop(c: CoordinatorBrain) -> bool:
+        return c.tick >= tick and c.phase is phase and (phase is not Phase.PLANNING or c.x.turn >= turns)
+
+    bus = _Recorder(coord, agents, stop)
+    bus.run(coord.start())
+    return Snapshot(config, run, coord, agents, bus.seeds)
+
+
+# ---------------------------------------------------------------------- mutations
+_INTS = (-1, 0, 1, 2, -2**31, 2**31, 2**63 - 1, -2**63, 10**6, 999_999_999)
+_FLOATS = (math.nan, math.inf, -math.inf, -1.0, 0.0, 1e300, -1e300, 20.0, 1e6)
+
+
+def _pick(rng: np.random.Generator, options):
+    return options[int(rng.integers(len(options)))]
+
+
+def _mutate_value(v, rng: np.random.Generator):
+    r = rng.random()
+    if isinstance(v, bool):
+        return not v if r < 0.7 else _pick(rng, [None, 0, "x"])
+    if isinstance(v, int):
+        if r < 0.5:
+            return _pick(rng, _INTS)
+        if r < 0.8:
+            return v + int(rng.integers(-3, 4))
+        return _pick(rng, [None, 1.5, "7", [v]])
+    if isinstance(v, float):
+        return _pick(rng, _FLOATS) if r < 0.8 else _pick(rng, [None, 3, "1.0"])
+    if isinstance(v, str):
+        return _pick(rng, ["", "x" * 300, "DROP", v + "\x00"]) if r < 0.8 else 5
+    if isinstance(v, list):
+        if not v or r < 0.2:
+            return [int(x) for x in rng.integers(-5, 400, size=int(rng.integers(0, 200)))]
+        if r < 0.4:
+            return v * int(rng.integers(2, 50))
+        if r < 0.6:
+            return v[: int(rng.integers(len(v)))]
+        i = int(rng.integers(len(v)))
+        return v[:i] + [_mutate_value(v[i], rng)] + v[i + 1:]
+    if isinstance(v, dict):
+        if not v or r < 0.3:
+            return {**v, "junk": [1, 2], str(rng.integers(99)): -1}
+        k = list(v)[int(rng.integers(len(v)))]
+        return {**v, k: _mutate_value(v[k], rng)}
+    if v is None:
+        return _pick(rng, [0, -1, 10**9, "x", [], 1.5])
+    return v
+
+
+def mutate(key: str, data: bytes, rng: np.random.Generator, now: int | None = None) -> tuple[str, bytes]:
+    """A mutated copy of one message (its key, its bytes); most of them moved to the tick ``now``
+    (or one beside it) so that they reach the brain's logic rather than its tick window."""
+    r = rng.random()
+    if r < 0.1:  # bytes flipped, cut or grown
+        b = bytearray(data)
+        for _ in range(int(rng.integers(1, 6))):
+            if b:
+                b[int(rng.integers(len(b)))] = int(rng.integers(256))
+        if rng.random() < 0.3:
+            b = b[: int(rng.integers(len(b) + 1))]
+        return key, bytes(b)
+    if r < 0.15:  # someone else's key
+        sender = _pick(rng, [0, 1, 2, 3, 999, -1])
+        parts = key.split("/")
+        parts[2] = keys.identity(int(sender)) if sender >= 0 else "nobody"
+        return "/".join(parts), data
+    obj = msgspec.msgpack.decode(data)
+    if now is not None and rng.random() < 0.7:
+        obj["tick"] = now + int(rng.integers(-1, 2))
+        if rng.random() < 0.3:  # only moved in time: a message of the right shape at the wrong moment
+            return key, msgspec.msgpack.encode(obj)
+    if r < 0.22:  # another kind's tag on these fields
+        obj["type"] = _KINDS[int(rng.integers(len(_KINDS)))]
+    else:
+        for _ in range(int(rng.integers(1, 3))):
+            field_name = list(obj)[int(rng.integers(len(obj)))]
+            if field_name == "type" and rng.random() < 0.8:
+                continue
+            obj[field_name] = _mutate_value(obj[field_name], rng)
+    try:
+        return key, msgspec.msgpack.encode(obj)
+    except (TypeError, OverflowError, msgspec.EncodeError):
+        return key, data[:-1]
+
+
+# ---------------------------------------------------------------------- the fuzzer
+@dataclass
+class Stats:
+    """What came of the fuzzed messages."""
+
+    fed: int = 0
+    admitted: int = 0
+    turned_away: int = 0  # by the gate: undecodable, wrong key, does not fit the run
+    other_runs_repeats_echoes: int = 0
+    refused_by_brain: int = 0
+    crashes: list[str] = field(default_factory=list)
+    hangs: list[str] = field(default_factory=list)
+    slowest: float = 0.0
+
+    def accounted(self) -> bool:
+        """Whether every message fed is counted somewhere."""
+        return self.fed == self.admitted + self.turned_away + self.other_runs_repeats_echoes
+
+
+def fuzz(snap: Snapshot, receiver: int, n: int, seed: int = 0, refresh: int = 100,
+         kinds: tuple[str, ...] | None = None) -> Stats:
+    """Feed ``n`` mutated messages to one brain of the snapshot (COORDINATOR or an agent id)."""
+    rng = np.random.default_rng(seed)
+    seeds = [s for s in snap.seeds[receiver]
+             if kinds is None or msgspec.msgpack.decode(s[1]).get("type") in kinds]
+    if not seeds:
+        raise ValueError(f"no message of {kinds} reached {receiver} before the snapshot")
+    stats = Stats()
+    original = snap.coordinator if receiver == COORDINATOR else snap.agents[receiver]
+    brain = gate = None
+    for i in range(n):
+        if i % refresh == 0:
+            brain = copy.deepcopy(original)
+            counters, refusals = Counters(), Refusals(f"fuzzed {receiver}")
+            gate = Gate(WORLD, receiver, counters, refusals)
+            gate.dims = World.of(snap.config)
+        key, data = seeds[int(rng.integers(len(seeds)))]
+        key, data = mutate(key, data, rng, brain.tick)
+        stats.fed += 1
+        before = (gate.counters.rejected, gate.counters.foreign + gate.counters.duplicates + gate.counters.echoes)
+        t0 = time.perf_counter()
+        msg = gate.admit(key, data, snap.run)
+        if msg is None:
+            stats.turned_away += gate.counters.rejected - before[0]
+            stats.other_runs_repeats_echoes += (gate.counters.foreign + gate.counters.duplicates
+                                                + gate.counters.echoes) - before[1]
+            continue
+        stats.admitted += 1
+        refused = brain.refusals.total() if receiver != COORDINATOR else sum(brain.rejected.values())
+        try:
+            brain.handle(msg)
+        except Exception as exc:  # what the runtime would contain; the fuzzer counts it as a crash
+            stats.crashes.append(f"{type(msg).__name__}: {type(exc).__name__}: {exc}"[:300])
+            brain = copy.deepcopy(original)
+        dt = time.perf_counter() - t0
+        stats.slowest = max(stats.slowest, dt)
+        if dt > 1.0:
+            stats.hangs.append(f"{type(msg).__name__} took {dt:.1f} s")
+        after = brain.refusals.total() if receiver != COORDINATOR else sum(brain.rejected.values())
+        stats.refused_by_brain += after - refused
+    return stats
