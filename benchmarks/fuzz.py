@@ -26,7 +26,7 @@ def main() -> int:
     ap.add_argument("--messages", type=int, default=100_000, help="per brain")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    logging.disable(logging.WARNING)
+    logging.disable(logging.CRITICAL)  # the faults it provokes are logged as errors: the table counts them
     bad = 0
     print(f"{'world':24} {'brain':22} {'fed':>8} {'admitted':>8} {'gate':>8} {'brain':>7} {'crashes':>7} "
           f"{'hangs':>5} {'slowest ms':>10} {'s':>6}")

@@ -26,7 +26,7 @@ from engine.metrics import run_metrics
 from engine.policies import POLICIES
 from engine.reservations import Trajectory
 from engine.results import AgentRecord, NegotiationRecord, RunResult, TaskEvent, TickRecord, ViolationRecord
-from engine.safety import Violation, check_tick, starving
+from engine.safety import check_tick, starving
 from engine.steps import STEP_ORDERS, Stage
 from engine.streams import make_streams
 from engine.tasks import TaskRecord, spawn_agents, spawn_task
@@ -341,11 +341,8 @@ class CoordinatorBrain:
         s, t, grid = self.s, self.s.tick, self.grid
         s.states = {a: st for a, st in s.states.items() if a in s.live}
         now = {a: (st.x, st.y, st.heading) for a, st in s.states.items()}
-        found = check_tick(grid, t, {a: p for a, p in s.poses.items() if a in s.live}, now)
-        for a, (x, y, _) in sorted(now.items()):
-            blocker = s.ghost_cells.get(grid.cell(x, y)) if grid.in_bounds(x, y) else None
-            if blocker is not None:  # ran into a stopped robot
-                found.append(Violation(t, "vertex", (blocker, a), (x, y)))
+        found = check_tick(grid, t, {a: p for a, p in s.poses.items() if a in s.live}, now,
+                           {grid.xy(c): a for c, a in s.ghost_cells.items()})
         for v in found:
             x, y = v.cell if v.cell else (-1, -1)
             rec = ViolationRecord(v.kind, list(v.agents), x, y)

@@ -143,6 +143,21 @@ class JournalWriter:
             self._fh.seek(truncate_to)
         self.path = path
 
+    @classmethod
+    def begin(cls, path: str, header: Header) -> JournalWriter:
+        """A new journal, its header written."""
+        w = cls(path)
+        w.write(header)
+        return w
+
+    @classmethod
+    def take_over(cls, path: str, resumed: Resumed) -> JournalWriter:
+        """The journal ``resumed`` was read from, for its next incarnation: a torn last line cut
+        off (a line after it would otherwise be glued to it) and the incarnation written."""
+        w = cls(path, truncate_to=resumed.good_bytes)
+        w.write(Incarnation(resumed.epoch))
+        return w
+
     def write(self, item: Header | Incarnation | Entry | Sealed) -> None:
         """One line, flushed (a killed process loses nothing written; ``fsync`` is left to the OS)."""
         self._fh.write(_encoder.encode(item) + b"\n")

@@ -9,7 +9,7 @@ import sys
 import time
 
 from coordinator.brain import CoordinatorBrain, Phase
-from coordinator.journal import Header, Incarnation, JournalWriter, Resumed, Sealed
+from coordinator.journal import Header, JournalWriter, Resumed, Sealed
 from engine.config import SimConfig
 from engine.results import RunResult
 from protocol import keys
@@ -56,12 +56,8 @@ class CoordinatorRuntime:
         self.brain.journaling = journal_path is not None
         self._journal_file: JournalWriter | None = None
         if journal_path is not None:
-            if resume is None:
-                self._journal_file = JournalWriter(journal_path)
-                self._journal_file.write(Header(run_id, world, config.to_dict()))
-            else:
-                self._journal_file = JournalWriter(journal_path, truncate_to=resume.good_bytes)
-                self._journal_file.write(Incarnation(resume.epoch))
+            self._journal_file = (JournalWriter.begin(journal_path, Header(run_id, world, config.to_dict()))
+                                  if resume is None else JournalWriter.take_over(journal_path, resume))
         self._events = open(events_path, "w", encoding="utf-8") if events_path else None
         if self._events is not None:
             # a resumed run's event record starts again from the journal: nothing recorded is lost

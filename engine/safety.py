@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from engine.grid import Grid
@@ -27,12 +28,14 @@ def _on(grid: Grid, x: int, y: int, heading: int) -> bool:
 
 
 def check_tick(grid: Grid, tick: int, before: dict[int, tuple[int, int, int]],
-               after: dict[int, tuple[int, int, int]]) -> list[Violation]:
+               after: dict[int, tuple[int, int, int]],
+               stopped: Mapping[tuple[int, int], int] | None = None) -> list[Violation]:
     """Vertex and swap conflicts, illegal moves and positions off the grid, from two snapshots.
 
     Poses are (x, y, heading); a move is legal when some action leads from the pose before to
     the pose after (:meth:`Grid.move`). Agents missing from ``before`` are only checked for
-    vertex conflicts and bounds.
+    vertex conflicts and bounds. ``stopped`` maps the cells stopped robots block to their ids:
+    a robot on one of them has run into a stopped robot (a vertex conflict).
     """
     out: list[Violation] = []
     seen: dict[tuple[int, int], int] = {}
@@ -43,6 +46,8 @@ def check_tick(grid: Grid, tick: int, before: dict[int, tuple[int, int, int]],
         if not on_grid:
             out.append(Violation(tick, "out_of_grid", (aid,), (x, y)))
         other = seen.get((x, y))
+        if stopped and (x, y) in stopped:
+            out.append(Violation(tick, "vertex", (stopped[(x, y)], aid), (x, y)))
         if other is not None:
             out.append(Violation(tick, "vertex", (other, aid), (x, y)))
         else:

@@ -79,9 +79,9 @@ class Refusals:
 
 def problem(msg: m.Message, world: World | None, receiver: int | None, broadcast: bool | None = None
             ) -> tuple[str, str] | None:
-    """(reason, detail) if ``msg`` does not fit the world, else None. ``receiver``: who the
-    message must be addressed to (None: anyone, for a process that overhears); ``broadcast``:
-    whether it came on a broadcast key (None: not known, for a query's answer)."""
+    """(reason, detail) if ``msg`` does not fit the world, else None. ``receiver``: the process
+    the key it came on addresses (None: a broadcast or a query's answer); ``broadcast``: whether
+    it came on a broadcast key (None: not known, for a query's answer)."""
     kind = type(msg)
     sender = msg.sender
     if sender == COORDINATOR:
@@ -93,7 +93,7 @@ def problem(msg: m.Message, world: World | None, receiver: int | None, broadcast
         return "channel", f"{kind.__name__} came on a {'broadcast' if broadcast else 'direct'} key"
     if not (0 <= msg.seq < 2 ** 62) or not (0 <= msg.tick < _BIG):
         return "header", f"tick {msg.tick}, sequence {msg.seq}"
-    if kind in ADDRESSED and receiver is not None and msg.to != receiver:
+    if kind in ADDRESSED and ((receiver is not None and msg.to != receiver) or msg.to == sender):
         return "address", f"addressed to {msg.to}"
     if world is None:
         return None  # the run is not known yet: the rest is checked once it is
@@ -214,18 +214,18 @@ def _plan_done(msg: m.PlanDone, w: World) -> str | None:
 
 
 def _offer(msg: m.Offer, w: World) -> str | None:
-    return _first(_count(msg.round, w.rounds, "round"), _actions(w, msg.actions), _delta(w, msg.delta_i, "Δi"),
-                  _number(msg.balance, w.balance, "balance"), _versions(w, msg.versions),
+    return _first(_agent(w, msg.to), _count(msg.round, w.rounds, "round"), _actions(w, msg.actions),
+                  _delta(w, msg.delta_i, "Δi"), _number(msg.balance, w.balance, "balance"), _versions(w, msg.versions),
                   _count(msg.expect, 4 * w.agents * w.rounds + 16, "expect"))
 
 
 def _bid(msg: m.Bid, w: World) -> str | None:
-    return _first(_count(msg.round, w.rounds, "round"), _delta(w, msg.delta_j, "Δj"),
+    return _first(_agent(w, msg.to), _count(msg.round, w.rounds, "round"), _delta(w, msg.delta_j, "Δj"),
                   _actions(w, msg.alternative), _number(msg.balance, w.balance, "balance"))
 
 
 def _decision(msg: m.Decision, w: World) -> str | None:
-    return _first(_count(msg.round, w.rounds, "round"), _count(msg.version, _BIG, "version"),
+    return _first(_agent(w, msg.to), _count(msg.round, w.rounds, "round"), _count(msg.version, _BIG, "version"),
                   _number(msg.payment, w.delta, "payment"))
 
 
@@ -259,7 +259,7 @@ _FIELDS = {
     m.Offer: _offer,
     m.Bid: _bid,
     m.Decision: _decision,
-    m.Restore: lambda msg, w: _first(_count(msg.version, _BIG, "version"), _actions(w, msg.actions)),
+    m.Restore: lambda msg, w: _first(_agent(w, msg.to), _count(msg.version, _BIG, "version"), _actions(w, msg.actions)),
     m.Levy: _levy,
     m.Gone: _gone,
     m.Freeze: lambda msg, w: None,

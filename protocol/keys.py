@@ -82,6 +82,14 @@ def sender_of(world: str, key: str) -> int | None:
     return pid_of(key[len(head):].split("/", 1)[0])
 
 
+def receiver_of(world: str, key: str) -> int | None:
+    """The process a direct key of this world addresses (None: a broadcast, or not one of ours)."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[:2] != ["karma", world] or parts[3] != "to":
+        return None
+    return pid_of(parts[4])
+
+
 def events(world: str) -> str:
     """The coordinator's per-tick event records."""
     return f"{prefix(world, COORDINATOR_NAME)}/events"

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from protocol import keys
-from protocol.checks import Refusals, World, problem
+from protocol.checks import ADDRESSED, Refusals, World, problem
 from protocol.codec import ProtocolError, decode, encode
 from protocol.messages import Message
 
@@ -165,7 +165,6 @@ class Gate:
         self.dims: World | None = None  # the run's dimensions, once known: messages must fit them
         self.dedup = Dedup()
         self.own: dict[bytes, None] = {}  # digests of what this process sent lately (its echoes)
-        self._mine = f"/to/{keys.identity(me)}"
 
     def sent(self, data: bytes) -> None:
         """Remember a message this process sent (its echo is no forgery)."""
@@ -201,7 +200,10 @@ class Gate:
             c.duplicates += 1
             return None
         broadcast = None if key.endswith("/traj") or key.endswith("/start") else key.endswith("/all")
-        receiver = self.me if key.endswith(self._mine) else None
+        receiver = keys.receiver_of(self.world, key)
+        if receiver is not None and receiver != self.me and type(msg) not in ADDRESSED:
+            # only negotiations are overheard (by the coordinator): anything else on another's key is not for this one
+            return self.refuse(kind, msg.sender, "address", f"it came on {key}")
         bad = problem(msg, self.dims, receiver, broadcast)
         if bad is not None:
             return self.refuse(kind, msg.sender, *bad)

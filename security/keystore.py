@@ -1,14 +1,20 @@
 """A world's keystore, in the spirit of ROS 2's ``sros2``: a certificate authority, one enclave
-(certificate and private key) per process, and the access-control rules of the world's hub.
+per process, and the access-control rules of the world.
 
 Layout of a keystore folder::
 
     world.json                the world's name, its number of agents, the identities
     ca.pem                    the certificate authority (every process trusts it)
-    private/ca.key.pem        the CA's key (only to issue more certificates)
-    enclaves/<identity>/      cert.pem and key.pem of one process
+    private/ca.key.pem        the CA's key (only to issue certificates: never deployed)
     acl.json                  the hub's access_control configuration
     mesh-acl.json             every peer's, for a world that meshes
+    enclaves/<identity>/      everything one process needs, and nothing of anyone else's:
+        cert.pem, key.pem     its certificate and private key
+        ca.pem, acl.json, mesh-acl.json, world.json (naming the identity)
+
+``--keystore`` takes the whole keystore (on a machine that runs the whole world) or one
+enclave folder (a deployment: docker-compose.yml mounts each service's enclave only, so that a
+compromised robot holds no one else's key and cannot issue certificates).
 
 An identity is the common name of a certificate and the chunk of every key that process
 writes (:mod:`protocol.keys`): ``coordinator``, ``agent-<k>``, ``viewer`` and ``hub``. Keys are
@@ -40,11 +46,12 @@ class KeystoreError(ValueError):
 
 @dataclass(frozen=True)
 class Keystore:
-    """A keystore on disk."""
+    """A keystore on disk: a whole one, or one identity's enclave (``only`` names it)."""
 
     root: Path
     world: str
     agents: int
+    only: str | None = None
 
     @property
     def ca(self) -> Path:
@@ -63,7 +70,9 @@ class Keystore:
 
     def enclave(self, identity: str) -> tuple[Path, Path]:
         """(certificate, private key) of one identity."""
-        d = self.root / "enclaves" / identity
+        if self.only is not None and identity != self.only:
+            raise KeystoreError(f"{self.root} is the enclave of {self.only!r}, not of {identity!r}")
+        d = self.root if self.only is not None else self.root / "enclaves" / identity
         cert, key = d / "cert.pem", d / "key.pem"
         if not (cert.is_file() and key.is_file()):
             raise KeystoreError(f"the keystore {self.root} has no enclave for {identity!r}")
@@ -71,16 +80,20 @@ class Keystore:
 
     def identities(self) -> list[str]:
         """Every identity with an enclave."""
+        if self.only is not None:
+            return [self.only]
         return sorted(p.name for p in (self.root / "enclaves").iterdir() if p.is_dir())
 
 
 def load(root: str | os.PathLike) -> Keystore:
-    """A keystore made by :func:`create` (KeystoreError if it is not one)."""
+    """A keystore or an enclave made by :func:`create` (KeystoreError if it is neither)."""
     root = Path(root)
     try:
         meta = json.loads((root / "world.json").read_text(encoding="utf-8"))
-        store = Keystore(root, keys.check_world(meta["world"]), int(meta["agents"]))
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+        only = meta.get("identity")
+        store = Keystore(root, keys.check_world(meta["world"]), int(meta["agents"]),
+                         None if only is None else str(only))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise KeystoreError(f"{root} is not a karma keystore ({exc})") from None
     if not store.ca.is_file() or not store.acl.is_file():
         raise KeystoreError(f"the keystore {root} lacks its CA or its access-control file")
@@ -111,10 +124,14 @@ def create(root: str | os.PathLike, world: str, agents: int, hosts: tuple[str, .
                                        content_commitment=False, key_encipherment=False, data_encipherment=False,
                                        key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
           .sign(ca_key, hashes.SHA256()))
-    _write(root / "ca.pem", ca.public_bytes(_pem()))
-    _write(root / "private" / "ca.key.pem", _key_bytes(ca_key), private=True)
     names = [keys.HUB_NAME, keys.COORDINATOR_NAME] + [keys.identity(a) for a in range(1, agents + 1)]
     names += [keys.VIEWER_NAME if v == 0 else f"{keys.VIEWER_NAME}-{v + 1}" for v in range(viewers)]
+    shared = {"ca.pem": ca.public_bytes(_pem()),
+              "acl.json": json.dumps(access_control(world, agents, viewers), indent=1).encode(),
+              "mesh-acl.json": json.dumps(mesh_control(world, agents, viewers), indent=1).encode()}
+    for file, data in shared.items():
+        _write(root / file, data)
+    _write(root / "private" / "ca.key.pem", _key_bytes(ca_key), private=True)
     for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
         alt = [x509.DNSName(name)] + [_san(h) for h in hosts]
@@ -130,8 +147,9 @@ def create(root: str | os.PathLike, world: str, agents: int, hosts: tuple[str, .
         d = root / "enclaves" / name
         _write(d / "cert.pem", cert.public_bytes(_pem()))
         _write(d / "key.pem", _key_bytes(key), private=True)
-    _write(root / "acl.json", json.dumps(access_control(world, agents, viewers), indent=1).encode())
-    _write(root / "mesh-acl.json", json.dumps(mesh_control(world, agents, viewers), indent=1).encode())
+        for file, data in shared.items():
+            _write(d / file, data)
+        _write(d / "world.json", json.dumps({"world": world, "agents": agents, "identity": name}, indent=1).encode())
     _write(root / "world.json", json.dumps({"world": world, "agents": agents, "identities": names}, indent=1).encode())
     return Keystore(root, world, agents)
 

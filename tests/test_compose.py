@@ -53,6 +53,18 @@ def test_the_world_is_secured_by_default():
     assert compose_config("--profile", "viz")["viewer"]["build"]["target"] == "viewer"
 
 
+def test_each_service_holds_its_own_enclave_and_nothing_else_of_the_keystore():
+    services = compose_config("--profile", "viz")
+    for name, svc in services.items():
+        mounts = [v for v in svc.get("volumes", []) if v.get("source") == "keys"]
+        if name == "keys":
+            continue
+        identity = {"coordinator": "coordinator", "hub": "hub", "viewer": "viewer"}.get(name, name)
+        # no one else's private key and not the CA's: a compromised robot cannot speak for another
+        assert [(v["target"], v.get("read_only"), v.get("volume", {}).get("subpath")) for v in mounts] == \
+            [("/keys", True, f"enclaves/{identity}")], name
+
+
 def runtime_stage() -> tuple[list[tuple[list[str], str]], list[str]]:
     """The COPY lines (sources, destination) and RUN commands of the Dockerfile's first stage."""
     copies, runs, stage = [], [], 0
@@ -103,23 +115,31 @@ def test_every_service_runs_from_the_image_install_secured(image, tmp_path):
     keys, results = tmp_path / "keys", tmp_path / "results"
     results.mkdir()
 
-    def local(cmd: list[str]) -> list[str]:
-        out = [str(image / cmd[0])]
-        for arg in cmd[1:]:
-            for a, b in (("tls/hub:7447", f"tls/127.0.0.1:{port}"), ("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}"),
-                         ("/results", str(results)), ("/keys", str(keys))):
+    def local(name: str) -> list[str]:
+        """A service's command as a local process, its mounts mapped to folders here."""
+        svc = services[name]
+        mounts = {"/results": str(results)}
+        for v in svc.get("volumes", []):
+            if v.get("source") == "keys":
+                mounts[v["target"]] = str(keys / v.get("volume", {}).get("subpath", ""))
+        out = [str(image / svc["command"][0])]
+        for arg in svc["command"][1:]:
+            for a, b in (("tls/hub:7447", f"tls/127.0.0.1:{port}"), ("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")):
                 arg = arg.replace(a, b)
+            for target, here in mounts.items():
+                if arg == target or arg.startswith(target + "/"):
+                    arg = here + arg[len(target):]
             out.append(arg)
         return out
 
-    subprocess.run(local(services["keys"]["command"]), check=True, capture_output=True)
-    assert subprocess.run(local(services["keys"]["command"]), capture_output=True).returncode == 0  # kept
+    subprocess.run(local("keys"), check=True, capture_output=True)
+    assert subprocess.run(local("keys"), capture_output=True).returncode == 0  # kept
     w = World()
     try:
-        wait_for_port(port, w.start(local(services["hub"]["command"])))
-        coord = w.start(local(services["coordinator"]["command"]))
+        wait_for_port(port, w.start(local("hub")))
+        coord = w.start(local("coordinator"))
         for name in sorted(s for s in services if s.startswith("agent-")):
-            w.start(local(services[name]["command"]))
+            w.start(local(name))
         assert coord.wait(timeout=120) == 0
     finally:
         w.stop()

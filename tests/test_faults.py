@@ -14,6 +14,8 @@ import pytest
 from cli.options import config_to_args
 from coordinator.demo import World, command, free_port, wait_for_port
 from engine.config import SimConfig
+from engine.grid import grid_of
+from protocol import messages as m
 from sim.run import simulate
 
 
@@ -43,6 +45,78 @@ def test_stopped_agents_block_their_cells_and_the_rest_goes_on(policy, seed):
     assert {e.agent for _, e in kinds(r.records, "returned")} <= {3, 7}
     assert all(a.agent not in (3, 7) for rec in r.records if rec.tick >= 60 for a in rec.agents)
     assert r.lost_tasks == len(kinds(r.records, "lost"))
+
+
+def _held_before(records, tick: int, agent: int) -> dict[int, str]:
+    """The tasks an agent held just before ``tick``: each "assigned" (driving to it) or "picked"."""
+    held: dict[int, str] = {}
+    for rec in records:
+        if rec.tick >= tick:
+            break
+        for e in rec.tasks:
+            if e.kind == "assigned" and e.agent == agent:
+                held[e.task] = "assigned"
+            elif e.kind == "picked" and e.task in held:
+                held[e.task] = "picked"
+            elif e.kind in ("delivered", "returned", "lost", "cancelled"):
+                held.pop(e.task, None)
+    return held
+
+
+def test_a_stopped_agents_carried_task_is_lost_and_the_one_it_drove_to_goes_back():
+    seen = set()
+    for policy in ["token_passing", "karma"]:
+        for seed in range(41, 46):
+            r = simulate(SimConfig(policy=policy, grid=5, agents=10, ticks=100, seed=seed), stops={30: [3], 60: [7]})
+            for tick, agent in ((30, 3), (60, 7)):
+                for task, how in _held_before(r.records, tick, agent).items():
+                    first = next((rec.tick, e.kind, e.agent) for rec in r.records if rec.tick >= tick
+                                 for e in rec.tasks if e.task == task)
+                    assert first == (tick, "lost" if how == "picked" else "returned", agent), (policy, seed, task)
+                    seen.add(how)
+            assert r.lost_tasks == len(kinds(r.records, "lost"))
+    assert seen == {"assigned", "picked"}
+
+
+class _Gones:
+    """A sink that keeps every Gone and each agent's last committed route before it."""
+
+    def __init__(self) -> None:
+        self.routes, self.gones, self.poses = {}, [], {}
+
+    def on_message(self, msg) -> None:
+        if isinstance(msg, m.Trajectory):
+            self.routes[msg.agent] = msg
+        elif isinstance(msg, m.Gone):
+            others = {p for a, p in self.poses.items() if a != msg.agent}
+            self.gones.append((msg, self.routes.get(msg.agent), others))
+
+    def on_record(self, record) -> None:
+        self.poses = {a.agent: (a.x, a.y) for a in record.agents}
+
+    def finish(self) -> None:
+        pass
+
+
+def test_a_stopped_robot_blocks_its_cell_and_the_next_cell_of_its_route():
+    moving = 0
+    for seed in range(41, 46):
+        cfg, sink = SimConfig(policy="karma", grid=5, agents=10, ticks=70, seed=seed), _Gones()
+        grid = grid_of(cfg.size)
+        simulate(cfg, sink=sink, stops={30: [3], 60: [7]})
+        for (gone, route, others), tick in zip(sink.gones, (30, 60)):
+            cells = [tuple(c) for c in gone.cells]
+            visited, _ = grid.replay(grid.cell(route.x, route.y), route.heading, route.actions)
+            path = [grid.xy(c) for c in visited]
+            k = min(max(tick - 1 - route.t0, 0), len(path) - 1)  # where its route had it when last seen
+            assert path[k] == cells[0]
+            # the next cell is blocked too, unless another robot stands there
+            if k + 1 < len(path) and path[k + 1] != cells[0] and path[k + 1] not in others:
+                assert cells[1:] == [path[k + 1]], (seed, gone)
+                moving += 1
+            else:
+                assert cells[1:] == []
+    assert moving >= 3
 
 
 def _start_world(tmp_path: Path, cfg: SimConfig, world: str, coord_extra=(), agent_extra=None):

@@ -149,14 +149,28 @@ def test_journal_round_trip_and_a_torn_last_line(tmp_path):
     w.close()
     got = load(str(path))
     assert got.header.run == "r1" and got.epoch == 2 and got.entries == []
+    intact = path.read_bytes()
     with open(path, "ab") as fh:
-        fh.write(b'{"type":"entry","record":{"tick":1,')  # a crash in the middle of a write
+        fh.write(b'{"type":"entry","record":{"tick":1,"order":[],"agents":[]')  # a crash in the middle of a write
     got = load(str(path))
-    assert got.entries == [] and got.good_bytes < path.stat().st_size
-    w = JournalWriter(str(path), truncate_to=got.good_bytes)
-    w.write(Incarnation(2))
-    w.close()
+    assert got.entries == [] and got.good_bytes == len(intact)
+    JournalWriter.take_over(str(path), got).close()
+    # the torn tail is gone: the new incarnation's line follows the intact part directly
+    assert path.read_bytes() == intact + b'{"type":"incarnation","epoch":2}\n'
     assert load(str(path)).epoch == 3
+
+
+def test_a_last_line_without_its_newline_is_torn_even_if_it_parses(tmp_path):
+    path = tmp_path / "j.jsonl"
+    JournalWriter.begin(str(path), Header("r1", "w", {})).close()
+    intact = path.read_bytes()
+    with open(path, "ab") as fh:
+        fh.write(b'{"type":"incarnation","epoch":7}')  # complete JSON, but the write may have been cut
+    got = load(str(path))
+    assert got.epoch == 1 and got.good_bytes == len(intact)
+    with open(path, "ab") as fh:
+        fh.write(b"\n")
+    assert load(str(path)).epoch == 8
 
 
 @pytest.mark.parametrize("content, error", [

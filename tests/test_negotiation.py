@@ -66,6 +66,20 @@ def test_karma(sides, tau, coin, expected):
     assert karma(sides, Terms(tau), coin).other_yields is expected
 
 
+@pytest.mark.parametrize("di, dj, delta, coin, expected", [
+    (5, 3, 1.0, never, True),     # 5 − 3 = 2 > δ = 1: j yields
+    (4, 3, 2.0, never, False),    # 1 < δ = 2: i yields although its cost is higher
+    (5, 3, 2.0, heads, True),     # 2 = δ: the coin
+    (5, 3, 2.0, tails, False),
+    (3, 4, -2.0, never, True),    # −1 > δ = −2: j yields although its cost is higher
+    (3, 6, -2.0, never, False),   # −3 < −2
+    (3, 5, -2.0, tails, False),   # −2 = δ: the coin
+])
+def test_karma_compares_the_adjusted_difference_with_the_threshold(di, dj, delta, coin, expected):
+    out = karma(S(di, dj), Terms(0.15, delta), coin)
+    assert out.other_yields is expected and (out.coin is None) == (coin is never)
+
+
 def test_karma_with_tau_zero_is_utilitarian_everywhere():
     for di in (-2, 0, 1, 5, INF):
         for dj in (-1, 0, 2, 5):

@@ -6,8 +6,12 @@ import msgspec
 import pytest
 
 from engine.results import NegotiationRecord
+from protocol import keys
 from protocol import messages as m
+from protocol.checks import Refusals
 from protocol.codec import ProtocolError, decode, encode
+from protocol.messages import PROTOCOL_VERSION
+from protocol.transport import Counters, Gate
 
 SAMPLES = [
     m.Start(tick=0, sender=0, config={"grid": 5}, poses=[m.AgentPose(1, 2, 3, 1)]),
@@ -47,7 +51,67 @@ def test_malformed_input_raises_the_one_protocol_error(data):
         decode(data)
 
 
-def test_another_protocol_version_is_rejected():
-    data = msgspec.msgpack.encode({"type": "Tick", "tick": 1, "sender": 0, "v": 99})
+@pytest.mark.parametrize("version", [0, PROTOCOL_VERSION - 1, PROTOCOL_VERSION + 1, 99])
+def test_another_protocol_version_is_rejected(version):
+    data = msgspec.msgpack.encode({"type": "Tick", "tick": 1, "sender": 0, "v": version})
     with pytest.raises(ProtocolError, match="version"):
         decode(data)
+    assert decode(msgspec.msgpack.encode({"type": "Tick", "tick": 1, "sender": 0, "v": PROTOCOL_VERSION})).tick == 1
+
+
+def _gate(me: int = 2):
+    return Gate("w", me, Counters(), Refusals(f"agent-{me}"))
+
+
+def test_the_gate_lets_a_message_through_once():
+    gate = _gate()
+    msg = m.Tick(tick=4, sender=0, run="r1", seq=9)
+    data, key = encode(msg), keys.outbox("w", 0, m.ALL)
+    assert gate.admit(key, data, "r1") == msg
+    assert gate.admit(key, data, "r1") is None  # the same bytes again: a repeat
+    assert gate.counters.duplicates == 1
+    # another message that merely reuses the number is no repeat (a forger cannot silence real ones)
+    other = m.Tick(tick=5, sender=0, run="r1", seq=9)
+    assert gate.admit(key, encode(other), "r1") == other
+    assert gate.counters.by_type == {"Tick": 2} and gate.counters.rejected == 0
+
+
+def test_the_gate_drops_other_runs_and_refuses_what_the_key_contradicts():
+    gate = _gate()
+    tick = m.Tick(tick=4, sender=0, run="r1", seq=9)
+    assert gate.admit(keys.outbox("w", 0, m.ALL), encode(tick), "r2") is None
+    assert gate.counters.foreign == 1 and gate.counters.rejected == 0
+    # the coordinator's Tick on agent 3's key: agent 3 speaking in the coordinator's name
+    assert gate.admit(keys.outbox("w", 3, m.ALL), encode(tick), "r1") is None
+    assert gate.counters.rejected == 1 and "key" in next(iter(gate.refusals.counts))
+    assert gate.admit(keys.outbox("w", 0, m.ALL), b"\x00garbage", "r1") is None
+    assert gate.counters.rejected == 2
+
+
+def test_the_gate_tells_its_own_echo_from_a_message_forged_in_its_name():
+    gate = _gate(me=2)
+    mine = m.Report(tick=9, sender=2, run="r1", seq=4, astar_calls=1, balance=3.0)
+    data, key = encode(mine), keys.outbox("w", 2, m.ALL)
+    gate.sent(data)
+    assert gate.admit(key, data, "r1") is None and gate.counters.echoes == 1
+    forged = m.Report(tick=9, sender=2, run="r1", seq=5, astar_calls=1, balance=1e6)
+    assert gate.admit(key, encode(forged), "r1") is None
+    assert gate.counters.rejected == 1 and "impersonation" in next(iter(gate.refusals.counts))
+
+
+def test_the_gate_refuses_what_was_meant_for_another_unless_it_overhears_a_negotiation():
+    coord = _gate(me=m.COORDINATOR)
+    state = m.State(tick=4, sender=2, run="r1", seq=3, x=1, y=1, heading=0, status=0, task=None, remaining=0,
+                    balance=1.0, version=1, at_delivery=False, picked=None, min_task=0, astar_calls=0)
+    assert coord.admit(keys.outbox("w", 2, 3), encode(state), "r1") is None  # a State to agent 3?
+    assert "address" in next(iter(coord.refusals.counts))
+    bid = m.Bid(tick=4, sender=2, run="r1", seq=4, to=3, round=1, delta_j=1, has_alternative=True,
+                alternative=[0], idle=False, balance=1.0)
+    assert coord.admit(keys.outbox("w", 2, 3), encode(bid), "r1") == bid  # the coordinator overhears bids
+    wrong = m.Bid(tick=4, sender=2, run="r1", seq=5, to=4, round=1, delta_j=1, has_alternative=True,
+                  alternative=[0], idle=False, balance=1.0)
+    assert coord.admit(keys.outbox("w", 2, 3), encode(wrong), "r1") is None  # to 4, on the key to 3
+    selfish = m.Bid(tick=4, sender=2, run="r1", seq=6, to=2, round=1, delta_j=1, has_alternative=True,
+                    alternative=[0], idle=False, balance=1.0)
+    assert coord.admit(keys.outbox("w", 2, 2), encode(selfish), "r1") is None
+    assert coord.counters.rejected == 3

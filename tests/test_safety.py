@@ -23,6 +23,20 @@ def test_checker_reports_each_kind_as_data():
     assert v.kind == "vertex" and v.agents == (1, 2)
 
 
+@pytest.mark.parametrize("pose", [(5, 2, 0), (2, 5, 1), (-1, 2, 2), (2, -1, 3), (2, 2, 4), (2, 2, -1)])
+def test_a_pose_just_off_the_grid_is_out_of_it(pose):
+    # the last row and column are on the grid, one further is not
+    assert check_tick(Grid(5), 1, {}, {1: (4, 4, 0), 2: (0, 0, 3)}) == []
+    assert [v.kind for v in check_tick(Grid(5), 1, {}, {1: pose})] == ["out_of_grid"]
+
+
+def test_running_into_a_stopped_robot_is_a_vertex_conflict():
+    stopped = {(2, 2): 7}
+    (v,) = check_tick(Grid(5), 3, {1: (2, 1, 0)}, {1: (2, 2, 0)}, stopped)
+    assert (v.kind, v.agents, v.cell) == ("vertex", (7, 1), (2, 2))
+    assert check_tick(Grid(5), 3, {1: (2, 1, 0)}, {1: (2, 1, 0)}, stopped) == []
+
+
 def _unsafe(configs, jobs=None):
     results = run_many(configs, jobs=jobs, progress=False)
     return [(r.config.policy, r.config.seed, r.violations[:2], r.starving) for r in results

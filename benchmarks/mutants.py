@@ -1,0 +1,133 @@
+"""Bugs that matter, planted one at a time: each must make the default test suite fail.
+
+Every mutant below is a one-line (or one-idea) bug that once passed the whole default suite
+(issue 10). The script copies the tracked tree into a scratch folder, plants one mutant, runs
+the default suite there (``pytest -x``, the scratch tree first on the path, so that the
+processes the tests start run the mutant too) and says whether a test caught it.
+
+    python benchmarks/mutants.py              # every mutant
+    python benchmarks/mutants.py dedup torn   # some of them
+    python benchmarks/mutants.py --list
+
+Exits 1 if a mutant survives. For the general mutation run over whole modules see
+benchmarks/mutation.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class Mutant(NamedTuple):
+    """A planted bug: in ``path``, each ``old`` text replaced by its ``new`` (exactly once each)."""
+
+    name: str
+    what: str
+    path: str
+    edits: tuple[tuple[str, str], ...]
+
+
+MUTANTS = [
+    Mutant("carried-returned", "a carried task of a stopped agent reported as returned instead of lost",
+           "coordinator/brain.py", (("            if task.picked is None:\n                task.agent, task.assigned",
+                                     "            if True:\n                task.agent, task.assigned"),)),
+    Mutant("next-cell", "a stopped robot's next route cell not blocked",
+           "coordinator/brain.py", (("                cells.append(tr.cells[k + 1])", "                pass"),)),
+    Mutant("ghost-collision", "a collision with a stopped robot no longer reported",
+           "engine/safety.py", (("        if stopped and (x, y) in stopped:", "        if False:"),)),
+    Mutant("bound", "the safety bound off by one (< size → <= size)",
+           "engine/safety.py", (("0 <= x < size and 0 <= y < size", "0 <= x <= size and 0 <= y <= size"),)),
+    Mutant("old-version", "the codec accepting older protocol versions",
+           "protocol/codec.py", (("    if msg.v != PROTOCOL_VERSION:", "    if msg.v > PROTOCOL_VERSION:"),)),
+    Mutant("foreign-run", "the foreign-run filter removed",
+           "protocol/transport.py", (("        if run is not None and msg.run != run:", "        if False:"),)),
+    Mutant("dedup", "duplicate detection disabled",
+           "protocol/transport.py", (("        if key in seen:\n            return False",
+                                      "        if False:\n            return False"),)),
+    Mutant("newline", "a journal line without its newline accepted",
+           "coordinator/journal.py", (("        if torn:\n            break  # complete JSON",
+                                       "        if False:\n            break  # complete JSON"),)),
+    Mutant("torn", "the torn tail not cut on resume",
+           "coordinator/journal.py", (("            self._fh.truncate(truncate_to)\n", ""),)),
+    Mutant("threshold", "the Karma decision threshold's sign flipped",
+           "engine/policies.py", (("    if diff > terms.threshold:", "    if diff > -terms.threshold:"),
+                                  ("    if diff < terms.threshold:", "    if diff < -terms.threshold:"))),
+]
+
+
+def tracked(root: Path) -> list[str]:
+    """The files git tracks (what a fresh clone has), or everything but caches if not a checkout."""
+    try:
+        out = subprocess.run(["git", "ls-files", "-z"], cwd=root, check=True, capture_output=True).stdout
+        return [p for p in out.decode().split("\0") if p]
+    except (OSError, subprocess.CalledProcessError):
+        skip = {".venv", ".git", "__pycache__", ".pytest_cache"}
+        return [str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and not skip & set(p.parts)]
+
+
+def plant(tree: Path, mutant: Mutant) -> None:
+    """Apply a mutant's edits; each old text must occur exactly once (else the list is stale)."""
+    path = tree / mutant.path
+    text = path.read_text()
+    for old, new in mutant.edits:
+        if text.count(old) != 1:
+            raise SystemExit(f"mutant {mutant.name}: {old!r} occurs {text.count(old)} times in {mutant.path}")
+        text = text.replace(old, new)
+    path.write_text(text)
+
+
+def caught(tree: Path, jobs: str, extra: list[str]) -> tuple[bool, str, float]:
+    """Run the default suite in ``tree``: whether it failed, the first failing test, seconds."""
+    env = dict(os.environ, PYTHONPATH=str(tree), PYTHONDONTWRITEBYTECODE="1")
+    t0 = time.monotonic()
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-n", jobs, *extra]
+    proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    failed = [line.split(" ", 1)[1].split(" - ")[0] for line in proc.stdout.splitlines()
+              if line.startswith(("FAILED ", "ERROR "))]
+    return proc.returncode != 0, (failed[0] if failed else ""), time.monotonic() - t0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*", help="mutants to plant (default: all)")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--jobs", default="2", help="pytest-xdist workers (default 2)")
+    ap.add_argument("--pytest", default="", help="extra pytest arguments, e.g. a test selection")
+    args = ap.parse_args()
+    if args.list:
+        for mu in MUTANTS:
+            print(f"{mu.name:18} {mu.what}")
+        return 0
+    unknown = set(args.names) - {mu.name for mu in MUTANTS}
+    if unknown:
+        ap.error(f"unknown mutants: {', '.join(sorted(unknown))} (see --list)")
+    chosen = [mu for mu in MUTANTS if not args.names or mu.name in args.names]
+    files = tracked(ROOT)
+    survivors = 0
+    print(f"{'mutant':18} {'caught':6} {'s':>6}  first failing test")
+    for mu in chosen:
+        with tempfile.TemporaryDirectory(prefix="karma-mutant-") as tmp:
+            tree = Path(tmp)
+            for rel in files:
+                (tree / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(ROOT / rel, tree / rel)
+            plant(tree, mu)
+            ok, first, secs = caught(tree, args.jobs, args.pytest.split())
+        survivors += not ok
+        print(f"{mu.name:18} {'yes' if ok else 'NO':6} {secs:6.0f}  {first or '-'}", flush=True)
+    print(f"{len(chosen) - survivors} of {len(chosen)} caught")
+    return 1 if survivors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
