@@ -9,8 +9,8 @@ processes the tests start run the mutant too) and says whether a test caught it.
     python benchmarks/mutants.py dedup torn   # some of them
     python benchmarks/mutants.py --list
 
-Exits 1 if a mutant survives. For the general mutation run over whole modules see
-benchmarks/mutation.py.
+Runs the unmutated tree first (it must pass). Exits 1 if a mutant survives, 2 if the
+baseline fails. For the general mutation run over whole modules see benchmarks/mutation.py.
 """
 
 from __future__ import annotations
@@ -75,6 +75,13 @@ def tracked(root: Path) -> list[str]:
         return [str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and not skip & set(p.parts)]
 
 
+def copy(files: list[str], tree: Path) -> None:
+    """Copy the tracked files into a scratch tree."""
+    for rel in files:
+        (tree / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / rel, tree / rel)
+
+
 def plant(tree: Path, mutant: Mutant) -> None:
     """Apply a mutant's edits; each old text must occur exactly once (else the list is stale)."""
     path = tree / mutant.path
@@ -94,6 +101,8 @@ def caught(tree: Path, jobs: str, extra: list[str]) -> tuple[bool, str, float]:
     proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     failed = [line.split(" ", 1)[1].split(" - ")[0] for line in proc.stdout.splitlines()
               if line.startswith(("FAILED ", "ERROR "))]
+    if proc.returncode != 0 and os.environ.get("MUTANTS_VERBOSE"):
+        print(proc.stdout[-6000:], file=sys.stderr)
     return proc.returncode != 0, (failed[0] if failed else ""), time.monotonic() - t0
 
 
@@ -103,6 +112,8 @@ def main() -> int:
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
     ap.add_argument("--jobs", default="2", help="pytest-xdist workers (default 2)")
     ap.add_argument("--pytest", default="", help="extra pytest arguments, e.g. a test selection")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="skip the unmutated run (which must pass, or no mutant's failure means anything)")
     args = ap.parse_args()
     if args.list:
         for mu in MUTANTS:
@@ -115,12 +126,19 @@ def main() -> int:
     files = tracked(ROOT)
     survivors = 0
     print(f"{'mutant':18} {'caught':6} {'s':>6}  first failing test")
+    if not args.no_baseline:
+        with tempfile.TemporaryDirectory(prefix="karma-mutant-") as tmp:
+            copy(files, Path(tmp))
+            failed, first, secs = caught(Path(tmp), args.jobs, args.pytest.split())
+        print(f"{'(none)':18} {'-':6} {secs:6.0f}  {first or '-'}", flush=True)
+        if failed:
+            print(f"the unmutated tree fails ({first or 'see pytest'}): fix that first "
+                  "(MUTANTS_VERBOSE=1 shows pytest's report)", file=sys.stderr)
+            return 2
     for mu in chosen:
         with tempfile.TemporaryDirectory(prefix="karma-mutant-") as tmp:
             tree = Path(tmp)
-            for rel in files:
-                (tree / rel).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(ROOT / rel, tree / rel)
+            copy(files, tree)
             plant(tree, mu)
             ok, first, secs = caught(tree, args.jobs, args.pytest.split())
         survivors += not ok

@@ -252,6 +252,8 @@ class CoordinatorBrain:
             return self._begin_tick(1)
         if self.phase is Phase.ROUTES:
             return self._next_tick()
+        if self.phase is Phase.STATES and msg.agent in self.s.states:
+            return self._states_complete()
         return []
 
     def _all_started(self) -> bool:
@@ -296,7 +298,7 @@ class CoordinatorBrain:
         return self._states_complete()
 
     def _states_complete(self) -> list[Envelope]:
-        if not self.s.live <= set(self.s.states):
+        if not self.s.live <= set(self.s.states) or self._routes_behind_states():
             return []
         out = self._audit_states() if self.auditor is not None else []
         if self._adopted:
@@ -305,6 +307,15 @@ class CoordinatorBrain:
         self._book_states()
         self.x.stages = list(self.order.stages)
         return out + self._advance()
+
+    def _routes_behind_states(self) -> list[int]:
+        """Agents whose State names a route the coordinator has not heard yet. An agent publishes
+        its route and then its State under different keys, which a network may reorder (after a
+        Freeze nothing else makes the tick wait for the route): the State is judged when its
+        route is here, or the agent is stopped when the phase times out."""
+        s = self.s
+        return [a for a in sorted(s.live) if a in s.states and a in s.trajectories
+                and s.states[a].version > s.trajectories[a].version]
 
     def _audit_states(self) -> list[Envelope]:
         """The last tick's Karma settled, then every State held to the agent's route, its task
@@ -560,7 +571,11 @@ class CoordinatorBrain:
         if self.phase is Phase.ROUTES:
             return self.routes_overdue()
         if self.phase is Phase.STATES:
-            late = sorted(s.live - set(s.states))
+            behind = self._routes_behind_states()
+            for a in behind:
+                log.error("agent %d reported route %d at tick %d, which it never published", a,
+                          s.states[a].version, s.tick)
+            late = sorted((s.live - set(s.states)) | set(behind))
         elif self.phase is Phase.ACKS:
             late = sorted({self.by_id[t].agent for t in x.assigned if t not in x.acks})
         elif self.phase is Phase.ENDING:

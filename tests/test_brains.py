@@ -112,7 +112,7 @@ def started():
 
 def state(sender, x, y, heading, tick=1, **kw):
     return msg(m.State, sender=sender, tick=tick, x=x, y=y, heading=heading, status=kw.pop("status", 0),
-               task=kw.pop("task", None), remaining=0, balance=20.0, version=1, **kw)
+               task=kw.pop("task", None), remaining=0, balance=20.0, version=kw.pop("version", 1), **kw)
 
 
 def test_messages_out_of_phase_are_counted_and_logged_once_per_sender_and_kind(caplog):
@@ -166,3 +166,21 @@ def test_the_step_order_is_a_table_of_stages(order, after_ack):
     assert [name for _, name in kinds(out)] == [after_ack]
     assert [s.value for s in c.order.stages] == (["close", "top up", "assign", "plan"] if order == "v2"
                                                  else ["plan", "top up", "assign", "close"])
+
+
+def test_a_state_that_overtakes_its_route_waits_for_it():
+    # after a Freeze an agent publishes its hold-still route (on its broadcast key) and then its
+    # State (on its key to the coordinator): a network may deliver the State first
+    c = started()
+    assert c.handle(state(1, 1, 1, 1, version=2)) == []
+    assert c.handle(state(2, 3, 3, 0)) == [] and c.phase is Phase.STATES  # route 2 of agent 1 not here yet
+    out = c.handle(msg(m.Trajectory, sender=1, tick=1, agent=1, version=2, t0=1, x=1, y=1, heading=1, actions=[]))
+    assert kinds(out) == [(1, "Assign")] and c.faults == [] and c.phase is Phase.ACKS
+
+
+def test_a_state_whose_route_never_comes_stops_its_agent_when_the_phase_times_out():
+    c = started()
+    c.handle(state(1, 1, 1, 1, version=2))
+    c.handle(state(2, 3, 3, 0))
+    out = c.overdue()
+    assert (ALL, "Gone") in kinds(out) and c.s.live == {2} and c.stalls == 1 and c.phase is not Phase.STATES

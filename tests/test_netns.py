@@ -67,6 +67,13 @@ def _wait_listening(ns: str, host: str, port: int, timeout: float = 20.0) -> Non
     raise AssertionError(f"nothing listens on {host}:{port} in {ns}")
 
 
+def _last_tick(events) -> int:
+    """The tick of the last complete line of a growing event record."""
+    text = events.read_text()
+    complete = text[:text.rfind("\n") + 1].splitlines()
+    return json.loads(complete[-1])["record"]["tick"]
+
+
 def test_a_cut_link_stops_one_agent_and_nothing_collides(namespaces, tmp_path):
     ns_a, ns_b, dev_b = namespaces
     cfg = SimConfig(policy="karma", grid=5, agents=8, ticks=120, seed=21)
@@ -94,8 +101,10 @@ def test_a_cut_link_stops_one_agent_and_nothing_collides(namespaces, tmp_path):
         while cut_at is None and time.monotonic() < deadline:
             lines = ev.read_text().splitlines() if ev.exists() else []
             if len(lines) >= 30:
-                cut_at = json.loads(lines[-1])["record"]["tick"]
                 sh("ip", "-n", ns_b, "link", "set", dev_b, "down")
+                # the tick by which the link is surely down (on a loaded machine ``ip`` can take
+                # longer than several ticks)
+                cut_at = _last_tick(ev)
             time.sleep(0.01)
         assert cut_at is not None, "the run did not get going"
         assert coord.wait(timeout=180) == 0
