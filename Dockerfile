@@ -15,6 +15,7 @@ COPY experiments ./experiments
 COPY viz ./viz
 COPY analyses ./analyses
 COPY reference ./reference
+COPY maps ./maps
 RUN pip install --no-cache-dir . && useradd --create-home karma && mkdir /keystore /keys /results && chown karma /keystore /keys /results
 USER karma
 CMD ["karma-sim"]

@@ -22,6 +22,8 @@ ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / ("python.exe" if os.name == "nt" else "python")
+#: the other simulator the embedding API is shown in (tests/test_fleet.py)
+POGEMA = "pogema==1.4.0"
 
 
 def ensure(extras: str) -> None:
@@ -38,6 +40,9 @@ def ensure(extras: str) -> None:
     print(f"dev.py: installing karma-dmapf[{extras}] into .venv", file=sys.stderr)
     subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
     subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "-e", f".[{extras}]"], cwd=ROOT, check=True)
+    if "pogema" in extras.split(","):
+        # POGEMA pins numpy <= 1.26 and an old pydantic that it does not need; it runs on ours
+        subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--no-deps", POGEMA], cwd=ROOT, check=True)
     stamp.touch()
 
 
@@ -52,7 +57,7 @@ def main(argv: list[str]) -> int:
     if cmd == "experiments":
         ensure("dev,viz")
         return subprocess.call([str(BIN / "karma-experiments"), *rest], cwd=ROOT)
-    ensure("dev,viz")
+    ensure("dev,viz,pogema")
     jobs = os.environ.get("KARMA_TEST_JOBS", str(max(1, min(os.cpu_count() or 1, 4))))
     return subprocess.call([str(PY), "-m", "pytest", "-n", jobs, "-q", *rest], cwd=ROOT)
 

@@ -17,8 +17,8 @@ import msgspec
 from engine import karma
 from engine.astar import min_time
 from engine.config import SimConfig
-from engine.grid import grid_of
-from engine.planning import Planner
+from engine.grid import grid_for
+from engine.planning import Planner, waypoint
 from engine.reservations import Trajectory as Traj
 from engine.reservations import TrajectoryView
 from engine.steps import STEP_ORDERS
@@ -60,12 +60,12 @@ class AgentBrain:
         self.id = agent_id
         self.config = config
         self.run = run
-        self.grid = grid_of(config.size)
+        self.grid = grid_for(config)
         self.view = view if view is not None else TrajectoryView(self.grid, config.depth)
         # In reference mode the simulator hands every brain the one shared generator.
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
         self.planner = Planner(self.grid, config.planning_horizon, config.max_iterations,
-                               exact=config.exact_planner)
+                               exact=config.exact_planner, wide_parking=config.make_way)
         self.rules = Rules.of(config)
         self.order = STEP_ORDERS[config.step_order]
         self.status = Status.IDLE
@@ -98,7 +98,10 @@ class AgentBrain:
         self._settled: set[tuple[int, int, int]] = set()
         self._gave_way: dict[tuple[int, int], tuple[int, ...]] = {}  # (tick, planner) -> the route given up
         self._levies: set[tuple[int, int, int]] = set()  # (tick, planner, round) of the levies taken
-        self._task_cells = frozenset(self.grid.task_cells)
+        if config.tasks == "lifelong":  # a goal is any free cell (a host may give any)
+            self._stations = (frozenset(self.grid.spawn_cells),) * 2
+        else:
+            self._stations = frozenset(self.grid.pickup_cells), frozenset(self.grid.delivery_cells)
         #: messages this brain turned away because they contradict what it knows
         self.refusals = Refusals(f"agent {agent_id}")
 
@@ -121,6 +124,16 @@ class AgentBrain:
         if self.status == Status.CARRY:
             return self.delivery
         return None
+
+    @property
+    def planning_goal(self) -> int | None:
+        """What this agent plans to now: its target, or a waypoint on the way to a target
+        beyond the planning horizon (:func:`engine.planning.waypoint`)."""
+        goal = self.target
+        if goal is None:
+            return None
+        cell, heading = self.view.pose(self.id)
+        return waypoint(self.grid, cell, heading, goal, self.config.planning_horizon)
 
     def cell(self) -> int:
         """Current cell."""
@@ -369,7 +382,7 @@ class AgentBrain:
             return self._refuse(msg, "busy", "an offer while this agent plans its own turn")
         if key in self._offers or key in self._settled:
             return self._refuse(msg, "repeat", f"a second offer for round {msg.round}")
-        bid = bid_for(self.view, self.planner, self.id, self.target, msg.sender, msg.actions,
+        bid = bid_for(self.view, self.planner, self.id, self.planning_goal, msg.sender, msg.actions,
                       self.status == Status.IDLE, self.balance)
         # the route this agent would give up (the simulator's shared view has changed by the decision)
         self._offers[key] = (msg, bid, self.view.remaining(self.id))
@@ -444,7 +457,7 @@ class AgentBrain:
         self._turn_key = ("turn", msg.index)
         self._turn_expect = dict(msg.expect)
         self._sent = Counter()
-        goal = self.target
+        goal = self.planning_goal
         if goal is None or self.view.remaining(self.id):
             return self._finish_turn(TurnOutcome(()))  # nothing to plan: a kept or leftover route
         self._turn = plan_turn(self.view, self.planner, self.streams, self.rules, self.id, goal, msg.tick,
@@ -561,7 +574,9 @@ def _vet_assign(brain: AgentBrain, msg: m.Assign) -> tuple[str, str] | None:
     if brain.status != Status.IDLE:
         return "busy", f"task {msg.task} while it drives task {brain.task}"
     pickup, delivery = brain.grid.cell(msg.pickup_x, msg.pickup_y), brain.grid.cell(msg.delivery_x, msg.delivery_y)
-    if pickup == delivery or pickup not in brain._task_cells or delivery not in brain._task_cells:
+    pickups, deliveries = brain._stations
+    same = pickup == delivery and brain.config.tasks == "delivery"  # a lifelong goal is both
+    if same or pickup not in pickups or delivery not in deliveries:
         return "cells", f"task cells {(msg.pickup_x, msg.pickup_y)}, {(msg.delivery_x, msg.delivery_y)}"
     return None
 

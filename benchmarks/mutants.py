@@ -46,7 +46,7 @@ MUTANTS = [
     Mutant("ghost-collision", "a collision with a stopped robot no longer reported",
            "engine/safety.py", (("        if stopped and (x, y) in stopped:", "        if False:"),)),
     Mutant("bound", "the safety bound off by one (< size → <= size)",
-           "engine/safety.py", (("0 <= x < size and 0 <= y < size", "0 <= x <= size and 0 <= y <= size"),)),
+           "engine/safety.py", (("0 <= x < width and 0 <= y < height", "0 <= x <= width and 0 <= y <= height"),)),
     Mutant("old-version", "the codec accepting older protocol versions",
            "protocol/codec.py", (("    if msg.v != PROTOCOL_VERSION:", "    if msg.v > PROTOCOL_VERSION:"),)),
     Mutant("foreign-run", "the foreign-run filter removed",

@@ -48,3 +48,25 @@ def check_writable(path: str | os.PathLike, what: str) -> None:
         raise InputFileError(f"cannot write {what} {path}: {exc.strerror or exc}") from None
     if not existed:
         os.unlink(path)
+
+
+def map_spec(value: str, base: str | os.PathLike | None = None) -> str:
+    """What a configuration's ``map`` holds for a user's ``--map``/``map =``: '' or a built-in
+    name as given, a map file (relative to ``base``) as its text, checked, so that a bad map is
+    one line naming the problem; text already read passes through."""
+    from engine.maps import BUILTIN, MapError, parse
+
+    if not value or value in BUILTIN:
+        return value
+    if "\n" in value:
+        text, name = value, "map"
+    else:
+        path = os.path.join(base, value) if base is not None and not os.path.isabs(value) else value
+        if not os.path.exists(path):
+            raise InputFileError(f"map {value!r} is neither a built-in map ({', '.join(BUILTIN)}) nor a file")
+        text, name = read_text(path, "map file"), str(path)
+    try:
+        parse(text, name)
+    except MapError as exc:
+        raise InputFileError(str(exc)) from None
+    return text

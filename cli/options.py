@@ -12,6 +12,7 @@ import sys
 import typing
 from dataclasses import fields
 
+from cli.files import InputFileError, map_spec
 from engine.config import FIELD_HELP, SimConfig
 from protocol.keys import check_world
 
@@ -96,13 +97,33 @@ def is_loopback(endpoint_text: str) -> bool:
 
 def _option_type(name: str):
     """The argparse type of a SimConfig field, read from its annotation."""
+    if name == "map":
+        return _map_option
     hint = typing.get_type_hints(SimConfig)[name]
+    if hint is bool:
+        return _bool_option
     args = set(typing.get_args(hint)) - {type(None)}
     if hint is int:
         return int
     if hint is float or float in args:
         return float
     return str
+
+
+def _bool_option(value: str) -> bool:
+    low = value.strip().lower()
+    if low in ("true", "yes", "on", "1"):
+        return True
+    if low in ("false", "no", "off", "0"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {value!r}")
+
+
+def _map_option(value: str) -> str:
+    try:
+        return map_spec(value)
+    except InputFileError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_config_arguments(parser, skip: tuple[str, ...] = ()) -> None:

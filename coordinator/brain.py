@@ -21,7 +21,7 @@ from coordinator.state import CoordinatorState
 from engine.assignment import Candidate, OpenTask, assign
 from engine.astar import min_time
 from engine.config import Layout, SimConfig
-from engine.grid import grid_of
+from engine.grid import grid_for
 from engine.metrics import run_metrics
 from engine.policies import POLICIES
 from engine.reservations import Trajectory
@@ -81,7 +81,7 @@ class CoordinatorBrain:
         self.config = config
         self.layout = layout
         self.run = run
-        self.grid = grid_of(config.size)
+        self.grid = grid_for(config)
         self.order = STEP_ORDERS[config.step_order]
         self.policy = POLICIES[config.policy]
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
@@ -117,6 +117,8 @@ class CoordinatorBrain:
         self.auditor = Auditor(self.grid, self.order, Rules.of(config), self.streams, config.initial_karma,
                                self.s.ledger, self.routes) if audit else None
         self.faults: list[Fault] = []
+        #: lifelong goals from outside: agent -> goal cell (None: draw them; see sim/fleet.py)
+        self.goal_source = None
         self._adopted: list[m.Trajectory] = []  # routes a resumed, auditing coordinator takes after its first states
         self.interlocks = 0  # ticks the committed routes would have made two robots meet: everyone held still
         self.stalls = 0  # agents stopped for not answering a phase in time
@@ -186,7 +188,7 @@ class CoordinatorBrain:
         if self.layout is not None:
             for a, b in self.layout.tasks:
                 self._add_task(self.grid.cell(*a), self.grid.cell(*b), 0)
-        elif cfg.loop == "benchmark":
+        elif cfg.loop == "benchmark" and cfg.tasks == "delivery":
             # n calls at t = 0; a failed call does not stop the later ones (MODEL.md §4)
             for _ in range(cfg.agents):
                 self._spawn_task(0)
@@ -371,6 +373,31 @@ class CoordinatorBrain:
                 if rec is not None and rec.picked is None:
                     rec.picked, rec.min_task = t, st.min_task
                     self.x.events.append(TaskEvent("picked", rec.id, a, st.min_task))
+        self._watch_progress()
+
+    def _watch_progress(self) -> None:
+        """Robots that have come no closer to their goal for ``stuck_after`` ticks (and when they
+        got going again): a pickup or delivery drive that stalls is what starvation looks like."""
+        s, t, grid, k = self.s, self.s.tick, self.grid, self.config.stuck_after
+        goals = {task.agent: task for task in s.tasks if task.agent is not None and task.agent in s.live}
+        open_ = {e[0]: e for e in s.stuck if e[2] < 0}
+        for a in list(s.progress):
+            if a not in goals:
+                del s.progress[a]
+                if a in open_:
+                    open_.pop(a)[2] = t
+        for a, task in goals.items():
+            x, y, h = s.poses[a]
+            picked = 0 if task.picked is None else 1
+            d = min_time(grid, grid.cell(x, y), h, task.delivery if picked else task.pickup)
+            p = s.progress.get(a)
+            if p is None or p[0] != task.id or p[1] != picked or d < p[2]:
+                s.progress[a] = [task.id, picked, d, t]
+                if a in open_:
+                    open_.pop(a)[2] = t
+            elif t - p[3] >= k and a not in open_:
+                s.stuck.append([a, p[3], -1])
+                log.info("agent %d has come no closer to its goal since tick %d", a, p[3])
 
     def _advance(self) -> list[Envelope]:
         """Run the tick's remaining stages until one waits for answers, or end the tick."""
@@ -400,8 +427,9 @@ class CoordinatorBrain:
         return out, False
 
     def _top_up(self) -> tuple[list[Envelope], bool]:
-        """Spawn tasks until the pool is full, or until no task fits."""
-        if self.layout is not None and not self.layout.spawn_tasks:
+        """Spawn tasks until the pool is full, or until no task fits (lifelong: goals are drawn
+        when they are handed out)."""
+        if (self.layout is not None and not self.layout.spawn_tasks) or self.config.tasks == "lifelong":
             return [], False
         while self.order.pool_short(sum(1 for task in self.s.tasks if task.agent is None), len(self.s.tasks),
                                     len(self.ids)):
@@ -409,9 +437,41 @@ class CoordinatorBrain:
                 break
         return [], False
 
+    def _goals(self) -> list[tuple[int, int]]:
+        """Lifelong MAPF: a new goal for every idle robot, in id order, a station drawn uniformly
+        from those no robot stands on, no stopped robot blocks and no other goal holds."""
+        s, grid = self.s, self.grid
+        idle = [a for a in sorted(s.live) if s.status[a] == Status.IDLE]
+        if not idle:
+            return []
+        if self.goal_source is not None:  # goals from outside (sim/fleet.py)
+            pairs = []
+            for a in idle:
+                goal = self.goal_source(a)
+                if goal is not None:
+                    self._add_task(goal, goal, s.tick)
+                    pairs.append((a, s.last_task_id))
+            return pairs
+        rng = self.streams.task_spawn(s.tick)
+        taken = {grid.cell(px, py) for a, (px, py, _) in s.poses.items() if a in s.live}
+        taken.update(s.ghost_cells)
+        taken.update(task.pickup for task in s.tasks)
+        pairs = []
+        for a in idle:
+            cands = [c for c in grid.task_cells if c not in taken]
+            if not cands:
+                break
+            goal = cands[int(rng.choice(len(cands)))]
+            taken.add(goal)
+            self._add_task(goal, goal, s.tick)
+            pairs.append((a, self.s.last_task_id))
+        return pairs
+
     def _assign(self) -> tuple[list[Envelope], bool]:
         """Hand out tasks; the tick goes on once every AssignAck is in."""
         s, t = self.s, self.s.tick
+        if self.config.tasks == "lifelong":
+            return self._hand_out(self._goals())
         cands = []
         for a in sorted(s.live):
             st = s.status[a]
@@ -425,7 +485,11 @@ class CoordinatorBrain:
             return [], False
         # a shuffle of one candidate draws nothing: no generator is needed for it
         shuffle = self.streams.assignment(t) if len(cands) > 1 else None
-        pairs = assign(self.grid, cands, open_tasks, t, self.config.alpha, shuffle)
+        return self._hand_out(assign(self.grid, cands, open_tasks, t, self.config.alpha, shuffle))
+
+    def _hand_out(self, pairs: list[tuple[int, int]]) -> tuple[list[Envelope], bool]:
+        """Send each (agent, task) its Assign; the tick goes on once every AssignAck is in."""
+        s, t = self.s, self.s.tick
         out = []
         for a, tid in pairs:
             task = self.by_id[tid]
@@ -862,6 +926,7 @@ class CoordinatorBrain:
             negotiation_cases=dict(s.cases),
             violations=list(self.violations),
             starving=starving(self.grid, s.tick, holders),
+            stuck=[{"agent": a, "since": since, "until": None if until < 0 else until} for a, since, until in s.stuck],
             records=self.records,
             completed=self.completed,
             lost_tasks=len(self.lost),

@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         rt.close()
     r = result.metrics
     departed = f"; departed from the lockstep model: {result.departures_line()}" if result.departed else ""
-    print(f"{config.policy} {config.grid}x{config.grid}/{config.agents} T={config.ticks} seed {config.seed}: "
+    print(f"{config.policy} {config.map_name}/{config.agents} T={config.ticks} seed {config.seed}: "
           f"{r['Completed Tasks']:.0f} tasks, {r['A* Calls']:.0f} A* calls, {len(result.violations)} violations, "
           f"{result.wall_seconds:.2f} s{departed}")
     return 0

@@ -33,6 +33,9 @@ class CoordinatorState(msgspec.Struct):
     last_calls: dict[int, int] = msgspec.field(default_factory=dict)  # A* calls each agent last reported
     owed: dict[int, int] = msgspec.field(default_factory=dict)  # what the next Tick's ``expect`` must say
     ledger: dict[int, float] = msgspec.field(default_factory=dict)  # every balance, as the audit settled it
+    # per agent with a goal: [task, picked (0/1), the closest it came (actions), the tick it last came closer]
+    progress: dict[int, list[int]] = msgspec.field(default_factory=dict)
+    stuck: list[list[int]] = msgspec.field(default_factory=list)  # [agent, since, until (-1: still stuck)]
 
     def copy(self) -> CoordinatorState:
         """An independent copy (a checkpoint: later ticks change none of its parts)."""

@@ -41,8 +41,9 @@ def assign(grid: Grid, candidates: list[Candidate], tasks: list[OpenTask], now: 
     cands = list(candidates)
     if rng is not None:
         rng.shuffle(cands)
-    travel, xs, ys, off = grid.travel_table(), grid.xs, grid.ys, grid.size - 1
-    targets = [(xs[task.pickup] + off, ys[task.pickup] + off, task.spawned) for task in tasks]
+    travel, xs, ys = grid.travel_table(), grid.xs, grid.ys
+    xoff, yoff = grid.width - 1, grid.height - 1
+    targets = [(xs[task.pickup] + xoff, ys[task.pickup] + yoff, task.spawned) for task in tasks]
     cost = []
     for a in cands:
         # where and when a candidate is free: a carrier at its delivery, after its remaining route

@@ -18,7 +18,7 @@ Unobstructed "minimum time" searches are breadth-first distance tables (:func:`m
 from __future__ import annotations
 
 import heapq
-from collections import deque
+from collections import OrderedDict, deque
 
 from engine.grid import Grid
 from engine.reservations import Table
@@ -266,7 +266,7 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
     no turning, no swap rule) over the table's bitmasks, a few big-int ops per layer. Only a
     proof of failure is acted on, so exact searches stay exact."""
     masks = table.masks
-    n = grid.size
+    n = grid.height
     full, not_ymax, not_ymin = _consts(grid)
     free = [full & ~masks[t] for t in range(eff + 1)]
     sbit, gbit = 1 << start, 1 << goal
@@ -300,7 +300,7 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
     """The same search done breadth-first over time with bitsets: per layer and heading, the
     set of reachable cells, before and after the goal was reached. Exact (turns, waits, the
     swap rule, reach-then-rest); returns an optimal route, or None when none exists."""
-    n, size, occ, masks = grid.cells, grid.size, table.occ, table.masks
+    n, size, occ, masks = grid.cells, grid.height, table.occ, table.masks
     full, not_ymax, not_ymin = _consts(grid)
     nbrs = _neighbours(grid)
     free = [full & ~masks[t] for t in range(eff + 1)]
@@ -319,11 +319,14 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
     open_row = (not_ymax, full, not_ymin, full)
     allowed_cache: dict[int, tuple] = {}
 
-    def allowed(t: int):
+    def allowed(t: int, frontier: int = -1):
+        # Only bits at the search's states of layer t are ever read (the forward pass passes
+        # them; the walk back reads layers the forward pass cached), so only arrivals there
+        # need their mover looked up.
         row = allowed_cache.get(t)
         if row is not None:
             return row
-        m = masks[t + 1] & ~masks[t]
+        m = masks[t + 1] & ~masks[t] & frontier
         if not m:
             row = open_row
         else:
@@ -359,7 +362,7 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
         if t == eff:
             break
         f = free[t + 1]
-        k0, k1, k2, k3 = allowed(t)
+        k0, k1, k2, k3 = allowed(t, a0 | a1 | a2 | a3 | b0 | b1 | b2 | b3)
         n0 = (a0 | a1 | a3 | ((a0 & k0) << 1)) & f
         n1 = (a1 | a2 | a0 | (((a1 & k1) << size) & full)) & f
         n2 = (a2 | a3 | a1 | ((a2 & k2) >> 1)) & f
@@ -418,39 +421,56 @@ def _behind(grid: Grid, cell: int, heading: int) -> int:
 
 
 def _consts(grid: Grid) -> tuple[int, int, int]:
-    n = grid.size
-    consts = _MASKS.get(n)
+    # ``full`` is the floor's free cells, so that every layer's free set leaves out obstacles.
+    consts = _MASKS.get(grid.key)
     if consts is None:
-        full = (1 << grid.cells) - 1
-        not_ymax = sum(1 << c for c in range(grid.cells) if grid.ys[c] != n - 1)
-        not_ymin = sum(1 << c for c in range(grid.cells) if grid.ys[c] != 0)
-        consts = _MASKS[n] = (full, not_ymax, not_ymin)
+        h, blocked = grid.height, grid.blocked
+        full = sum(1 << c for c in range(grid.cells) if c not in blocked)
+        not_ymax = sum(1 << c for c in range(grid.cells) if grid.ys[c] != h - 1) & full
+        not_ymin = sum(1 << c for c in range(grid.cells) if grid.ys[c] != 0) & full
+        consts = _MASKS[grid.key] = (full, not_ymax, not_ymin)
     return consts
 
 
-_NEIGHBOURS: dict[int, list[tuple[tuple[int, int], ...]]] = {}
+_NEIGHBOURS: dict[str, list[tuple[tuple[int, int], ...]]] = {}
 
 
 def _neighbours(grid: Grid) -> list[tuple[tuple[int, int], ...]]:
     """Per cell, the (heading, cell ahead) pairs that stay on the grid."""
-    nb = _NEIGHBOURS.get(grid.size)
+    nb = _NEIGHBOURS.get(grid.key)
     if nb is None:
         fwd = grid.fwd
-        nb = _NEIGHBOURS[grid.size] = [tuple((h, fwd[c * 4 + h]) for h in range(4) if fwd[c * 4 + h] >= 0)
+        nb = _NEIGHBOURS[grid.key] = [tuple((h, fwd[c * 4 + h]) for h in range(4) if fwd[c * 4 + h] >= 0)
                                        for c in range(grid.cells)]
     return nb
 
 
-_DIST_CACHE: dict[tuple[int, int], list[int]] = {}
+#: Distance tables by (floor, goal cell), least recently used first; bounded in entries so
+#: that a map with thousands of stations does not hold a table for each one.
+_DIST_CACHE: OrderedDict[tuple[str, int], list[int]] = OrderedDict()
+_DIST_BUDGET = 20_000_000
+_dist_entries = 0
+_BACK: dict[str, list[list[int]]] = {}
 
 
 def _distance_table(grid: Grid, goal: int) -> list[int]:
-    key = (grid.size, goal)
+    global _dist_entries
+    key = (grid.key, goal)
     dist = _DIST_CACHE.get(key)
     if dist is None:
         dist = _distances_to(grid, goal)
         _DIST_CACHE[key] = dist
+        _dist_entries += len(dist)
+        while _dist_entries > _DIST_BUDGET and len(_DIST_CACHE) > 1:
+            _dist_entries -= len(_DIST_CACHE.popitem(last=False)[1])
+    else:
+        _DIST_CACHE.move_to_end(key)
     return dist
+
+
+def distances_to_goal(grid: Grid, goal: int) -> list[int]:
+    """Actions from every state (cell * 4 + heading) to ``goal`` unobstructed (-1: never); shared, read only."""
+    return _distance_table(grid, goal)
 
 
 def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
@@ -467,13 +487,16 @@ def _distances_to(grid: Grid, goal: int) -> list[int]:
     for h in range(4):
         dist[goal * 4 + h] = 0
         queue.append(goal * 4 + h)
-    back = [[] for _ in range(n * 4)]
-    succ = grid.succ
-    for s in range(n * 4):
-        for a in range(4):
-            nxt = succ[s * 4 + a]
-            if nxt != s:
-                back[nxt].append(s)
+    back = _BACK.get(grid.key)
+    if back is None:
+        back = [[] for _ in range(n * 4)]
+        succ = grid.succ
+        for s in range(n * 4):
+            for a in range(4):
+                nxt = succ[s * 4 + a]
+                if nxt != s:
+                    back[nxt].append(s)
+        _BACK[grid.key] = back
     while queue:
         s = queue.popleft()
         d = dist[s] + 1

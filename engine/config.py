@@ -7,17 +7,20 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, get_args
 
 from engine.karma import PAYMENTS, PaymentName
+from engine.maps import BUILTIN, Map, resolve, square
 from engine.policies import POLICIES, PolicyName
 from engine.steps import STEP_ORDERS, StepOrderName
 from engine.streams import StreamMode
 
 Loop = Literal["benchmark", "delay"]
+TaskModel = Literal["delivery", "lifelong"]
 PlannerMode = Literal["auto", "exact", "fast"]
 
 #: One line of help per field; the CLI and the TOML reader use the same text.
 FIELD_HELP = {
     "policy": "negotiation policy: " + ", ".join(POLICIES),
-    "grid": "base grid side B (the simulated grid is B + 2, border included)",
+    "grid": "base grid side B (the simulated grid is B + 2, border included); ignored with a map",
+    "map": "the floor: '' for the paper's square, a built-in map (" + ", ".join(BUILTIN) + ") or a map file",
     "agents": "number of robots",
     "ticks": "number of simulated steps T",
     "seed": "run seed",
@@ -35,7 +38,16 @@ FIELD_HELP = {
     "horizon_buffer": "extra reservation depth beyond the horizon",
     "max_iterations": "A* pop limit per search",
     "alpha": "weight of a task's waiting time in the assignment cost",
+    "stuck_after": "K: a robot with a goal that has come no closer to it for K ticks is reported stuck",
+    "tasks": "delivery (pickup and delivery tasks, Hungarian assignment: the paper's) or lifelong (lifelong MAPF: "
+             "every robot always has a goal, a new random station as soon as it reaches one; no assignment)",
+    "make_way": "true: idle robots make way for everyone (token passing too) and look for a parking cell "
+                "beyond ±2 when none is free nearer (a fix of starvation at high density; not the paper's)",
 }
+
+#: Settings added after the paper's; each appears in :meth:`SimConfig.to_dict` only when it is
+#: not its default, so that the paper's configurations, their digests and caches stay as they were.
+_LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery"}
 
 
 @dataclass(frozen=True)
@@ -52,20 +64,25 @@ class Layout:
 
     def validate(self, config: SimConfig) -> None:
         """Raise ValueError if the layout does not fit the configuration."""
-        g = config.size
+        floor = config.world_map
+        w, h = floor.width, floor.height
         if len(self.agents) != config.agents:
             raise ValueError(f"layout has {len(self.agents)} agents, the configuration {config.agents}")
         seen = set()
-        for x, y, h in self.agents:
-            if not (0 <= x < g and 0 <= y < g) or h not in (0, 1, 2, 3):
-                raise ValueError(f"agent pose {(x, y, h)} is off the {g}x{g} grid or has no valid heading")
+        for x, y, hd in self.agents:
+            if not (0 <= x < w and 0 <= y < h) or hd not in (0, 1, 2, 3):
+                raise ValueError(f"agent pose {(x, y, hd)} is off the {w}x{h} grid or has no valid heading")
+            if floor.cell(x, y) in floor.blocked:
+                raise ValueError(f"agent pose {(x, y, hd)} is on an obstacle")
             if (x, y) in seen:
                 raise ValueError(f"two agents start on {(x, y)}")
             seen.add((x, y))
+        stations = set(floor.pickups) | set(floor.deliveries)
         for a, b in self.tasks:
             for x, y in (a, b):
-                if not (0 < x < g - 1 and 0 < y < g - 1):
-                    raise ValueError(f"task cell {(x, y)} is on the border or off the grid")
+                if not (0 <= x < w and 0 <= y < h) or floor.cell(x, y) not in stations:
+                    raise ValueError(f"task cell {(x, y)} is not a station (on the square: on the border or off "
+                                     "the grid)")
             if a == b:
                 raise ValueError(f"task pickup and delivery are the same cell {a}")
 
@@ -76,6 +93,7 @@ class SimConfig:
 
     policy: PolicyName = "karma"
     grid: int = 10
+    map: str = ""
     agents: int = 30
     ticks: int = 100
     seed: int = 41
@@ -93,6 +111,9 @@ class SimConfig:
     horizon_buffer: int = 20
     max_iterations: int = 100_000
     alpha: float = 0.2
+    stuck_after: int = 100
+    make_way: bool = False
+    tasks: TaskModel = "delivery"
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -102,7 +123,7 @@ class SimConfig:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("grid", "agents", "ticks", "seed", "planning_horizon", "horizon_buffer",
-                          "max_iterations"):
+                          "max_iterations", "stuck_after"):
                 need(isinstance(v, int) and not isinstance(v, bool),
                      f"{f.name} must be an integer, got {v!r}")
             elif f.name in ("tau", "initial_karma", "min_balance", "delta_threshold", "alpha"):
@@ -110,9 +131,11 @@ class SimConfig:
                      f"{f.name} must be a finite number, got {v!r}")
         need(self.policy in POLICIES, f"unknown policy {self.policy!r} (choose {', '.join(POLICIES)})")
         need(1 <= self.grid <= 200, f"grid must be between 1 and 200, got {self.grid}")
+        need(isinstance(self.map, str), f"map must be a map name or a map's text, got {self.map!r}")
         need(self.agents >= 1, f"agents must be at least 1, got {self.agents}")
-        need(self.agents <= self.size * self.size,
-             f"{self.agents} agents do not fit on a {self.size}x{self.size} grid")
+        floor = self.world_map  # raises MapError (a ValueError) naming what is wrong
+        need(self.agents <= floor.free,
+             f"{self.agents} agents do not fit on the {floor.free} free cells of {floor.name}")
         need(self.ticks >= 0, f"ticks must not be negative, got {self.ticks}")
         need(self.seed >= 0, f"seed must not be negative, got {self.seed}")
         need(self.tau >= 0, f"tau must not be negative, got {self.tau}")
@@ -125,7 +148,8 @@ class SimConfig:
         need(self.min_balance <= self.initial_karma and
              (self.max_balance is None or self.initial_karma <= self.max_balance),
              "initial_karma must lie within [min_balance, max_balance]")
-        for name, kind, what in (("loop", Loop, "loop"), ("step_order", StepOrderName, "step order"),
+        for name, kind, what in (("loop", Loop, "loop"), ("tasks", TaskModel, "task model"),
+                                 ("step_order", StepOrderName, "step order"),
                                  ("streams", StreamMode, "stream mode"), ("planner", PlannerMode, "planner")):
             choices = get_args(kind)
             need(getattr(self, name) in choices,
@@ -134,11 +158,30 @@ class SimConfig:
         need(0 <= self.horizon_buffer <= 1000, "horizon_buffer must be between 0 and 1000")
         need(self.max_iterations >= 1, "max_iterations must be at least 1")
         need(0 <= self.alpha <= 1, f"alpha must lie in [0, 1], got {self.alpha}")
+        need(self.tasks == "delivery" or self.streams == "keyed",
+             "lifelong tasks need keyed streams (reference streams reproduce the paper's pickup-and-delivery runs)")
+        need(isinstance(self.make_way, bool), f"make_way must be true or false, got {self.make_way!r}")
+        need(1 <= self.stuck_after <= 1_000_000, f"stuck_after must be between 1 and 1000000, got {self.stuck_after}")
 
     @property
     def size(self) -> int:
-        """Side of the simulated grid, border included."""
+        """Side of the paper's square, border included (a map's floor is :attr:`world_map`)."""
         return self.grid + 2
+
+    @property
+    def floor(self) -> int | Map:
+        """What :func:`engine.grid.grid_of` builds the grid from: the square's side or the map."""
+        return resolve(self.map) if self.map else self.size
+
+    @property
+    def world_map(self) -> Map:
+        """The map of the run (the paper's square as a map if none is named)."""
+        return resolve(self.map) if self.map else square(self.size)
+
+    @property
+    def map_name(self) -> str:
+        """A short name of the floor for reports."""
+        return resolve(self.map).name if self.map else f"{self.grid}x{self.grid}"
 
     @property
     def depth(self) -> int:
@@ -151,8 +194,12 @@ class SimConfig:
         return self.planner == "exact" or (self.planner == "auto" and self.streams == "reference")
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain mapping of every field."""
-        return asdict(self)
+        """Plain mapping of every field (a later setting only when it is not its default)."""
+        d = asdict(self)
+        for k, default in _LATER.items():
+            if d[k] == default:
+                del d[k]
+        return d
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SimConfig:

@@ -1,5 +1,6 @@
-"""The warehouse floor: a square 4-connected grid whose outer ring is the border (MODEL.md §1),
-and the one rule of how an action moves a robot on it.
+"""The warehouse floor: a 4-connected grid of free cells and obstacles, by default the paper's
+square whose outer ring is the border (MODEL.md §1), and the one rule of how an action moves
+a robot on it.
 
 Everything here is precomputed once per floor so that the planners only index lists.
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+from engine.maps import Map, square
 from engine.types import DIRS, Action, turned
 
 #: Actions in the order every enumeration uses (a wait before a forward move that goes nowhere).
@@ -15,27 +17,37 @@ ACTIONS = (Action.WAIT, Action.LEFT, Action.RIGHT, Action.FORWARD)
 
 
 class Grid:
-    """A G×G grid with no static obstacles; cells are ``x * G + y``, states ``cell * 4 + heading``."""
+    """A W×H floor; cells are ``x * H + y``, states ``cell * 4 + heading``; obstacles are never entered."""
 
-    __slots__ = ("size", "cells", "xs", "ys", "fwd", "succ", "_action_of", "task_cells", "parking_offsets",
-                 "_travel")
+    __slots__ = ("map", "key", "width", "height", "size", "cells", "xs", "ys", "blocked", "fwd", "succ",
+                 "_action_of", "task_cells", "pickup_cells", "delivery_cells", "spawn_cells", "parking_ok",
+                 "parking_offsets", "_travel")
 
-    def __init__(self, size: int) -> None:
-        if size < 3:
-            raise ValueError(f"grid side must be at least 3 (base size 1 plus the border), got {size}")
-        self.size = size
-        self.cells = size * size
-        self.xs = [c // size for c in range(self.cells)]
-        self.ys = [c % size for c in range(self.cells)]
+    def __init__(self, floor: int | Map) -> None:
+        if isinstance(floor, int):
+            if floor < 3:
+                raise ValueError(f"grid side must be at least 3 (base size 1 plus the border), got {floor}")
+            floor = square(floor)
+        self.map = floor
+        self.key = floor.digest  # what every per-floor table and cache is keyed by
+        w, h = self.width, self.height = floor.width, floor.height
+        #: The side of the paper's square (None on other maps); only the paper's reports use it.
+        self.size = w if w == h and not floor.blocked and floor.digest.startswith("square-") else None
+        self.cells = w * h
+        self.xs = [c // h for c in range(self.cells)]
+        self.ys = [c % h for c in range(self.cells)]
+        self.blocked = floor.blocked
         self._travel: list | None = None
-        # fwd[c*4 + h]: the cell one step ahead, or -1 off the floor (the search kernels' copy of
-        # the forward part of :meth:`move`).
+        # fwd[c*4 + h]: the cell one step ahead, or -1 off the floor or into an obstacle (the
+        # search kernels' copy of the forward part of :meth:`move`).
+        blocked = floor.blocked
         fwd = []
         for c in range(self.cells):
             x, y = self.xs[c], self.ys[c]
             for dx, dy in DIRS:
                 nx, ny = x + dx, y + dy
-                fwd.append(nx * size + ny if 0 <= nx < size and 0 <= ny < size else -1)
+                n = nx * h + ny
+                fwd.append(n if 0 <= nx < w and 0 <= ny < h and n not in blocked and c not in blocked else -1)
         self.fwd = fwd
         # succ[state*4 + action]: the state after the action, tabulated from :meth:`move`;
         # _action_of[(state, next state)]: the action that leads there (a wait where a blocked
@@ -45,20 +57,19 @@ class Grid:
         n_states = self.cells * 4
         for s in range(n_states):
             for a in ACTIONS:
-                c, h = self.move(s >> 2, s & 3, a)
-                nxt = c * 4 + h
+                c, hd = self.move(s >> 2, s & 3, a)
+                nxt = c * 4 + hd
                 self.succ.append(nxt)
-                self._action_of.setdefault(s * n_states + nxt, int(a))
-        # Pickup and delivery cells never lie on the border ring.
-        self.task_cells = [
-            c for c in range(self.cells)
-            if 0 < self.xs[c] < size - 1 and 0 < self.ys[c] < size - 1
-        ]
-        # Parking candidates (MODEL.md §12): dx outer, dy inner, then a stable sort by
-        # squared distance; the order is the same for every origin.
-        offs = [(dx, dy) for dx in range(-2, 3) for dy in range(-2, 3) if (dx, dy) != (0, 0)]
-        offs.sort(key=lambda d: d[0] * d[0] + d[1] * d[1])
-        self.parking_offsets = tuple(offs)
+                if (s >> 2) not in blocked:
+                    self._action_of.setdefault(s * n_states + nxt, int(a))
+        # Where tasks appear (on the square: never on the border ring), where robots spawn (home
+        # cells while there are enough of them, MODEL.md §2 otherwise: every free cell).
+        self.pickup_cells = list(floor.pickups)
+        self.delivery_cells = self.pickup_cells if floor.deliveries == floor.pickups else list(floor.deliveries)
+        self.task_cells = sorted(set(self.pickup_cells) | set(self.delivery_cells))
+        self.spawn_cells = [c for c in range(self.cells) if c not in blocked]
+        self.parking_ok = floor.parking
+        self.parking_offsets = _offsets(2)
 
     # ------------------------------------------------------------------ the move rule
     def move(self, cell: int, heading: int, action: int) -> tuple[int, int]:
@@ -100,46 +111,74 @@ class Grid:
     # ------------------------------------------------------------------ geometry
     def cell(self, x: int, y: int) -> int:
         """Cell index of (x, y)."""
-        return x * self.size + y
+        return x * self.height + y
 
     def xy(self, cell: int) -> tuple[int, int]:
         """Coordinates of a cell index."""
         return self.xs[cell], self.ys[cell]
 
     def in_bounds(self, x: int, y: int) -> bool:
-        """Whether (x, y) lies on the grid."""
-        return 0 <= x < self.size and 0 <= y < self.size
+        """Whether (x, y) lies on the grid (free or not)."""
+        return 0 <= x < self.width and 0 <= y < self.height
+
+    def is_free(self, x: int, y: int) -> bool:
+        """Whether (x, y) is a cell a robot may stand on."""
+        return 0 <= x < self.width and 0 <= y < self.height and x * self.height + y not in self.blocked
 
     def is_border(self, cell: int) -> bool:
         """Whether a cell lies on the outer ring."""
         x, y = self.xs[cell], self.ys[cell]
-        return x == 0 or y == 0 or x == self.size - 1 or y == self.size - 1
+        return x == 0 or y == 0 or x == self.width - 1 or y == self.height - 1
+
+    def chebyshev(self, a: int, b: int) -> int:
+        """The larger of the x and y distances between two cells."""
+        return max(abs(self.xs[a] - self.xs[b]), abs(self.ys[a] - self.ys[b]))
 
     def manhattan(self, a: int, b: int) -> int:
         """Manhattan distance between two cells."""
         return abs(self.xs[a] - self.xs[b]) + abs(self.ys[a] - self.ys[b])
 
     def travel_table(self) -> list[list[list[int]]]:
-        """:func:`travel_estimate` tabulated: ``[heading][dx + G - 1][dy + G - 1]`` (made once)."""
+        """:func:`travel_estimate` tabulated: ``[heading][dx + W - 1][dy + H - 1]`` (made once)."""
         if self._travel is None:
-            span = range(-(self.size - 1), self.size)
-            self._travel = [[[travel_estimate(dx, dy, h) for dy in span] for dx in span] for h in range(4)]
+            xspan, yspan = range(-(self.width - 1), self.width), range(-(self.height - 1), self.height)
+            self._travel = [[[travel_estimate(dx, dy, h) for dy in yspan] for dx in xspan] for h in range(4)]
         return self._travel
 
-    def parking_candidates(self, origin: int) -> list[int]:
-        """Cells within ±2 of origin, in the ranking order of MODEL.md §12."""
-        x0, y0, n = self.xs[origin], self.ys[origin], self.size
-        return [
-            (x0 + dx) * n + (y0 + dy)
-            for dx, dy in self.parking_offsets
-            if 0 <= x0 + dx < n and 0 <= y0 + dy < n
+    def parking_candidates(self, origin: int, reach: int = 2) -> list[int]:
+        """Free cells within ±reach of origin (the paper's 2), in the ranking order of MODEL.md §12;
+        on a map with parking cells (home cells) only those, unless none lies in range."""
+        x0, y0, w, h, blocked = self.xs[origin], self.ys[origin], self.width, self.height, self.blocked
+        offsets = self.parking_offsets if reach == 2 else _offsets(reach)
+        out = [
+            (x0 + dx) * h + (y0 + dy)
+            for dx, dy in offsets
+            if 0 <= x0 + dx < w and 0 <= y0 + dy < h and (x0 + dx) * h + (y0 + dy) not in blocked
         ]
+        if self.parking_ok:
+            preferred = [c for c in out if c in self.parking_ok]
+            return preferred or out
+        return out
+
+
+@lru_cache(maxsize=8)
+def _offsets(reach: int) -> tuple[tuple[int, int], ...]:
+    # Parking candidates (MODEL.md §12): dx outer, dy inner, then a stable sort by squared
+    # distance; the order is the same for every origin.
+    offs = [(dx, dy) for dx in range(-reach, reach + 1) for dy in range(-reach, reach + 1) if (dx, dy) != (0, 0)]
+    offs.sort(key=lambda d: d[0] * d[0] + d[1] * d[1])
+    return tuple(offs)
 
 
 @lru_cache(maxsize=32)
-def grid_of(size: int) -> Grid:
-    """Shared, immutable grid for a side length."""
-    return Grid(size)
+def grid_of(floor: int | Map) -> Grid:
+    """Shared, immutable grid for a side length (the paper's square) or a map."""
+    return Grid(floor)
+
+
+def grid_for(config) -> Grid:
+    """The grid of a run's configuration (its map, or the paper's square)."""
+    return grid_of(config.floor)
 
 
 def travel_estimate(dx: int, dy: int, heading: int) -> int:

@@ -43,6 +43,10 @@ def gini(values: Iterable[float]) -> float:
         return float(0.5 * mad / np.mean(arr))
 
 
+def _increase(service: int, task: TaskRecord) -> float:
+    return (service - task.min_task) / task.min_task * 100
+
+
 def _mean(x) -> float:
     if len(x) == 0:
         return float("nan")
@@ -62,12 +66,13 @@ def run_metrics(completed: dict[int, list[TaskRecord]], astar_calls: int,
     task_times = [t.task_time(v1_task_time) for t in tasks]
     service = [t.service_time() for t in tasks]
     delays = [t.delay() for t in tasks]
-    increases = [(s - t.min_task) / t.min_task * 100 for s, t in zip(service, tasks)]
+    # a lifelong goal has no carry leg (min_task 0): it has no service-time increase
+    increases = [_increase(s, t) for s, t in zip(service, tasks) if t.min_task]
     agent_service, agent_incr, agent_delay = [], [], []
     for lst in completed.values():
         s = [t.service_time() for t in lst]
         agent_service.append(float(np.mean(s)))
-        agent_incr.append(float(np.mean([(st - t.min_task) / t.min_task * 100 for st, t in zip(s, lst)])))
+        agent_incr.append(_mean([_increase(st, t) for st, t in zip(s, lst) if t.min_task]))
         agent_delay.append(float(sum(t.delay() for t in lst)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -6,17 +6,39 @@ costs; none of them changes anything. Counted A* calls are tallied on the :class
 
 from __future__ import annotations
 
-from engine.astar import min_time, search_exact, search_fast
+from engine.astar import distances_to_goal, min_time, search_exact, search_fast
 from engine.grid import Grid
 from engine.reservations import Table, TrajectoryView
 from engine.types import INF
+
+#: Searches a wider parking ring may cost before the next one is tried.
+WIDE_TRIES = 4
+
+
+def waypoint(grid: Grid, cell: int, heading: int, goal: int, horizon: int) -> int:
+    """Where to plan to: the goal, or, when even an unobstructed route needs more than the
+    horizon (a far goal on a large map: no search could reach it), the cell that route is at
+    after half the horizon. Robots then drive the far goal leg by leg; on the paper's grids
+    every goal is within the horizon, so nothing changes there."""
+    dist = distances_to_goal(grid, goal)
+    s = cell * 4 + heading
+    if dist[s] <= horizon:
+        return goal
+    succ = grid.succ
+    for _ in range(horizon // 2):
+        d = dist[s]
+        s = next(n for n in (succ[s * 4 + a] for a in range(4)) if dist[n] == d - 1)
+    return s >> 2
 
 
 class Planner:
     """A robot's own A* with its call counter (the paper's "A* calls")."""
 
-    def __init__(self, grid: Grid, horizon: int, max_iterations: int, exact: bool) -> None:
+    def __init__(self, grid: Grid, horizon: int, max_iterations: int, exact: bool,
+                 wide_parking: bool = False) -> None:
         self.grid = grid
+        # parking ranges tried in turn: the paper's ±2, and with make_way wider rings after it
+        self.reaches = (2, 4, 8) if wide_parking else (2,)
         self.horizon = horizon
         self.max_iterations = max_iterations
         self.search = search_exact if exact else search_fast
@@ -62,13 +84,25 @@ class Planner:
         return self._cached(view, key, lambda: view.table_excluding((me,)), cell, heading, goal)
 
     def parking(self, table: Table, cell: int, heading: int) -> list[int] | None:
-        """Route to the nearest cell within ±2 that stays free for the whole table (§12)."""
+        """Route to the nearest cell within ±2 that stays free for the whole table (§12); with
+        wide parking, then within ±4 and ±8 (at most WIDE_TRIES searches per wider ring)."""
         n, occ = self.grid.cells, table.occ
         for c in self.grid.parking_candidates(cell):
             if max(occ[c::n]) == -1:
                 route = self.astar(cell, heading, c, table)
                 if route is not None:
                     return route
+        for inner, reach in zip(self.reaches, self.reaches[1:]):
+            tries = 0
+            for c in self.grid.parking_candidates(cell, reach):
+                if self.grid.chebyshev(cell, c) <= inner or max(occ[c::n]) != -1:
+                    continue
+                route = self.astar(cell, heading, c, table)
+                if route is not None:
+                    return route
+                tries += 1
+                if tries == WIDE_TRIES:
+                    break
         return None
 
     def token_passing(self, view: TrajectoryView, me: int, goal: int, step_aside: bool) -> list[int] | None:

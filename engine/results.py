@@ -102,6 +102,9 @@ class RunResult:
     violations: list[ViolationRecord]
     starving: list[int]
     records: list[TickRecord] = field(default_factory=list)
+    #: robots that came no closer to their goal for ``stuck_after`` ticks: agent, since (the last
+    #: tick it came closer), until (when it came closer again; None: still stuck at the end)
+    stuck: list[dict] = field(default_factory=list)
     lost_tasks: int = 0
     wall_seconds: float = 0.0
     message_counts: dict[str, int] = field(default_factory=dict)
@@ -118,6 +121,16 @@ class RunResult:
     departures: dict[str, int] = field(default_factory=dict)
 
     @property
+    def stuck_at_end(self) -> int:
+        """Robots still stuck when the run ended (the world did not recover them)."""
+        return sum(1 for e in self.stuck if e["until"] is None)
+
+    @property
+    def throughput(self) -> float:
+        """Tasks delivered per tick (the lifelong-MAPF literature's throughput)."""
+        return self.metrics["Completed Tasks"] / self.config.ticks if self.config.ticks else 0.0
+
+    @property
     def departed(self) -> bool:
         """Whether anything made the run depart from the lockstep model."""
         return any(self.departures.values())
@@ -130,10 +143,13 @@ class RunResult:
         """The reference's per-run row: metrics plus balances and case counts."""
         out = dict(self.metrics)
         out["astar_calls"] = int(self.metrics["A* Calls"])
+        out["throughput"] = self.throughput
         out["karma_balances"] = list(self.karma_balances)
         out["negotiation_cases"] = dict(self.negotiation_cases)
         out["violations"] = len(self.violations)
         out["starving_agents"] = list(self.starving)
+        out["stuck"] = list(self.stuck)
+        out["stuck_at_end"] = self.stuck_at_end
         out["departed"] = self.departed
         out["departures"] = dict(self.departures)
         out["faults"] = list(self.faults)

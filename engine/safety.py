@@ -13,7 +13,7 @@ class Violation:
     """One broken rule at one tick."""
 
     tick: int
-    kind: str  # "vertex", "swap", "illegal_move", "out_of_grid"
+    kind: str  # "vertex", "swap", "illegal_move", "out_of_grid", "obstacle"
     agents: tuple[int, ...]
     cell: tuple[int, int] | None = None
 
@@ -30,7 +30,8 @@ def _on(grid: Grid, x: int, y: int, heading: int) -> bool:
 def check_tick(grid: Grid, tick: int, before: dict[int, tuple[int, int, int]],
                after: dict[int, tuple[int, int, int]],
                stopped: Mapping[tuple[int, int], int] | None = None) -> list[Violation]:
-    """Vertex and swap conflicts, illegal moves and positions off the grid, from two snapshots.
+    """Vertex and swap conflicts, illegal moves, positions off the grid and on obstacles, from two
+    snapshots.
 
     Poses are (x, y, heading); a move is legal when some action leads from the pose before to
     the pose after (:meth:`Grid.move`). Agents missing from ``before`` are only checked for
@@ -39,12 +40,15 @@ def check_tick(grid: Grid, tick: int, before: dict[int, tuple[int, int, int]],
     """
     out: list[Violation] = []
     seen: dict[tuple[int, int], int] = {}
-    size = grid.size
+    width, height, blocked = grid.width, grid.height, grid.blocked
     for aid in sorted(after):
         x, y, h = after[aid]
-        on_grid = 0 <= x < size and 0 <= y < size and h in (0, 1, 2, 3)
+        on_grid = 0 <= x < width and 0 <= y < height and h in (0, 1, 2, 3)
         if not on_grid:
             out.append(Violation(tick, "out_of_grid", (aid,), (x, y)))
+        elif x * height + y in blocked:
+            out.append(Violation(tick, "obstacle", (aid,), (x, y)))
+            on_grid = False  # and the move there is illegal too
         other = seen.get((x, y))
         if stopped and (x, y) in stopped:
             out.append(Violation(tick, "vertex", (stopped[(x, y)], aid), (x, y)))
@@ -57,7 +61,7 @@ def check_tick(grid: Grid, tick: int, before: dict[int, tuple[int, int, int]],
             continue
         px, py, ph = prev
         if not on_grid or not _on(grid, px, py, ph) or \
-                grid.action_between(px * size + py, ph, x * size + y, h) is None:
+                grid.action_between(px * height + py, ph, x * height + y, h) is None:
             out.append(Violation(tick, "illegal_move", (aid,), (x, y)))
     by_cell = {(p[0], p[1]): aid for aid, p in before.items()}
     for aid in sorted(after):

@@ -39,8 +39,10 @@ class TaskRecord:
 
 
 def spawn_agents(grid: Grid, n: int, rng: np.random.Generator) -> list[tuple[int, int]]:
-    """(cell, heading) of n agents: a free cell, then a heading, one agent after the other."""
-    free = list(range(grid.cells))
+    """(cell, heading) of n agents: a free cell, then a heading, one agent after the other; on a
+    map with enough home cells, a home cell."""
+    homes = grid.map.homes
+    free = list(homes) if homes and n <= len(homes) else list(grid.spawn_cells)
     out = []
     for _ in range(n):
         if not free:
@@ -53,11 +55,16 @@ def spawn_agents(grid: Grid, n: int, rng: np.random.Generator) -> list[tuple[int
 
 
 def spawn_task(grid: Grid, blocked: set[int], rng: np.random.Generator) -> tuple[int, int] | None:
-    """Pickup and delivery cells for a new task, or None (nothing drawn) when none fit."""
-    cands = [c for c in grid.task_cells if c not in blocked]
+    """Pickup and delivery cells for a new task, or None (nothing drawn) when none fit.
+
+    On the square (one station set) the delivery is drawn from the same candidates without the
+    pickup; on a map with separate sets, from the delivery stations."""
+    cands = [c for c in grid.pickup_cells if c not in blocked]
     if not cands:
         return None
     pickup = cands.pop(int(rng.choice(len(cands))))
+    if grid.delivery_cells is not grid.pickup_cells:
+        cands = [c for c in grid.delivery_cells if c not in blocked and c != pickup]
     if not cands:
         return None
     delivery = cands[int(rng.choice(len(cands)))]

@@ -17,7 +17,7 @@ from typing import NamedTuple
 from engine import karma
 from engine.config import SimConfig
 from engine.planning import Planner
-from engine.policies import POLICIES, Policy, Sides, Terms
+from engine.policies import POLICIES, Policy, Sides, Terms, Verdict
 from engine.reservations import Trajectory, TrajectoryView
 from engine.results import NegotiationRecord
 from engine.streams import toss
@@ -33,12 +33,35 @@ class Rules:
     payment: str
     limits: karma.Limits
     n_agents: int
+    make_way: bool = False
 
     @classmethod
     def of(cls, config: SimConfig) -> Rules:
         """The rules of a run."""
         return cls(POLICIES[config.policy], Terms(config.tau, config.delta_threshold), config.payment,
-                   karma.Limits(config.min_balance, config.max_balance), config.agents)
+                   karma.Limits(config.min_balance, config.max_balance), config.agents, config.make_way)
+
+    @property
+    def rule(self):
+        """The decision rule of a negotiation (None: planners never negotiate). With make_way an
+        idle robot that has somewhere to park always makes way, and token passing asks too."""
+        if not self.make_way:
+            return self.policy.rule
+        return _MAKE_WAY.get(self.policy.name) or _MAKE_WAY.setdefault(self.policy.name, making_way(self.policy.rule))
+
+
+def making_way(rule):
+    """A rule under make_way: an idle partner (with an alternative: a parking route) yields;
+    otherwise the policy's own rule decides (token passing: a busy partner never yields)."""
+    def rule_making_way(s: Sides, terms: Terms, coin) -> Verdict:
+        if s.j_idle:
+            return Verdict(True)
+        return Verdict(False) if rule is None else rule(s, terms, coin)
+
+    return rule_making_way
+
+
+_MAKE_WAY: dict[str, object] = {}
 
 
 class Ask(NamedTuple):
@@ -94,7 +117,7 @@ def plan_turn(view: TrajectoryView, planner: Planner, streams, rules: Rules, me:
     outcome = TurnOutcome(())
     yielded: dict[int, tuple[int, ...]] = {}  # agents that gave way, and the routes they had
     route = None
-    if rules.policy.negotiates:
+    if rules.rule is not None:
         considered: list[int] = []  # the agents i has agreed to plan around
         for it in range(1, max(10, 2 * rules.n_agents) + 1):
             pi = planner.plan_around(view, me, goal, considered)
@@ -145,7 +168,7 @@ def decide(rules: Rules, streams, tick: int, i: int, j: int, round_: int, delta_
     if bid.alternative is None:
         other_yields = False  # nothing to yield to: no rule, no coin, no payment
     else:
-        verdict = rules.policy.rule(Sides(delta_i, bid.delta_j, bid.idle, balance_i, bid.balance), rules.terms,
+        verdict = rules.rule(Sides(delta_i, bid.delta_j, bid.idle, balance_i, bid.balance), rules.terms,
                                     lambda: toss(streams.coin(tick, i, j, round_)))
         other_yields, coin = verdict.other_yields, verdict.coin
     transfers = transfers_of(rules, i, j, other_yields, delta_i, balance_i, bid)

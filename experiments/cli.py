@@ -25,6 +25,8 @@ def make_figures(exp, records, out: Path) -> list[Path]:
         return figures.distribution(records, exp.labels, fig_dir)
     if exp.kind == "tau":
         return figures.tau(records, exp.labels, fig_dir)
+    if exp.kind == "throughput":
+        return figures.throughput(records, exp.labels, fig_dir)
     return figures.fairness(records, fig_dir)
 
 

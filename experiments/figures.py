@@ -47,34 +47,55 @@ def _save(fig, out: Path, name: str) -> list[Path]:
     return paths
 
 
-def efficiency(records: list[dict], labels, out: Path) -> list[Path]:
-    """Completed tasks and A* calls against the number of agents, mean ± std over seeds."""
+def _against_agents(records: list[dict], labels, out: Path, name: str, panels, title: str, xlabel: str,
+                    column_title) -> list[Path]:
+    """One column per scenario, one row per panel (y label, value of a record): mean ± std over
+    seeds against the number of agents, one line per policy."""
     labels = [lab for lab in labels if any(r["label"] == lab for r in records)]
-    fig, axes = plt.subplots(2, len(labels), figsize=(4.2 * len(labels), 6.4), squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(len(panels), len(labels), figsize=(4.4 * len(labels), 3.2 * len(panels)),
+                             squeeze=False, layout="constrained")
     for col, label in enumerate(labels):
         recs = [r for r in records if r["label"] == label]
         for policy in ordered(r["config"]["policy"] for r in recs):
-            colour, marker, _, name = _style(policy)
+            colour, marker, _, policy_name = _style(policy)
             groups = by([r for r in recs if r["config"]["policy"] == policy], "agents")
             xs = sorted(n for (n,) in groups)
-            for row, metric in enumerate(("Completed Tasks", "A* Calls")):
-                s = [stat([r["metrics"][metric] for r in groups[(n,)]]) for n in xs]
+            for row, (_, value) in enumerate(panels):
+                s = [stat([value(r) for r in groups[(n,)]]) for n in xs]
                 mean = np.array([v["mean"] for v in s])
                 std = np.array([v["std"] for v in s])
                 ax = axes[row][col]
-                ax.plot(xs, mean, marker=marker, color=colour, label=name, lw=1.5, ms=5)
+                ax.plot(xs, mean, marker=marker, color=colour, label=policy_name, lw=1.5, ms=5)
                 ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.15, lw=0)
-        cfg = recs[0]["config"]
-        axes[0][col].set_title(label if "T =" in label else f"{label} (T = {cfg['ticks']})")
-        axes[0][col].set_ylabel("completed tasks")
-        axes[1][col].set_ylabel("A* calls")
-        axes[1][col].set_xlabel("agents")
-        for row in (0, 1):
+        axes[0][col].set_title(column_title(label, recs[0]["config"]))
+        for row, (ylabel, _) in enumerate(panels):
+            axes[row][col].set_ylabel(ylabel)
             axes[row][col].grid(alpha=0.3)
+        axes[-1][col].set_xlabel(xlabel)
     axes[0][0].legend(frameon=False, fontsize=8)
-    fig.suptitle("Efficiency against the number of agents (mean ± std over seeds)")
-    return _save(fig, out, "efficiency")
+    fig.suptitle(title)
+    return _save(fig, out, name)
+
+
+def efficiency(records: list[dict], labels, out: Path) -> list[Path]:
+    """Completed tasks and A* calls against the number of agents, mean ± std over seeds."""
+    return _against_agents(
+        records, labels, out, "efficiency",
+        (("completed tasks", lambda r: r["metrics"]["Completed Tasks"]),
+         ("A* calls", lambda r: r["metrics"]["A* Calls"])),
+        "Efficiency against the number of agents (mean ± std over seeds)", "agents",
+        lambda label, cfg: label if "T =" in label else f"{label} (T = {cfg['ticks']})")
+
+
+def throughput(records: list[dict], labels, out: Path) -> list[Path]:
+    """Throughput (tasks or goals per tick) and A* calls per tick against the number of robots,
+    one column per scenario (a map), mean ± std over seeds."""
+    return _against_agents(
+        records, labels, out, "throughput",
+        (("throughput (per tick)", lambda r: r["throughput"]),
+         ("A* calls per tick", lambda r: r["metrics"]["A* Calls"] / r["config"]["ticks"])),
+        "Throughput against the number of robots (mean ± std over seeds)", "robots",
+        lambda label, cfg: f"{label} (T = {cfg['ticks']})")
 
 
 def distribution(records: list[dict], labels, out: Path) -> list[Path]:

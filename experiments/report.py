@@ -208,7 +208,34 @@ def fairness(exp: Experiment, records: list[dict]) -> list[str]:
             "seeds (paired: the same seeds give the same worlds).", "", GAPS_FAIRNESS]
 
 
-SECTIONS = {"efficiency": efficiency, "distribution": distribution, "tau": tau, "fairness": fairness}
+def throughput(exp: Experiment, records: list[dict]) -> list[str]:
+    """Throughput per robot count and policy, with the robots that got stuck."""
+    lines = []
+    for label, recs in _scenarios(exp, records):
+        cfg = recs[0]["config"]
+        pols = ordered(r["config"]["policy"] for r in recs)
+        what = "goals" if cfg.get("tasks", "delivery") == "lifelong" else "tasks"
+        lines += [f"## {label} (T = {cfg['ticks']}, {what} per tick)", ""]
+        rows = []
+        for (n,), g in sorted(by(recs, "agents").items()):
+            row = [str(n)]
+            for p in pols:
+                mine = [r for r in g if r["config"]["policy"] == p]
+                row.append(_ms(stat([r.get("throughput", float("nan")) for r in mine]), 3)
+                           + f" ({sum(r.get('stuck_at_end', 0) for r in mine)} stuck)")
+            rows.append(row)
+        lines += ["Throughput, mean (std) over seeds, and robots still stuck at the end:", "",
+                  _table(["robots"] + pols, rows), ""]
+    return lines + [GAPS_THROUGHPUT]
+
+
+GAPS_THROUGHPUT = (
+    "Published figures on the Kiva layout (POGEMA's lifelong benchmark, 256 steps, 4-connected moves "
+    "without rotation): RHCR 3.49 goals/step at 128 agents, 1.57 at 192; Follower 3.94 at 192. Robots "
+    "here turn before they move (a turn is a step), so the same goals take more steps.")
+
+SECTIONS = {"efficiency": efficiency, "distribution": distribution, "tau": tau, "fairness": fairness,
+            "throughput": throughput}
 
 
 def write(exp: Experiment, records: list[dict], figures: list[Path], out: Path) -> Path:

@@ -40,6 +40,9 @@ def run_record(run: Run) -> dict:
         "negotiation_cases": result.negotiation_cases,
         "violations": len(result.violations),
         "starving": len(result.starving),
+        "throughput": result.throughput,
+        "stuck": len({e["agent"] for e in result.stuck}),
+        "stuck_at_end": result.stuck_at_end,
         "wall_seconds": result.wall_seconds,
         # the same task time as the run's metrics (v1: from spawn, as the paper's code measured)
         "task_times": [t.task_time(STEP_ORDERS[run.config.step_order].task_time_from_spawn) for t in tasks],

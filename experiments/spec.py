@@ -20,17 +20,18 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import os
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from cli.files import InputFileError, read_text
+from cli.files import InputFileError, map_spec, read_text
 from engine.config import SimConfig
 from engine.policies import POLICIES
 from sim.scenario import ScenarioError, parse_policies, parse_seeds
 
-KINDS = ("efficiency", "distribution", "tau", "fairness")
+KINDS = ("efficiency", "distribution", "tau", "fairness", "throughput")
 KARMA_FIELDS = ("tau", "initial_karma", "payment", "min_balance", "max_balance", "delta_threshold")
 _CONFIG_FIELDS = {f.name for f in fields(SimConfig)} - {"policy", "seed"}
 
@@ -122,6 +123,22 @@ def _scenario_runs(k: int, sc: dict, base: dict, policies, seeds, labels: list[s
     return label, runs
 
 
+def _maps_read(table: dict, folder: str | None, fail) -> dict:
+    """A table's ``map`` (one or a list): each map file, beside the experiment file, as its text."""
+    if "map" in table:
+        value = table["map"]
+        try:
+            if isinstance(value, list) and all(isinstance(v, str) for v in value):
+                table["map"] = [map_spec(v, base=folder) for v in value]
+            elif isinstance(value, str):
+                table["map"] = map_spec(value, base=folder)
+            else:
+                fail(f"map must be a map name or file, or a list of them, got {value!r}")
+        except InputFileError as exc:
+            fail(str(exc))
+    return table
+
+
 def parse(data: dict[str, Any], origin: str = "experiment") -> Experiment:
     """Validate an experiment given as a mapping."""
     def fail(msg: str) -> None:
@@ -154,10 +171,12 @@ def parse(data: dict[str, Any], origin: str = "experiment") -> Experiment:
     scenarios = data.get("scenario")
     if not isinstance(scenarios, list) or not scenarios or not all(isinstance(s, dict) for s in scenarios):
         fail("at least one [[scenario]] table is needed")
+    folder = os.path.dirname(os.path.abspath(origin)) if os.path.isfile(origin) else None
+    base = _maps_read(dict(base), folder, fail)
     runs: list[Run] = []
     labels: list[str] = []
     for k, sc in enumerate(scenarios, 1):
-        label, sc_runs = _scenario_runs(k, dict(sc), base, policies, seeds, labels, fail)
+        label, sc_runs = _scenario_runs(k, _maps_read(dict(sc), folder, fail), base, policies, seeds, labels, fail)
         labels.append(label)
         runs.extend(sc_runs)
     used = tuple(dict.fromkeys(r.config.policy for r in runs))

@@ -40,7 +40,8 @@ class World:
     """The dimensions every message must fit."""
 
     agents: int
-    size: int
+    width: int
+    height: int
     depth: int
     ticks: int
     rounds: int  # the most negotiation rounds of one turn
@@ -50,10 +51,10 @@ class World:
     @classmethod
     def of(cls, config: SimConfig) -> World:
         """The world of a run."""
-        size = config.size
+        floor = config.world_map
         bound = max(abs(config.min_balance), abs(config.max_balance or 0), abs(config.initial_karma)) + 1e6
-        return cls(config.agents, size, config.depth, config.ticks, max(10, 2 * config.agents),
-                   config.depth + 4 * size * size, bound)
+        return cls(config.agents, floor.width, floor.height, config.depth, config.ticks,
+                   max(10, 2 * config.agents), config.depth + 4 * floor.width * floor.height, bound)
 
 
 class Refusals:
@@ -111,7 +112,7 @@ def _agent(w: World, a) -> str | None:
 
 
 def _cell(w: World, x, y) -> str | None:
-    return None if 0 <= x < w.size and 0 <= y < w.size else f"cell {(x, y)} is off the {w.size}x{w.size} grid"
+    return None if 0 <= x < w.width and 0 <= y < w.height else f"cell {(x, y)} is off the {w.width}x{w.height} grid"
 
 
 def _heading(h) -> str | None:
@@ -169,7 +170,7 @@ def _state(msg: m.State, w: World) -> str | None:
     return _first(_cell(w, msg.x, msg.y), _heading(msg.heading), _count(msg.status, 2, "status"),
                   None if msg.task is None or msg.task >= 1 else f"task {msg.task}",
                   _count(msg.remaining, w.depth, "remaining actions"), _number(msg.balance, w.balance, "balance"),
-                  _count(msg.version, _BIG, "version"), _count(msg.min_task, 4 * w.size * w.size, "min task time"),
+                  _count(msg.version, _BIG, "version"), _count(msg.min_task, 4 * w.width * w.height, "min task time"),
                   None if msg.picked is None or msg.picked >= 1 else f"picked task {msg.picked}",
                   _count(msg.astar_calls, _BIG, "A* calls"))
 
@@ -186,7 +187,7 @@ def _assign(msg: m.Assign, w: World) -> str | None:
 
 
 def _ack(msg: m.AssignAck, w: World) -> str | None:
-    top = 4 * w.size * w.size
+    top = 4 * w.width * w.height
     return _first(None if msg.task >= 1 else f"task {msg.task}", _count(msg.status, 2, "status"),
                   _count(msg.min_pickup, top, "min pickup time"), _count(msg.min_task, top, "min task time"))
 

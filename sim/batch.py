@@ -91,10 +91,14 @@ def summary_by_policy(results: list[RunResult]) -> dict[str, dict[str, dict[str,
         by.setdefault(r.config.policy, []).append(r)
     out = {}
     for policy, runs in by.items():
-        keys = list(METRIC_KEYS) + ["violations", "starving agents", "wall seconds"]
+        keys = list(METRIC_KEYS) + ["throughput", "violations", "starving agents", "stuck robots", "stuck at end",
+                                    "wall seconds"]
         values = {k: [r.metrics[k] for r in runs] for k in METRIC_KEYS}
+        values["throughput"] = [r.throughput for r in runs]
         values["violations"] = [len(r.violations) for r in runs]
         values["starving agents"] = [len(r.starving) for r in runs]
+        values["stuck robots"] = [len({e["agent"] for e in r.stuck}) for r in runs]
+        values["stuck at end"] = [r.stuck_at_end for r in runs]
         values["wall seconds"] = [r.wall_seconds for r in runs]
         out[policy] = {k: summarize(values[k]) for k in keys}
     return out

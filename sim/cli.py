@@ -18,6 +18,7 @@ from sim.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario, load_sc
 
 TABLE = (
     ("completed", "Completed Tasks", 1),
+    ("per tick", "throughput", 3),
     ("A* calls", "A* Calls", 0),
     ("task time", "Avg Task Time (incl. Reallocation) (all agents)", 2),
     ("service", "Avg Service Time (all agents)", 2),
@@ -27,6 +28,7 @@ TABLE = (
     ("gini", "Gini Cumulative Delay (per agent)", 3),
     ("violations", "violations", 0),
     ("starving", "starving agents", 0),
+    ("stuck", "stuck robots", 0),
     ("wall s", "wall seconds", 2),
 )
 
@@ -124,6 +126,13 @@ def _fmt(s: dict, digits: int) -> str:
     return f"{mean:.{digits}f}"
 
 
+def _floor(config: SimConfig) -> str:
+    if not config.map:
+        return f"{config.grid}x{config.grid} grid ({config.size}x{config.size} with border)"
+    floor = config.world_map
+    return f"map {floor.name} ({floor.width}x{floor.height}, {floor.free} free cells)"
+
+
 def format_table(summary: dict, base: SimConfig, n_seeds: int) -> str:
     """The result table: one row per policy, mean (std) over seeds."""
     head = ["policy"] + [h for h, _, _ in TABLE]
@@ -131,7 +140,7 @@ def format_table(summary: dict, base: SimConfig, n_seeds: int) -> str:
     for policy, s in summary.items():
         rows.append([policy] + [_fmt(s[key], d) for _, key, d in TABLE])
     widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
-    lines = [f"{base.grid}x{base.grid} grid ({base.size}x{base.size} with border), {base.agents} agents, "
+    lines = [f"{_floor(base)}, {base.agents} agents, "
              f"T = {base.ticks}, {n_seeds} seed(s), {base.loop} loop, {base.step_order} step order, "
              f"{base.streams} streams"
              + (f", tau = {base.tau}" if any(POLICIES[p].uses_karma for p in summary) else "")]

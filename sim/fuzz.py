@@ -22,7 +22,7 @@ import numpy as np
 from agent.brain import AgentBrain
 from coordinator.brain import CoordinatorBrain, Phase
 from engine.config import SimConfig
-from engine.grid import grid_of
+from engine.grid import grid_for
 from engine.reservations import TrajectoryView
 from protocol import keys
 from protocol import messages as m
@@ -66,7 +66,7 @@ class _Recorder(Bus):
 
 def snapshot(config: SimConfig, tick: int, phase: Phase = Phase.PLANNING, turns: int = 2) -> Snapshot:
     """The world at ``tick``: in the planning phase after ``turns`` turns began, or in another phase."""
-    grid = grid_of(config.size)
+    grid = grid_for(config)
     run = "fuzz-run"
     coord = CoordinatorBrain(config, run=run, audit=True)
     agents = {a: AgentBrain(a, config, view=TrajectoryView(grid, config.depth), run=run) for a in coord.ids}

@@ -7,7 +7,7 @@ import time
 from agent.brain import AgentBrain
 from coordinator.brain import CoordinatorBrain
 from engine.config import Layout, SimConfig
-from engine.grid import grid_of
+from engine.grid import grid_for
 from engine.reservations import TrajectoryView
 from engine.results import RunResult
 from engine.streams import make_streams
@@ -28,7 +28,7 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     # Over a synchronous bus every agent would hold an identical cache of the committed
     # trajectories, so they share one (each update is applied once; versions make the
     # repeats no-ops).
-    view = TrajectoryView(grid_of(config.size), config.depth)
+    view = TrajectoryView(grid_for(config), config.depth)
     # Keyed streams are derived anew by whoever draws; the reference mode's single generator
     # is consumed by every brain in turn, so they must all hold the same one.
     streams = make_streams(config.streams, config.seed)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import fields
 from typing import Any
 
-from cli.files import InputFileError, read_text
+from cli.files import InputFileError, map_spec, read_text
 from engine.config import SimConfig
 from engine.policies import POLICIES
 
@@ -68,8 +69,9 @@ def parse_policies(spec: Any) -> list[str]:
     return list(dict.fromkeys(spec))
 
 
-def load_scenario(text: str, origin: str = "scenario") -> tuple[dict[str, Any], list[str], list[int]]:
-    """(config fields, policies, seeds) from TOML text."""
+def load_scenario(text: str, origin: str = "scenario",
+                  base: str | None = None) -> tuple[dict[str, Any], list[str], list[int]]:
+    """(config fields, policies, seeds) from TOML text (a map file is looked for beside ``base``)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -83,6 +85,13 @@ def load_scenario(text: str, origin: str = "scenario") -> tuple[dict[str, Any], 
                             f"known: policies, seeds, {', '.join(sorted(known))}")
     if "max_balance" in data and data["max_balance"] == "none":
         data["max_balance"] = None
+    if "map" in data:
+        if not isinstance(data["map"], str):
+            raise ScenarioError(f"{origin}: map must be a map name or file, got {data['map']!r}")
+        try:
+            data["map"] = map_spec(data["map"], base=base)
+        except InputFileError as exc:
+            raise ScenarioError(f"{origin}: {exc}") from None
     try:
         SimConfig(**data, policy=policies[0], seed=seeds[0])
     except (TypeError, ValueError) as exc:
@@ -96,4 +105,4 @@ def load_scenario_file(path: str) -> tuple[dict[str, Any], list[str], list[int]]
         text = read_text(path, "scenario file")
     except InputFileError as exc:
         raise ScenarioError(str(exc)) from None
-    return load_scenario(text, origin=str(path))
+    return load_scenario(text, origin=str(path), base=os.path.dirname(os.path.abspath(path)))

@@ -155,3 +155,11 @@ def test_every_service_runs_from_the_image_install_secured(image, tmp_path):
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.stdout.strip() == "55", out.stderr
     assert sys.prefix not in str(image)
+
+
+def test_the_image_carries_the_built_in_maps(image, tmp_path):
+    done = subprocess.run([str(image / "karma-sim"), "--map", "kiva", "--agents", "8", "--ticks", "5", "--seeds", "1",
+                           "--policy", "karma", "--jobs", "1"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "map kiva (46x33, 1278 free cells)" in done.stdout

@@ -55,7 +55,7 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
 
 
 @pytest.mark.parametrize("name, figure", [("tiny_distribution", "distribution"), ("tiny_tau", "tau"),
-                                          ("tiny_fairness", "fairness")])
+                                          ("tiny_fairness", "fairness"), ("tiny_throughput", "throughput")])
 def test_every_kind_writes_its_figures_and_report(tmp_path, name, figure):
     assert main(["run", str(DATA / f"{name}.toml"), "--out", str(tmp_path), "--jobs", "1"]) == 0
     assert (tmp_path / "figures" / f"{figure}.png").exists() and (tmp_path / "figures" / f"{figure}.pdf").exists()
@@ -63,11 +63,16 @@ def test_every_kind_writes_its_figures_and_report(tmp_path, name, figure):
     assert "Safety violations: 0" in text
     if figure == "fairness":
         assert "÷ utilitarian" in text and "1.00 [1.00, 1.00]" in text  # utilitarian against itself
+    if figure == "throughput":  # both maps, the one beside the file read from there
+        runs = [json.loads(line) for line in (tmp_path / "runs.jsonl").read_text().splitlines()]
+        assert {r["label"] for r in runs} == {"kiva", "a map file beside the experiment, lifelong"}
+        assert "## kiva (T = 20, tasks per tick)" in text and "goals per tick" in text
+        assert all(r["throughput"] == r["metrics"]["Completed Tasks"] / 20 for r in runs)
 
 
 def test_the_shipped_analyses_are_valid():
     names = {p.stem for p in (ROOT / "analyses").glob("*.toml")}
-    assert {"efficiency", "distribution", "tau", "fairness"} <= names
+    assert {"efficiency", "distribution", "tau", "fairness", "warehouse"} <= names
     eff = load(ROOT / "analyses" / "efficiency.toml")
     assert len(eff.runs) == 4 * 10 * 4 * 10
     tau = load(ROOT / "analyses" / "tau.toml")

@@ -14,7 +14,7 @@ import pytest
 from cli.options import config_to_args
 from coordinator.demo import World, command, free_port, wait_for_port
 from engine.config import SimConfig
-from engine.grid import grid_of
+from engine.grid import grid_for
 from protocol import messages as m
 from sim.run import simulate
 
@@ -102,7 +102,7 @@ def test_a_stopped_robot_blocks_its_cell_and_the_next_cell_of_its_route():
     moving = 0
     for seed in range(41, 46):
         cfg, sink = SimConfig(policy="karma", grid=5, agents=10, ticks=70, seed=seed), _Gones()
-        grid = grid_of(cfg.size)
+        grid = grid_for(cfg)
         simulate(cfg, sink=sink, stops={30: [3], 60: [7]})
         for (gone, route, others), tick in zip(sink.gones, (30, 60)):
             cells = [tuple(c) for c in gone.cells]

@@ -12,7 +12,7 @@ from agent.brain import AgentBrain
 from coordinator.brain import CoordinatorBrain, Phase
 from coordinator.journal import Entry, Header, Incarnation, JournalError, JournalWriter, load
 from engine.config import SimConfig
-from engine.grid import grid_of
+from engine.grid import grid_for
 from engine.reservations import TrajectoryView
 from engine.streams import make_streams
 from protocol import messages as m
@@ -28,7 +28,7 @@ class CrashingBus(Bus):
     had stopped missing, as the runtime does when they do not come back."""
 
     def __init__(self, cfg: SimConfig, crashes, journal: list[Entry], stops, audit: bool = False) -> None:
-        view = TrajectoryView(grid_of(cfg.size), cfg.depth)
+        view = TrajectoryView(grid_for(cfg), cfg.depth)
         streams = make_streams(cfg.streams, cfg.seed)
         coord = CoordinatorBrain(cfg, streams=streams, audit=audit)
         self.audit = audit

@@ -124,3 +124,20 @@ def test_karma_viz_from_processes_equals_karma_sim(tmp_path):
     finally:
         w.stop()
     assert poses(viz_rrd, cfg.size) == poses(sim_rrd, cfg.size)
+
+
+def test_a_map_is_drawn_once_and_every_robot_of_a_large_fleet_is_one_instance(tmp_path):
+    path = tmp_path / "kiva.rrd"
+    cfg = SimConfig(policy="token_passing", map="kiva", agents=300, ticks=5, seed=2)
+    result = simulate(cfg, sink=RerunSink(open_recording("test", record=str(path))))
+    have = entities(path)
+    assert {"/world/floor", "/world/stations/pickups", "/world/stations/deliveries"} <= have
+    # shelves, stations and the floor are static (logged once, no tick); robots are one entity
+    # with one box per robot per tick, not one entity per robot
+    static = rows(path, "/world/stations/pickups", "Boxes2D:centers")
+    assert list(static) == [None] and len(static[None][0]) == 480
+    assert not any(e.startswith("/world/agents/") and e[len("/world/agents/"):].isdigit() for e in have)
+    got = poses(path, 33)
+    assert len(got) == cfg.ticks and all(len(p) == 300 for p in got.values())
+    last = {(a.x, a.y) for a in result.records[-1].agents}
+    assert set(got[cfg.ticks]) == last

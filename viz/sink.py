@@ -13,14 +13,14 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from engine.config import SimConfig
-from engine.grid import grid_of
+from engine.grid import grid_for
 from engine.reservations import Trajectory
 from engine.results import TickRecord
 from engine.types import DIRS, Status
 from protocol import messages as m
 
 STATUS_COLOURS = {Status.IDLE: (120, 120, 120), Status.PICKUP: (0, 114, 178), Status.CARRY: (213, 94, 0)}
-BORDER, FLOOR = (95, 95, 105), (235, 235, 228)
+BORDER, FLOOR, OBSTACLE = (95, 95, 105), (235, 235, 228), (40, 40, 48)
 PICKUP_COLOUR, DELIVERY_COLOUR = (230, 159, 0), (0, 158, 115)
 
 
@@ -60,7 +60,7 @@ class RerunSink:
     def _p(self, x: int, y: int) -> tuple[float, float]:
         # Cell (x, y) is the floor image's pixel; Rerun's 2D views draw y downwards, so the
         # warehouse's north (+y) is drawn up.
-        return x + 0.5, self.grid.size - 0.5 - y
+        return x + 0.5, self.grid.height - 0.5 - y
 
     # ------------------------------------------------------------------ inputs
     def on_message(self, msg: m.Message) -> None:
@@ -74,17 +74,27 @@ class RerunSink:
                                                          self.grid.cell(msg.x, msg.y), msg.heading, msg.actions)
 
     def start(self, config: SimConfig) -> None:
-        """The static world: cells, border ring distinct from the task area."""
-        self.grid = grid_of(config.size)
-        g, n = self.grid, config.size
-        # one pixel per cell: the border ring darker than the task area
-        img = np.zeros((n, n, 3), dtype=np.uint8)
+        """The static world, logged once: the floor (border ring, shelves and other obstacles
+        distinct from the task area), the cell lines and the stations."""
+        self.grid = grid_for(config)
+        g, w, h = self.grid, self.grid.width, self.grid.height
+        # one pixel per cell
+        img = np.zeros((h, w, 3), dtype=np.uint8)
         for c in range(g.cells):
-            img[n - 1 - g.ys[c], g.xs[c]] = BORDER if g.is_border(c) else FLOOR
+            img[h - 1 - g.ys[c], g.xs[c]] = (OBSTACLE if c in g.blocked else
+                                            BORDER if g.size is not None and g.is_border(c) else FLOOR)
         self.rec.log("world/floor", rr.Image(img, draw_order=-10.0), static=True)
-        lines = [[(k, 0), (k, n)] for k in range(n + 1)] + [[(0, k), (n, k)] for k in range(n + 1)]
+        lines = [[(k, 0), (k, h)] for k in range(w + 1)] + [[(0, k), (w, k)] for k in range(h + 1)]
         self.rec.log("world/floor/cells", rr.LineStrips2D(lines, radii=0.015, colors=[(150, 150, 150)] * len(lines),
                                                           draw_order=-9.0), static=True)
+        if config.map:  # the stations of a map (on the paper's square every inner cell is one)
+            for name, cells, colour in (("pickups", g.pickup_cells, PICKUP_COLOUR),
+                                        ("deliveries", g.delivery_cells, DELIVERY_COLOUR)):
+                if name == "deliveries" and cells is g.pickup_cells:
+                    continue
+                self.rec.log(f"world/stations/{name}", rr.Boxes2D(
+                    centers=[self._p(g.xs[c], g.ys[c]) for c in cells], sizes=[(0.9, 0.9)],
+                    colors=[(*colour, 40)], radii=0.02, draw_order=-8.0), static=True)
         # Styles that are the same for every instance and tick are logged once, statically (one
         # value serves all instances); each tick then carries only what changes, and the
         # component that fixes the instance count (positions, centres and sizes, strips).
@@ -103,7 +113,8 @@ class RerunSink:
         static("world/violations", rr.Points2D.from_fields(radii=[0.45], colors=[(255, 0, 0)], draw_order=5.0),
                static=True)
         self.rec.log("run", rr.TextDocument(
-            f"{config.policy} on {config.grid}x{config.grid} ({config.size}x{config.size} with border), "
+            f"{config.policy} on {config.map_name if config.map else f'{config.grid}x{config.grid}'} "
+            f"({self.grid.width}x{self.grid.height}{'' if config.map else ' with border'}), "
             f"{config.agents} agents, T = {config.ticks}, seed {config.seed}, tau = {config.tau}"), static=True)
 
     def _emit(self, entity: str, cls, t: int, **components) -> None:

@@ -1,0 +1,143 @@
+"""Warehouse maps: throughput, ticks/s, A* calls per tick, robots stuck and peak memory, every
+policy, one core per run (each run in its own process, so that its peak memory is its own).
+
+The issue's matrix (pickup-and-delivery, T = 500): the Kiva map at 50/100/200/300 robots and
+warehouse-10-20-10-2-1 at 100/300/600/1000. Targets: Karma at >= 10 ticks/s with 200 robots
+on Kiva and >= 2 ticks/s with 1000 robots on the MovingAI warehouse; 0 violations, 0 robots
+stuck for good.
+
+    python benchmarks/warehouse.py                                  # the whole matrix (hours)
+    python benchmarks/warehouse.py --maps kiva --agents 50,100 --ticks 100 --policies karma
+    python benchmarks/warehouse.py --jobs 2                         # two runs at a time
+    python benchmarks/warehouse.py --maps kiva --agents 50 --ticks 50 --no-lifelong   # a quick look
+
+Published figures on the Kiva layout (POGEMA's lifelong setting: 4-connected moves, goal
+sequences, 256 steps; not the pickup-and-delivery runs above): RHCR 3.49 goals/step at 128
+agents, 1.57 at 192; Follower 3.94 at 192.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+MATRIX = {"kiva": (50, 100, 200, 300), "warehouse-10-20-10-2-1": (100, 300, 600, 1000)}
+POLICIES = ("token_passing", "egoistic", "utilitarian", "karma", "trip_karma")
+TARGETS = {("kiva", 200): 10.0, ("warehouse-10-20-10-2-1", 1000): 2.0}  # Karma ticks/s
+PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.49 at 128, 1.57 at 192; "
+             "Follower 3.94 at 192")
+
+# One run, in a child process: its result as one JSON line (peak memory from the child's rusage).
+CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, sys.argv[1])
+from engine.config import SimConfig
+from sim.run import simulate
+cfg = SimConfig(policy=sys.argv[2], map=sys.argv[3], agents=int(sys.argv[4]), ticks=int(sys.argv[5]),
+                seed=int(sys.argv[6]), make_way=sys.argv[7] == "on", tasks=sys.argv[8])
+t0 = time.perf_counter()
+r = simulate(cfg)
+wall = time.perf_counter() - t0
+print(json.dumps({"wall": wall, "throughput": r.throughput, "astar": r.metrics["A* Calls"],
+                  "violations": len(r.violations), "stuck": len({e["agent"] for e in r.stuck}),
+                  "stuck_at_end": r.stuck_at_end, "starving": len(r.starving),
+                  "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+# One lifelong episode in POGEMA, our planner choosing every action (sim/pogema_host.py).
+POGEMA_CHILD = r"""
+import json, resource, sys, time, warnings
+warnings.simplefilter("ignore")
+sys.path.insert(0, sys.argv[1])
+from sim.pogema_host import run_in_pogema
+t0 = time.perf_counter()
+r = run_in_pogema("kiva", int(sys.argv[3]), int(sys.argv[4]), policy=sys.argv[2], seed=int(sys.argv[5]),
+                  make_way=sys.argv[6] == "on")
+r["wall"] = time.perf_counter() - t0
+r["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(r))
+"""
+LIFELONG = (32, 64, 128, 192)
+
+
+def run_child(code: str, args: list[str]) -> dict:
+    """Run a child script; its last stdout line as JSON, or the error's last line."""
+    proc = subprocess.run([sys.executable, "-c", code, str(ROOT), *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"error": (proc.stderr.strip().splitlines() or ["failed"])[-1]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_one(policy: str, floor: str, agents: int, ticks: int, seed: int, make_way: str,
+            tasks: str = "delivery") -> dict:
+    """One run in a fresh interpreter; its figures and its peak resident memory (MiB)."""
+    return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), make_way, tasks])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--maps", default=",".join(MATRIX), help="maps, comma separated")
+    ap.add_argument("--agents", default="", help="robot counts (default: the issue's per map)")
+    ap.add_argument("--policies", default=",".join(POLICIES))
+    ap.add_argument("--ticks", type=int, default=500)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=1, help="runs at a time (each on its own core)")
+    ap.add_argument("--lifelong", action=argparse.BooleanOptionalAction, default=True,
+                    help="also POGEMA's lifelong setting on Kiva, with POGEMA's own metric (needs pogema)")
+    ap.add_argument("--make-way", choices=("on", "off"), default="on",
+                    help="idle robots make way and park farther when they must (default on: the fix of starvation)")
+    args = ap.parse_args()
+    cases = []
+    for floor in args.maps.split(","):
+        if floor not in MATRIX:
+            ap.error(f"unknown map {floor!r} (choose {', '.join(MATRIX)})")
+        counts = [int(a) for a in args.agents.split(",")] if args.agents else MATRIX[floor]
+        cases += [(p, floor, n) for n in counts for p in args.policies.split(",")]
+    print(f"pickup-and-delivery, T = {args.ticks}, seed {args.seed}, make_way {args.make_way}, one core per run")
+    print(f"{'map':24} {'robots':>6} {'policy':13} {'tasks/tick':>10} {'ticks/s':>8} {'A*/tick':>8} "
+          f"{'stuck':>5} {'at end':>6} {'viol.':>5} {'peak MiB':>8}")
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, args.make_way)) for case in cases]
+        for (policy, floor, n), fut in futures:
+            r = fut.result()
+            if "error" in r:
+                print(f"{floor:24} {n:6d} {policy:13} failed: {r['error']}", flush=True)
+                continue
+            tps = args.ticks / r["wall"]
+            target = TARGETS.get((floor, n)) if policy == "karma" else None
+            mark = "" if target is None else (" ok" if tps >= target else f" (target {target:g})")
+            print(f"{floor:24} {n:6d} {policy:13} {r['throughput']:10.3f} {tps:8.2f} {r['astar'] / args.ticks:8.0f} "
+                  f"{r['stuck']:5d} {r['stuck_at_end']:6d} {r['violations']:5d} {r['peak_mib']:8.0f}{mark}", flush=True)
+    if args.lifelong:
+        lifelong(args)
+    print(PUBLISHED)
+    return 0
+
+
+def lifelong(args) -> None:
+    """POGEMA's setting on Kiva (lifelong goals, T = 256): our simulator's throughput (goals it
+    draws itself) beside POGEMA's own metric for our planner in POGEMA's world (POGEMA's goals)."""
+    ticks = 256
+    print(f"\nlifelong MAPF on kiva, T = {ticks}, seed {args.seed}, make_way {args.make_way} "
+          "(our robots turn before they move; POGEMA's move in 4 directions)")
+    print(f"{'robots':>6} {'policy':13} {'ours goals/tick':>15} {'POGEMA goals/step':>17} {'ticks/s':>8} "
+          f"{'stuck':>5} {'viol.':>5}")
+    for n in LIFELONG:
+        for policy in args.policies.split(","):
+            ours = run_one(policy, "kiva", n, ticks, args.seed, args.make_way, "lifelong")
+            pog = run_child(POGEMA_CHILD, [policy, str(n), str(ticks), str(args.seed), args.make_way])
+            if "error" in ours or "error" in pog:
+                print(f"{n:6d} {policy:13} failed: {ours.get('error') or pog.get('error')}", flush=True)
+                continue
+            print(f"{n:6d} {policy:13} {ours['throughput']:15.3f} {pog['pogema_throughput']:17.3f} "
+                  f"{ticks / ours['wall']:8.2f} {ours['stuck_at_end']:5d} {ours['violations']:5d}", flush=True)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,57 @@
+"""POGEMA as the host of a :class:`sim.fleet.Fleet`: its lifelong environment on one of our
+maps, its own goals and its own throughput metric, our planner choosing every action.
+
+POGEMA has no headings: a turn is an idle step there, a forward move is a move along the
+robot's heading. Its soft collision system has our vertex and swap rules, so a collision-free
+plan runs in POGEMA exactly as planned (checked at every step).
+"""
+
+from __future__ import annotations
+
+from engine.maps import Map, resolve
+from engine.types import Action
+from sim.fleet import Fleet
+
+#: POGEMA's actions for a move along each of our headings (N, E, S, W): up, right, down, left
+POGEMA_MOVE = (1, 4, 2, 3)
+
+
+def pogema_map(floor: Map) -> str:
+    """The map as POGEMA reads it: '#' obstacles, '.' free, the top row first."""
+    h = floor.height
+    return "\n".join("".join("#" if x * h + y in floor.blocked else "." for x in range(floor.width))
+                     for y in range(h - 1, -1, -1))
+
+
+def run_in_pogema(map_name: str, agents: int, steps: int, policy: str = "karma", seed: int = 0,
+                  **settings) -> dict:
+    """One lifelong POGEMA episode driven by our fleet: POGEMA's throughput, the goals our
+    host loop counted, and the fleet's own count."""
+    from pogema import GridConfig, pogema_v0  # an optional dependency (the pogema extra)
+
+    floor = resolve(map_name)
+    h = floor.height
+    env = pogema_v0(GridConfig(map=pogema_map(floor), num_agents=agents, on_target="restart",
+                               collision_system="soft", observation_type="MAPF", max_episode_steps=steps,
+                               seed=seed, obs_radius=1))
+    env.reset(seed=seed)
+
+    def ours(rc) -> tuple[int, int]:
+        return int(rc[1]), h - 1 - int(rc[0])
+
+    starts = [ours(p) for p in env.grid.get_agents_xy(ignore_borders=True)]
+    fleet = Fleet(map_name, starts=starts, policy=policy, seed=seed, **settings)
+    positions, reached, info = starts, 0, [{}]
+    for _ in range(steps):
+        goals = [ours(t) for t in env.grid.get_targets_xy(ignore_borders=True)]
+        actions = fleet.step(goals, positions=positions)
+        headings = [p[2] for p in fleet.positions]
+        moves = [POGEMA_MOVE[hd] if a == Action.FORWARD else 0 for a, hd in zip(actions, headings)]
+        _, rewards, _, truncated, info = env.step(moves)
+        reached += int(sum(rewards))
+        positions = [ours(p) for p in env.grid.get_agents_xy(ignore_borders=True)]
+        if all(truncated):
+            break
+    metrics = info[0].get("metrics", {})
+    return {"pogema_throughput": float(metrics.get("avg_throughput", float("nan"))), "goals": reached,
+            "fleet_goals": fleet.goals_reached, "steps": fleet.steps}
