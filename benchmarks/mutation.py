@@ -44,7 +44,7 @@ def config() -> str:
         return "[" + ", ".join(f'"{x}"' for x in items) + "]"
 
     return (f"\n[tool.mutmut]\nsource_paths = {toml(PACKAGES)}\nonly_mutate = {toml(TARGETS)}\n"
-            f'also_copy = ["reference", "analyses", "experiments", "viz"]\n'
+            f'also_copy = ["reference", "analyses", "experiments", "viz", "maps"]\n'
             # the long sweeps cover the safety checker only as a whole; its own tests kill its mutants
             f'pytest_add_cli_args = ["-p", "no:xdist", "-p", "no:cacheprovider", "-q", "-k", '
             f'"not no_violation_and_no_starving and not v1_step_order_is_safe"]\n'
