@@ -64,7 +64,8 @@ class Planner:
         if key in self._memo:
             self.cache_hits += 1
             return self._memo[key]
-        route = self.search(self.grid, start, heading, goal, build(), self.horizon, self.max_iterations)
+        with build() as table:
+            route = self.search(self.grid, start, heading, goal, table, self.horizon, self.max_iterations)
         self._memo[key] = route
         return route
 
@@ -75,13 +76,13 @@ class Planner:
         trajs = view.trajectories
         # stopped robots are obstacles in every such table, and only ever join: their count keys them
         key = ("around", cell, heading, goal, len(view.ghosts), tuple((a, trajs[a].version) for a in considered))
-        return self._cached(view, key, lambda: view.table_of(considered), cell, heading, goal)
+        return self._cached(view, key, lambda: view.of_agents(considered), cell, heading, goal)
 
     def around_everyone(self, view: TrajectoryView, me: int, goal: int) -> list[int] | None:
         """Shortest route to ``goal`` around every other agent's committed trajectory."""
         cell, heading = view.pose(me)
         key = ("all", view.stamp, me, cell, heading, goal)
-        return self._cached(view, key, lambda: view.table_excluding((me,)), cell, heading, goal)
+        return self._cached(view, key, lambda: view.excluding((me,)), cell, heading, goal)
 
     def parking(self, table: Table, cell: int, heading: int) -> list[int] | None:
         """Route to the nearest cell within ±2 that stays free for the whole table (§12); with
@@ -109,7 +110,8 @@ class Planner:
         """Route around everybody's committed trajectory; a busy agent may step aside (§9)."""
         route = self.around_everyone(view, me, goal)
         if route is None and step_aside:
-            route = self.parking(view.table_excluding((me,)), *view.pose(me))
+            with view.excluding((me,)) as table:
+                route = self.parking(table, *view.pose(me))
         return route
 
     def prioritise(self, view: TrajectoryView, me: int, goal: int, considered: list[int],
@@ -141,9 +143,9 @@ class Planner:
         cell, heading = view.pose(me)
         if current == 0 and goal is not None:
             current = min_time(self.grid, cell, heading, goal)
-        table = view.table_excluding((me, *without))
-        table.write_path(avoid_cells, me, only_free=True)
-        alt = self.astar(cell, heading, goal, table) if goal is not None else self.parking(table, cell, heading)
+        with view.excluding((me, *without)) as table:
+            table.write_path(avoid_cells, me, only_free=True)
+            alt = self.astar(cell, heading, goal, table) if goal is not None else self.parking(table, cell, heading)
         if alt is None:
             return INF, None
         return len(alt) - current, alt
@@ -155,7 +157,7 @@ class Planner:
             # only; where every one of them already holds the other's id that changes nothing.
             alt = self.around_everyone(view, me, goal)
         else:
-            table = view.table_excluding((me,))
-            table.write_path(view.cells_now(other), me, only_free=True)
-            alt = self.astar(*view.pose(me), goal, table)
+            with view.excluding((me,)) as table:
+                table.write_path(view.cells_now(other), me, only_free=True)
+                alt = self.astar(*view.pose(me), goal, table)
         return INF if alt is None else len(alt) - route_len

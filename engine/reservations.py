@@ -9,6 +9,8 @@ reference semantics exactly, including the rule that where two listed agents sha
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 from engine.grid import Grid
 
 
@@ -64,13 +66,15 @@ class Table:
     """A reservation table: ``occ[t * G² + cell]`` = id or -1, and per layer a bitmask of the
     occupied cells (bit ``cell``), which lets A* prove a search hopeless in a few big-int ops."""
 
-    __slots__ = ("occ", "masks", "n_cells", "depth")
+    __slots__ = ("occ", "masks", "n_cells", "depth", "log")
 
     def __init__(self, occ: list[int], masks: list[int], n_cells: int) -> None:
         self.occ = occ
         self.masks = masks
         self.n_cells = n_cells
         self.depth = len(masks) - 1
+        #: the paths written into a borrowed table (see :meth:`TrajectoryView.excluding`), to undo
+        self.log: list[tuple] | None = None
 
     @staticmethod
     def empty(n_cells: int, depth: int) -> Table:
@@ -79,6 +83,8 @@ class Table:
 
     def write_path(self, cells, aid: int, only_free: bool) -> None:
         """Write a path's cells (t = 0..) and hold its last cell through the depth."""
+        if self.log is not None:
+            self.log.append((cells, aid))
         occ, masks, n, depth = self.occ, self.masks, self.n_cells, self.depth
         last = len(cells) - 1
         if only_free:
@@ -128,6 +134,21 @@ def _clear_path(occ: list[int], masks: list[int], n: int, depth: int, cells, aid
         masks[t] &= keep
 
 
+def _unwrite(occ: list[int], n: int, depth: int, cells, aid: int) -> None:
+    """Undo :meth:`Table.write_path` of an agent that was not in the table before: wherever the
+    path (and its held last cell) shows ``aid``, the cell is free again."""
+    last = len(cells) - 1
+    for t in range(min(last, depth + 1)):
+        i = t * n + cells[t]
+        if occ[i] == aid:
+            occ[i] = -1
+    if last <= depth:
+        start = last * n + cells[-1]
+        seg = occ[start::n]
+        if aid in seg:
+            occ[start::n] = [-1 if v == aid else v for v in seg]
+
+
 class TrajectoryView:
     """Latest committed trajectory of every agent, and the occupancy they imply from ``tick`` on."""
 
@@ -145,6 +166,7 @@ class TrajectoryView:
         self.stamp = 0  # changes whenever the table changes (a cache key)
         # Agents that stopped for good (a crash, a lost link): cells they block forever.
         self.ghosts: dict[int, tuple[int, ...]] = {}
+        self._scratch: Table | None = None  # an empty table to lend (:meth:`of_agents`)
 
     # ----------------------------------------------------------------- maintenance
     def set_tick(self, tick: int) -> None:
@@ -315,6 +337,63 @@ class TrajectoryView:
                 continue
             self._erase(occ, masks, aid, cells, excluded, keep_overlap=True)
         return Table(occ, masks, n)
+
+    @contextmanager
+    def excluding(self, excluded: tuple[int, ...]):
+        """:meth:`table_excluding`, lent rather than copied: the excluded agents are taken out
+        of this view's own table for the duration of the block and put back after it, with
+        whatever the block wrote into it (paths of excluded agents only) undone. Where agents
+        overlap (never in an honest world) it hands out a copy instead."""
+        n, depth = self.grid.cells, self.depth
+        gone = [(aid, self.cells_now(aid)) for aid in excluded if aid in self.trajectories]
+        if self.overlap or any(len(cells) - 1 > depth for _, cells in gone):
+            yield self.table_excluding(excluded)
+            return
+        occ, masks = self.occ, self.masks
+        saved = masks.copy()
+        for aid, cells in gone:
+            _clear_path(occ, masks, n, depth, cells, aid)
+        table = Table(occ, masks, n)
+        table.log = []
+        try:
+            yield table
+        finally:
+            for cells, aid in reversed(table.log):
+                if aid not in excluded:
+                    raise RuntimeError(f"agent {aid} was written into a table lent without it")
+                _unwrite(occ, n, depth, cells, aid)
+            for aid, cells in gone:
+                table.log = None
+                table.write_path(cells, aid, only_free=False)
+            masks[:] = saved
+
+    @contextmanager
+    def of_agents(self, agents: list[int]):
+        """:meth:`table_of`, in a scratch table this view keeps (cleared after the block)."""
+        table = self._scratch
+        if table is None or table.log:
+            table = Table.empty(self.grid.cells, self.depth)  # nested use: a fresh one
+        else:
+            self._scratch = None
+        table.log = []
+        try:
+            for aid, cells in self.ghosts.items():
+                for c in cells:
+                    table.write_path((c,), aid, only_free=False)
+            for aid in agents:
+                table.write_path(self.cells_now(aid), aid, only_free=False)
+            yield table
+        finally:
+            n, depth, occ = self.grid.cells, self.depth, table.occ
+            for cells, _aid in table.log:
+                last = len(cells) - 1
+                for t in range(min(last, depth + 1)):
+                    occ[t * n + cells[t]] = -1
+                if last <= depth:
+                    occ[last * n + cells[-1]::n] = [-1] * (depth + 1 - last)
+            table.masks[:] = [0] * len(table.masks)
+            table.log = None
+            self._scratch = table
 
     def table_of(self, agents: list[int]) -> Table:
         """Reservation of just the listed agents, written in list order (later ones win)."""

@@ -65,6 +65,24 @@ def test_view_matches_tables_built_from_scratch(seed):
         assert got.occ == want.occ and got.masks == want.masks
         sub = rng.sample(view.ids, k=min(len(view.ids), 3))
         assert view.table_of(sub).occ == scratch(view, sub).occ
+        # the lent tables: the same as the copies, and the view exactly as before afterwards
+        before = (view.occ.copy(), view.masks.copy())
+        probe_cells = Trajectory.build(grid, 0, 0, view.tick, rng.randrange(grid.cells), 0,
+                                       [rng.choice(list(Action)) for _ in range(rng.randint(0, 14))]).cells
+        copy = view.table_excluding(ex)
+        if ex:
+            copy.write_path(probe_cells, ex[0], only_free=True)
+        with view.excluding(ex) as lent:
+            assert (lent.occ, lent.masks) == (want.occ, want.masks)
+            if ex:
+                lent.write_path(probe_cells, ex[0], only_free=True)
+            assert (lent.occ, lent.masks) == (copy.occ, copy.masks)
+        assert (view.occ, view.masks) == before
+        with view.of_agents(sub) as lent:
+            assert (lent.occ, lent.masks) == (view.table_of(sub).occ, view.table_of(sub).masks)
+        with view.of_agents([]) as lent:  # the scratch table comes back empty
+            assert set(lent.occ) <= {-1} or view.ghosts
+        assert (view.occ, view.masks) == before
         me = rng.choice(view.ids)
         probe = Trajectory.build(grid, me, 0, view.tick, view.cell(me), view.heading(me),
                                  [rng.choice(list(Action)) for _ in range(rng.randint(1, 8))]).cells
@@ -87,3 +105,29 @@ def test_write_only_into_free_cells_keeps_other_ids():
     assert table.occ[0] == 7                      # (t=0, cell 0) stays agent 7's
     assert table.occ[1 * grid.cells + 4] == 3
     assert all(table.occ[t * grid.cells + 8] == 3 for t in range(2, 6))
+
+
+def test_a_lent_table_leaves_the_view_exactly_as_it_was():
+    grid = Grid(7)
+    view = TrajectoryView(grid, 10)
+    F, L = int(Action.FORWARD), int(Action.LEFT)
+    view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(1, 1), 0, [F, F, F]))
+    view.update(Trajectory.build(grid, 2, 1, 0, grid.cell(4, 1), 0, [F, L, F]))
+    view.update(Trajectory.build(grid, 3, 1, 0, grid.cell(2, 5), 1, []))
+    assert not view.overlap  # the in-place case
+    before = (view.occ.copy(), view.masks.copy())
+    avoid = Trajectory.build(grid, 1, 0, 0, grid.cell(2, 2), 3, [F, L, F, F]).cells
+    want = view.table_excluding((1, 2))
+    want.write_path(avoid, 1, only_free=True)
+    with view.excluding((1, 2)) as lent:
+        assert lent.occ is view.occ  # lent, not copied
+        lent.write_path(avoid, 1, only_free=True)
+        assert (lent.occ, lent.masks) == (want.occ, want.masks)
+    assert (view.occ, view.masks) == before
+    try:
+        with view.excluding((1,)) as lent:
+            lent.write_path(avoid, 1, only_free=True)
+            raise KeyError("a search that fails half way")
+    except KeyError:
+        pass
+    assert (view.occ, view.masks) == before  # put back even then
