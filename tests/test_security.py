@@ -90,6 +90,8 @@ class Impostor:
     def strike(self) -> None:
         """Forge its kind of message, a few times, as plausible as what it has seen makes it."""
         rec, run, t = self.record, self.run, self.tick
+        if not rec.agents:  # everybody is gone: nobody left to speak for
+            return
         busy = [a for a in rec.agents if a.task is not None] or rec.agents
         idle = [a for a in rec.agents if a.task is None] or rec.agents
         a, b = busy[0], idle[-1] if idle[-1].agent != busy[0].agent else rec.agents[-1]
@@ -156,6 +158,8 @@ def attacked_run(kind: str, tmp_path, secured: bool = False):
         holder["imp"] = imp = Impostor(f"atk-{kind}", endpoint, kind)
         try:
             imp.loop(stop)
+        except Exception as exc:  # the impostor itself must not fail silently: it would attack less
+            holder["error"] = exc
         finally:
             imp.close()
 
@@ -168,6 +172,7 @@ def attacked_run(kind: str, tmp_path, secured: bool = False):
         stop.set()
         t.join()
     assert rc == 0, f"the coordinator failed under a forged {kind}"
+    assert "error" not in holder, f"the impostor forging {kind} failed: {holder.get('error')!r}"
     return json.loads(js.read_text())["runs"][0], holder["imp"].sent
 
 
