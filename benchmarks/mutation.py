@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from mutants import ROOT, tracked  # noqa: E402
 
 TARGETS = ["engine/safety.py", "engine/policies.py", "engine/karma.py", "protocol/*", "coordinator/journal.py"]
-TESTS = ["tests/test_safety.py", "tests/test_protocol.py", "tests/test_journal.py", "tests/test_negotiation.py",
+TESTS = ["tests/test_safety.py", "tests/test_protocol.py", "tests/test_checks.py", "tests/test_journal.py",
+         "tests/test_negotiation.py",
          "tests/test_karma.py", "tests/test_turn.py", "tests/test_brains.py", "tests/test_fuzz.py",
          "tests/test_keystore.py",
          "tests/test_faults.py::test_stopped_agents_block_their_cells_and_the_rest_goes_on",

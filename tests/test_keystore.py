@@ -94,3 +94,53 @@ def test_the_keystore_command(tmp_path, capsys):
         assert exc.value.code == 2 and len(err) == 1 and message in err[0], (argv, err)
     assert keystore_main(["show", str(target / "enclaves" / "agent-2")]) == 0
     assert json.loads(capsys.readouterr().out)["identities"] == ["agent-2"]
+
+
+def _open(**kw):
+    base = dict(mode="peer", multicast_scouting=False, no_gossip=False, listen=[], connect=[], lease_ms=None, cfg=[],
+                keystore=None, world="demo", insecure=False)
+    return argparse.Namespace(**(base | kw))
+
+
+def _get(conf, key):
+    return json.loads(conf.get_json(key))
+
+
+def test_the_zenoh_settings_the_flags_make():
+    conf = zenoh_config(_open())
+    assert _get(conf, "mode") == "peer" and _get(conf, "scouting/multicast/enabled") is False
+    assert _get(conf, "listen/endpoints") == ["tcp/127.0.0.1:0"] and _get(conf, "connect/endpoints") == []
+    conf = zenoh_config(_open(mode="client", connect=["tcp/127.0.0.1:7447"], lease_ms=900, no_gossip=True,
+                              multicast_scouting=True, cfg=['transport/unicast/max_links:2']))
+    assert _get(conf, "mode") == "client" and _get(conf, "listen/endpoints") == []
+    assert _get(conf, "connect/endpoints") == ["tcp/127.0.0.1:7447"] and _get(conf, "connect/exit_on_failure") is False
+    assert _get(conf, "transport/link/tx/lease") == 900 and _get(conf, "scouting/gossip/enabled") is False
+    assert _get(conf, "scouting/multicast/enabled") is True and _get(conf, "transport/unicast/max_links") == 2
+    assert _get(zenoh_config(_open(), default_listen=False), "listen/endpoints") == []
+    for bad, flag in ((dict(cfg=["nocolon"]), "KEY:JSON"), (dict(cfg=["mode:notjson"]), "--cfg"),
+                      (dict(listen=["notanendpoint"]), "--listen")):
+        with pytest.raises(ValueError, match=flag):
+            zenoh_config(_open(**bad))
+
+
+def test_only_a_secured_coordinator_or_hub_listens_beyond_loopback():
+    with pytest.raises(ValueError, match="--keystore"):
+        zenoh_config(_open(listen=["tcp/0.0.0.0:7447"]), identity="coordinator")
+    with pytest.raises(ValueError, match="--insecure"):
+        zenoh_config(_open(listen=["tcp/10.0.0.1:7447"], mode="router"), identity="hub")
+    zenoh_config(_open(listen=["tcp/0.0.0.0:7447"], insecure=True), identity="coordinator")
+    zenoh_config(_open(listen=["tcp/127.0.0.1:7447"]), identity="coordinator")
+    zenoh_config(_open(listen=["tcp/0.0.0.0:7447"]), identity="agent-1")  # an agent serves nobody
+
+
+def test_the_access_control_a_secured_session_carries_by_mode(store):
+    root = store.root
+    hub = zenoh_config(_args(root, mode="router", listen=["tls/127.0.0.1:7447"], connect=[]), identity="hub")
+    peer = zenoh_config(_args(root, mode="peer", connect=["tls/127.0.0.1:7447"]), identity="agent-1")
+    client = zenoh_config(_args(root), identity="agent-1")
+    assert _get(hub, "access_control")["enabled"] and _get(peer, "access_control")["enabled"]
+    assert _get(hub, "access_control") != _get(peer, "access_control")  # the hub's rules, the mesh's deny rules
+    assert not _get(client, "access_control").get("enabled")  # a client is held to the rules by its hub
+    assert _get(hub, "listen/endpoints") == ["tls/127.0.0.1:7447"]
+    with pytest.raises(ValueError, match="tls/ only"):
+        zenoh_config(_args(root, mode="router", listen=["tcp/127.0.0.1:7447"], connect=[]), identity="hub")
