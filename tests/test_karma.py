@@ -101,3 +101,11 @@ def test_the_payment_rules_are_a_registry():
     assert set(PAYMENTS) == {"peer", "society"}
     with pytest.raises(ValueError, match="unknown payment rule 'bank'"):
         SimConfig(payment="bank")
+
+
+def test_the_record_shows_what_the_planner_paid_and_what_it_received():
+    from engine.karma import Payment, paid_to_other
+
+    assert paid_to_other((Payment(1, 2, 3.0),), planner=1, other=2) == 3.0
+    assert paid_to_other((Payment(2, 1, 3.0),), planner=1, other=2) == -3.0
+    assert paid_to_other((), planner=1, other=2) == 0.0

@@ -109,3 +109,14 @@ def test_society_shares_and_limits():
 def test_case_key_text():
     assert case_key(False, 3, True, True) == "busy other, self feasible, other feasible, other yields"
     assert case_key(True, INF, False, False) == "idle other, self infeasible, other infeasible, self yields"
+
+
+def test_utilitarian_never_sends_an_idle_agent_away_for_a_planner_that_can_go_round():
+    from engine.policies import Sides, Terms, utilitarian
+
+    def verdict(di, dj, idle):
+        return utilitarian(Sides(di, dj, idle, 0.0, 0.0), Terms(), lambda: True).other_yields
+
+    assert verdict(3, 0, idle=True) is False  # idle j's Δ counts as infeasible: the planner goes round
+    assert verdict(3, 0, idle=False) is True  # a busy j that loses nothing gives way
+    assert verdict(INF, 5, idle=True) is True  # a planner that cannot avoid j always wins

@@ -74,6 +74,8 @@ def test_the_gate_lets_a_message_through_once():
     other = m.Tick(tick=5, sender=0, run="r1", seq=9)
     assert gate.admit(key, encode(other), "r1") == other
     assert gate.counters.by_type == {"Tick": 2} and gate.counters.rejected == 0
+    # every message counted once as received, with its bytes, whatever became of it
+    assert gate.counters.received == 3 and gate.counters.bytes_received == 2 * len(data) + len(encode(other))
 
 
 def test_the_gate_drops_other_runs_and_refuses_what_the_key_contradicts():

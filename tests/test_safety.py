@@ -27,7 +27,8 @@ def test_checker_reports_each_kind_as_data():
 def test_a_pose_just_off_the_grid_is_out_of_it(pose):
     # the last row and column are on the grid, one further is not
     assert check_tick(Grid(5), 1, {}, {1: (4, 4, 0), 2: (0, 0, 3)}) == []
-    assert [v.kind for v in check_tick(Grid(5), 1, {}, {1: pose})] == ["out_of_grid"]
+    (v,) = check_tick(Grid(5), 6, {}, {3: pose})
+    assert (v.kind, v.tick, v.agents, v.cell) == ("out_of_grid", 6, (3,), pose[:2])
 
 
 def test_running_into_a_stopped_robot_is_a_vertex_conflict():
