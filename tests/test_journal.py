@@ -204,3 +204,15 @@ def test_a_checkpoint_that_does_not_fit_its_run_is_refused():
     shorter = SimConfig(policy="karma", grid=5, agents=6, ticks=5, seed=3)
     with pytest.raises(ValueError, match="does not fit"):
         CoordinatorBrain.resume(shorter, "", journal, 1)
+
+
+def test_a_sealed_journal_says_its_run_is_over(tmp_path):
+    from coordinator.journal import Sealed
+
+    path = tmp_path / "j.jsonl"
+    JournalWriter.begin(str(path), Header("r1", "w", {})).close()
+    assert load(str(path)).sealed is False  # a run that never finished: resumable
+    w = JournalWriter.begin(str(path), Header("r1", "w", {}))
+    w.write(Sealed())
+    w.close()
+    assert load(str(path)).sealed is True

@@ -117,3 +117,15 @@ def test_the_gate_refuses_what_was_meant_for_another_unless_it_overhears_a_negot
                     alternative=[0], idle=False, balance=1.0)
     assert coord.admit(keys.outbox("w", 2, 2), encode(selfish), "r1") is None
     assert coord.counters.rejected == 3
+
+
+def test_the_duplicate_filter_forgets_the_oldest_beyond_its_window():
+    from protocol.transport import Dedup
+
+    d = Dedup(window=3)
+    for seq in (1, 2, 3, 4):
+        assert d.first_time(5, seq, b"x%d" % seq)
+    assert not d.first_time(5, 4, b"x4")  # still remembered
+    assert d.first_time(5, 1, b"x1")  # forgotten: the window holds the last three only
+    assert d.first_time(6, 4, b"x4")  # another sender's numbers are its own
+    assert d.first_time(5, 0, b"x0") and d.first_time(5, 0, b"x0")  # unsequenced: always passes
