@@ -268,15 +268,10 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
     masks = table.masks
     n = grid.height
     full, not_ymax, not_ymin = _consts(grid)
-    free = [full & ~masks[t] for t in range(eff + 1)]
+    free, rest = _free_layers(full, masks, eff)
     sbit, gbit = 1 << start, 1 << goal
     if not free[0] & sbit:
         return True
-    rest = [0] * (eff + 1)  # cells free from t through eff
-    acc = full
-    for t in range(eff, -1, -1):
-        acc &= free[t]
-        rest[t] = acc
     if start == goal:
         ng, gr = 0, sbit
     else:
@@ -296,55 +291,54 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
     return True
 
 
-def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int) -> list[int] | None:
-    """The same search done breadth-first over time with bitsets: per layer and heading, the
-    set of reachable cells, before and after the goal was reached. Exact (turns, waits, the
-    swap rule, reach-then-rest); returns an optimal route, or None when none exists."""
-    n, size, occ, masks = grid.cells, grid.height, table.occ, table.masks
-    full, not_ymax, not_ymin = _consts(grid)
-    nbrs = _neighbours(grid)
+def _free_layers(full: int, masks: list[int], eff: int) -> tuple[list[int], list[int]]:
+    """Per layer up to ``eff``: the free cells, and the cells free from then through ``eff``."""
     free = [full & ~masks[t] for t in range(eff + 1)]
-    sbit, gbit = 1 << start, 1 << goal
-    if not free[0] & sbit:
-        return None
     rest = [0] * (eff + 1)
     acc = full
     for t in range(eff, -1, -1):
         acc &= free[t]
         rest[t] = acc
-    # allowed(t): per heading, the cells from which a forward move from t to t + 1 neither leaves
-    # the grid sideways nor swaps with someone, worked out only for the layers the search reaches.
-    # A search state stands on a cell free at t, so only the cells taken at t + 1 and free at t
-    # (the arrivals) can be swap-blocked: the one whose arriving agent came from the cell ahead.
-    open_row = (not_ymax, full, not_ymin, full)
-    allowed_cache: dict[int, tuple] = {}
+    return free, rest
 
-    def allowed(t: int, frontier: int = -1):
-        # Only bits at the search's states of layer t are ever read (the forward pass passes
-        # them; the walk back reads layers the forward pass cached), so only arrivals there
-        # need their mover looked up.
-        row = allowed_cache.get(t)
-        if row is not None:
-            return row
-        m = masks[t + 1] & ~masks[t] & frontier
-        if not m:
-            row = open_row
-        else:
-            base0, base1 = t * n, (t + 1) * n
-            blk = [0, 0, 0, 0]
-            while m:
-                low = m & -m
-                c = low.bit_length() - 1
-                m ^= low
-                aid = occ[base1 + c]
-                for h, nc in nbrs[c]:
-                    if occ[base0 + nc] == aid:
-                        blk[h] |= low
-                        break
-            row = (not_ymax & ~blk[0], full & ~blk[1], not_ymin & ~blk[2], full & ~blk[3])
-        allowed_cache[t] = row
-        return row
 
+def _swap_rows(grid: Grid, table: Table, t: int, frontier: int) -> tuple[int, int, int, int]:
+    """Per heading, the cells from which a forward move from t to t + 1 neither leaves the grid
+    sideways nor swaps with someone. A search state stands on a cell free at t, so only the
+    cells taken at t + 1 and free at t (the arrivals) can be swap-blocked: the one whose
+    arriving agent came from the cell ahead. Only bits at the search's states of layer t
+    (``frontier``) are ever read, so only arrivals there need their mover looked up."""
+    full, not_ymax, not_ymin = _consts(grid)
+    masks, occ, n = table.masks, table.occ, grid.cells
+    m = masks[t + 1] & ~masks[t] & frontier
+    if not m:
+        return not_ymax, full, not_ymin, full
+    nbrs = _neighbours(grid)
+    base0, base1 = t * n, (t + 1) * n
+    blk = [0, 0, 0, 0]
+    while m:
+        low = m & -m
+        c = low.bit_length() - 1
+        m ^= low
+        aid = occ[base1 + c]
+        for h, nc in nbrs[c]:
+            if occ[base0 + nc] == aid:
+                blk[h] |= low
+                break
+    return not_ymax & ~blk[0], full & ~blk[1], not_ymin & ~blk[2], full & ~blk[3]
+
+
+def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int) -> list[int] | None:
+    """The same search done breadth-first over time with bitsets: per layer and heading, the
+    set of reachable cells, before and after the goal was reached. Exact (turns, waits, the
+    swap rule, reach-then-rest); returns an optimal route, or None when none exists."""
+    size = grid.height
+    full = _consts(grid)[0]
+    free, rest = _free_layers(full, table.masks, eff)
+    sbit, gbit = 1 << start, 1 << goal
+    if not free[0] & sbit:
+        return None
+    rows: dict[int, tuple] = {}  # the swap rows of each layer the search reached
     # Reachable cells per heading: a* before the goal was reached, b* after (the goal reached).
     a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = 0
     if start == goal:
@@ -353,16 +347,14 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
         a0, a1, a2, a3 = (sbit if h == heading else 0 for h in range(4))
     not_goal = ~gbit
     layers = []
-    found = -1
     for t in range(eff + 1):
         layers.append((a0, a1, a2, a3, b0, b1, b2, b3))
         if (b0 | b1 | b2 | b3) & rest[t]:
-            found = t
-            break
+            return _walk_back(grid, goal, layers, rest, rows)
         if t == eff:
             break
         f = free[t + 1]
-        k0, k1, k2, k3 = allowed(t, a0 | a1 | a2 | a3 | b0 | b1 | b2 | b3)
+        k0, k1, k2, k3 = rows[t] = _swap_rows(grid, table, t, a0 | a1 | a2 | a3 | b0 | b1 | b2 | b3)
         n0 = (a0 | a1 | a3 | ((a0 & k0) << 1)) & f
         n1 = (a1 | a2 | a0 | (((a1 & k1) << size) & full)) & f
         n2 = (a2 | a3 | a1 | ((a2 & k2) >> 1)) & f
@@ -384,10 +376,13 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
         a0, a1, a2, a3 = n0, n1, n2, n3
         if not (a0 | a1 | a2 | a3 | b0 | b1 | b2 | b3):
             break
-    if found < 0:
-        return None
-    # Walk back from a resting goal-reached state to the start, one layer at a time.
-    t = found
+    return None
+
+
+def _walk_back(grid: Grid, goal: int, layers: list[tuple], rest: list[int], rows: dict[int, tuple]) -> list[int]:
+    """The route of :func:`layered`: from a resting goal-reached state of the last layer back to
+    the start, one layer at a time (a wait or a turn on the same cell, else a forward move)."""
+    t = len(layers) - 1
     g = 1
     h = next(h for h in range(4) if layers[t][4 + h] & rest[t])
     m = layers[t][4 + h] & rest[t]
@@ -402,7 +397,7 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
                 if prev[pg * 4 + ph] >> c & 1:
                     step = (pg, ph, c)
                     break
-            if step is None and back >= 0 and prev[pg * 4 + h] >> back & 1 and allowed(t - 1)[h] >> back & 1:
+            if step is None and back >= 0 and prev[pg * 4 + h] >> back & 1 and rows[t - 1][h] >> back & 1:
                 step = (pg, h, back)
             if step is not None:
                 break
