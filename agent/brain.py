@@ -359,7 +359,17 @@ class AgentBrain:
         return []
 
     def _on_gone(self, msg: m.Gone) -> list[Envelope]:
-        self.view.make_ghost(msg.agent, [self.grid.cell(x, y) for x, y in msg.cells])  # more cells join
+        cells = [self.grid.cell(x, y) for x, y in msg.cells]
+        if msg.agent in self.view.trajectories and msg.agent != self.id:
+            here = self.view.cell(msg.agent)
+            if here not in cells:
+                # Our pictures of the stopped robot differ (a forged route reached one of us):
+                # refusing the Gone would keep negotiating with a robot that never answers, so
+                # it is taken out all the same, blocking where the coordinator and we saw it.
+                self.refusals.refuse("Gone", msg.sender, "cells", f"agent {msg.agent} stands elsewhere than "
+                                     f"{msg.cells}; blocked there too")
+                cells.append(here)
+        self.view.make_ghost(msg.agent, cells)  # more cells join
         out = []
         if self._asking is not None and self._asking[0] == msg.agent:
             out.extend(self.bid_timed_out())
@@ -599,12 +609,4 @@ def _vet_turn(brain: AgentBrain, msg: m.Turn) -> tuple[str, str] | None:
     return None
 
 
-def _vet_gone(brain: AgentBrain, msg: m.Gone) -> tuple[str, str] | None:
-    if msg.agent in brain.view.trajectories and msg.agent != brain.id:
-        cells = {brain.grid.cell(x, y) for x, y in msg.cells}
-        if brain.view.cell(msg.agent) not in cells:
-            return "cells", f"agent {msg.agent} stands elsewhere than {msg.cells}"
-    return None
-
-
-_VET = {m.Start: _vet_start, m.Assign: _vet_assign, m.Release: _vet_release, m.Turn: _vet_turn, m.Gone: _vet_gone}
+_VET = {m.Start: _vet_start, m.Assign: _vet_assign, m.Release: _vet_release, m.Turn: _vet_turn}

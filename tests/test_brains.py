@@ -184,3 +184,13 @@ def test_a_state_whose_route_never_comes_stops_its_agent_when_the_phase_times_ou
     c.handle(state(2, 3, 3, 0))
     out = c.overdue()
     assert (ALL, "Gone") in kinds(out) and c.s.live == {2} and c.stalls == 1 and c.phase is not Phase.STATES
+
+
+def test_a_gone_that_disagrees_with_the_view_still_takes_the_robot_out():
+    # the coordinator saw agent 2 at (3, 3), this agent's view has it at (2, 1) (a forged route
+    # reached one of them): the robot leaves the negotiations all the same, blocked at both
+    a, _ = planner_in_its_turn()
+    a.handle(msg(m.Gone, agent=2, cells=[(3, 3)]))
+    assert 2 not in a.view.trajectories
+    assert set(a.view.ghosts[2]) == {a.grid.cell(3, 3), a.grid.cell(2, 1)}
+    assert a.refusals.counts == {"Gone from 0: cells": 1}
