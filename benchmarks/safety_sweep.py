@@ -52,7 +52,7 @@ def main() -> int:
                 results = run_many(configs, jobs=args.jobs, progress=False)
                 violations = sum(len(r.violations) for r in results)
                 starving = sum(len(r.starving) for r in results)
-                stuck = sum(len({e["agent"] for e in r.stuck}) for r in results)
+                stuck = sum(r.stuck_robots for r in results)
                 at_end = sum(r.stuck_at_end for r in results)
                 bad += violations + starving + at_end
                 print(f"{grid}x{grid}/{agents:<4} {policy:13} {'on' if way else 'off':8} {len(results):5d} "

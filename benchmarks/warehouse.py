@@ -44,7 +44,7 @@ t0 = time.perf_counter()
 r = simulate(cfg)
 wall = time.perf_counter() - t0
 print(json.dumps({"wall": wall, "throughput": r.throughput, "astar": r.metrics["A* Calls"],
-                  "violations": len(r.violations), "stuck": len({e["agent"] for e in r.stuck}),
+                  "violations": len(r.violations), "stuck": r.stuck_robots,
                   "stuck_at_end": r.stuck_at_end, "starving": len(r.starving),
                   "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """

@@ -370,34 +370,25 @@ class TrajectoryView:
     @contextmanager
     def of_agents(self, agents: list[int]):
         """:meth:`table_of`, in a scratch table this view keeps (cleared after the block)."""
-        table = self._scratch
-        if table is None or table.log:
-            table = Table.empty(self.grid.cells, self.depth)  # nested use: a fresh one
-        else:
-            self._scratch = None
+        table = self._scratch or Table.empty(self.grid.cells, self.depth)  # in use already: a fresh one
+        self._scratch = None
         table.log = []
         try:
-            for aid, cells in self.ghosts.items():
-                for c in cells:
-                    table.write_path((c,), aid, only_free=False)
-            for aid in agents:
-                table.write_path(self.cells_now(aid), aid, only_free=False)
-            yield table
+            yield self._write_agents(table, agents)
         finally:
+            # every (t, cell) written shows the last path that wrote it, which clears it
             n, depth, occ = self.grid.cells, self.depth, table.occ
-            for cells, _aid in table.log:
-                last = len(cells) - 1
-                for t in range(min(last, depth + 1)):
-                    occ[t * n + cells[t]] = -1
-                if last <= depth:
-                    occ[last * n + cells[-1]::n] = [-1] * (depth + 1 - last)
+            for cells, aid in table.log:
+                _unwrite(occ, n, depth, cells, aid)
             table.masks[:] = [0] * len(table.masks)
             table.log = None
             self._scratch = table
 
     def table_of(self, agents: list[int]) -> Table:
         """Reservation of just the listed agents, written in list order (later ones win)."""
-        table = Table.empty(self.grid.cells, self.depth)
+        return self._write_agents(Table.empty(self.grid.cells, self.depth), agents)
+
+    def _write_agents(self, table: Table, agents: list[int]) -> Table:
         for aid, cells in self.ghosts.items():  # a stopped robot is an obstacle for every plan
             for c in cells:
                 table.write_path((c,), aid, only_free=False)

@@ -121,6 +121,11 @@ class RunResult:
     departures: dict[str, int] = field(default_factory=dict)
 
     @property
+    def stuck_robots(self) -> int:
+        """Robots that got stuck at some time in the run (each counted once)."""
+        return len({e["agent"] for e in self.stuck})
+
+    @property
     def stuck_at_end(self) -> int:
         """Robots still stuck when the run ended (the world did not recover them)."""
         return sum(1 for e in self.stuck if e["until"] is None)

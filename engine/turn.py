@@ -45,9 +45,7 @@ class Rules:
     def rule(self):
         """The decision rule of a negotiation (None: planners never negotiate). With make_way an
         idle robot that has somewhere to park always makes way, and token passing asks too."""
-        if not self.make_way:
-            return self.policy.rule
-        return _MAKE_WAY.get(self.policy.name) or _MAKE_WAY.setdefault(self.policy.name, making_way(self.policy.rule))
+        return making_way(self.policy.rule) if self.make_way else self.policy.rule
 
 
 def making_way(rule):
@@ -59,9 +57,6 @@ def making_way(rule):
         return Verdict(False) if rule is None else rule(s, terms, coin)
 
     return rule_making_way
-
-
-_MAKE_WAY: dict[str, object] = {}
 
 
 class Ask(NamedTuple):

@@ -41,7 +41,7 @@ def run_record(run: Run) -> dict:
         "violations": len(result.violations),
         "starving": len(result.starving),
         "throughput": result.throughput,
-        "stuck": len({e["agent"] for e in result.stuck}),
+        "stuck": result.stuck_robots,
         "stuck_at_end": result.stuck_at_end,
         "wall_seconds": result.wall_seconds,
         # the same task time as the run's metrics (v1: from spawn, as the paper's code measured)

@@ -97,7 +97,7 @@ def summary_by_policy(results: list[RunResult]) -> dict[str, dict[str, dict[str,
         values["throughput"] = [r.throughput for r in runs]
         values["violations"] = [len(r.violations) for r in runs]
         values["starving agents"] = [len(r.starving) for r in runs]
-        values["stuck robots"] = [len({e["agent"] for e in r.stuck}) for r in runs]
+        values["stuck robots"] = [r.stuck_robots for r in runs]
         values["stuck at end"] = [r.stuck_at_end for r in runs]
         values["wall seconds"] = [r.wall_seconds for r in runs]
         out[policy] = {k: summarize(values[k]) for k in keys}

@@ -129,8 +129,12 @@ class Fleet:
         """The (dx, dy) robot ``index`` (0-based) makes with ``action`` from where it stands."""
         if action != Action.FORWARD:
             return 0, 0
-        x, y, h = self.positions[index]
-        nx, ny = self.grid.xy(self.grid.move(self.grid.cell(x, y), h, Action.FORWARD)[0])
+        if self._started:
+            cell, h = self._view.pose(sorted(self._agents)[index])
+        else:
+            x, y, h = self._layout.agents[index]
+            cell = self.grid.cell(x, y)
+        (x, y), (nx, ny) = self.grid.xy(cell), self.grid.xy(self.grid.move(cell, h, Action.FORWARD)[0])
         return nx - x, ny - y
 
     @staticmethod
