@@ -39,7 +39,7 @@ sys.path.insert(0, sys.argv[1])
 from engine.config import SimConfig
 from sim.run import simulate
 cfg = SimConfig(policy=sys.argv[2], map=sys.argv[3], agents=int(sys.argv[4]), ticks=int(sys.argv[5]),
-                seed=int(sys.argv[6]), make_way=sys.argv[7] == "on", tasks=sys.argv[8])
+                seed=int(sys.argv[6]), make_way=sys.argv[7] == "on", tasks=sys.argv[8], actions=sys.argv[9])
 t0 = time.perf_counter()
 r = simulate(cfg)
 wall = time.perf_counter() - t0
@@ -58,7 +58,7 @@ sys.path.insert(0, sys.argv[1])
 from sim.pogema_host import run_in_pogema
 t0 = time.perf_counter()
 r = run_in_pogema("kiva", int(sys.argv[3]), int(sys.argv[4]), policy=sys.argv[2], seed=int(sys.argv[5]),
-                  make_way=sys.argv[6] == "on")
+                  make_way=sys.argv[6] == "on", actions=sys.argv[7])
 r["wall"] = time.perf_counter() - t0
 r["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(json.dumps(r))
@@ -75,9 +75,9 @@ def run_child(code: str, args: list[str]) -> dict:
 
 
 def run_one(policy: str, floor: str, agents: int, ticks: int, seed: int, make_way: str,
-            tasks: str = "delivery") -> dict:
+            tasks: str = "delivery", actions: str = "rotate") -> dict:
     """One run in a fresh interpreter; its figures and its peak resident memory (MiB)."""
-    return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), make_way, tasks])
+    return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), make_way, tasks, actions])
 
 
 def main() -> int:
@@ -92,6 +92,8 @@ def main() -> int:
                     help="also POGEMA's lifelong setting on Kiva, with POGEMA's own metric (needs pogema)")
     ap.add_argument("--make-way", choices=("on", "off"), default="on",
                     help="idle robots make way and park farther when they must (default on: the fix of starvation)")
+    ap.add_argument("--lifelong-actions", choices=("4-connected", "rotate"), default="4-connected",
+                    help="the robots of the lifelong section (default: POGEMA's 4-connected moves)")
     args = ap.parse_args()
     cases = []
     for floor in args.maps.split(","):
@@ -124,14 +126,15 @@ def lifelong(args) -> None:
     """POGEMA's setting on Kiva (lifelong goals, T = 256): our simulator's throughput (goals it
     draws itself) beside POGEMA's own metric for our planner in POGEMA's world (POGEMA's goals)."""
     ticks = 256
-    print(f"\nlifelong MAPF on kiva, T = {ticks}, seed {args.seed}, make_way {args.make_way} "
-          "(our robots turn before they move; POGEMA's move in 4 directions)")
+    acts = args.lifelong_actions
+    print(f"\nlifelong MAPF on kiva, T = {ticks}, seed {args.seed}, make_way {args.make_way}, {acts} moves"
+          + (" (our robots turn before they move; POGEMA's move in 4 directions)" if acts == "rotate" else ""))
     print(f"{'robots':>6} {'policy':13} {'ours goals/tick':>15} {'POGEMA goals/step':>17} {'ticks/s':>8} "
           f"{'stuck':>5} {'viol.':>5}")
     for n in LIFELONG:
         for policy in args.policies.split(","):
-            ours = run_one(policy, "kiva", n, ticks, args.seed, args.make_way, "lifelong")
-            pog = run_child(POGEMA_CHILD, [policy, str(n), str(ticks), str(args.seed), args.make_way])
+            ours = run_one(policy, "kiva", n, ticks, args.seed, args.make_way, "lifelong", acts)
+            pog = run_child(POGEMA_CHILD, [policy, str(n), str(ticks), str(args.seed), args.make_way, acts])
             if "error" in ours or "error" in pog:
                 print(f"{n:6d} {policy:13} failed: {ours.get('error') or pog.get('error')}", flush=True)
                 continue

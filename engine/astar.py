@@ -20,7 +20,7 @@ from __future__ import annotations
 import heapq
 from collections import OrderedDict, deque
 
-from engine.grid import Grid
+from engine.grid import STRIDE, Grid
 from engine.reservations import Table
 from engine.types import Action
 
@@ -52,6 +52,8 @@ def search_exact(
     max_iterations: int = MAX_ITERATIONS,
 ) -> list[int] | None:
     """Reference-exact A* over the reservation table ``occ`` (MODEL.md §7 and §19)."""
+    if grid.four:
+        raise ValueError("the exact search reproduces the paper's rotating robots; 4-connected moves use search_fast")
     n_cells = grid.cells
     occ = table.occ
     depth = table.depth
@@ -155,6 +157,8 @@ def search_fast(
         return None
     if not any(table.masks[: eff + 1]):
         return _descend(grid, start, heading, goal, dist)
+    if grid.four:
+        return _search_four(grid, start, heading, goal, table, eff, max_iterations, dist)
     open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
     # Every state is pushed once, by its first parent, and only onto free cells, so a popped
     # state needs neither a closed set nor a second occupancy check.
@@ -226,11 +230,88 @@ def search_fast(
     return None
 
 
+def _search_four(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int,
+                 max_iterations: int, dist: list[int]) -> list[int] | None:
+    """:func:`search_fast` for 4-connected robots: a wait or a move to any of four neighbours,
+    the heading never changing (so one heading bit pattern throughout, and no turns)."""
+    n_cells = grid.cells
+    occ = table.occ
+    fwd = grid.fwd
+    tt_span = eff + 2
+    sbits = ((eff + 1) * n_cells * 8).bit_length()
+    smask = (1 << sbits) - 1
+    hbits = heading << 1
+    sid0 = (start << 3) | hbits | (start == goal)
+    open_list = [((dist[start * 4 + heading] * tt_span + tt_span - 1) << sbits) | sid0]
+    parent = {sid0: -1}
+    last_busy: dict[int, int] = {}
+    push, pop = heapq.heappush, heapq.heappop
+    steps = 0
+    while open_list:
+        steps += 1
+        if steps > max_iterations:
+            return None
+        if steps == PROOF_AFTER and hopeless(grid, start, goal, table, eff):
+            return None
+        if steps == LAYERED_AFTER:
+            return layered(grid, start, heading, goal, table, eff)
+        sid = pop(open_list) & smask
+        q = sid >> 3
+        t = q // n_cells
+        c = q - t * n_cells
+        gr = sid & 1
+        if gr:
+            lb = last_busy.get(c)
+            if lb is None:
+                lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
+            if lb < t:
+                return _unwind_fast(grid, sid, parent)
+        nt = t + 1
+        if nt > eff:
+            continue
+        nq = q + n_cells
+        low = tt_span - 1 - nt
+        here_next = occ[nq]
+        if here_next == -1:  # wait
+            if gr or c == goal:
+                s, f = (nq << 3) | hbits | 1, nt
+            else:
+                s, f = (nq << 3) | hbits, nt + dist[c * 4 + heading]
+            if f <= eff and s not in parent:
+                parent[s] = sid
+                push(open_list, ((f * tt_span + low) << sbits) | s)
+        for m in range(4):
+            nc = fwd[c * 4 + m]
+            if nc < 0:
+                continue
+            ni = nq - c + nc
+            if occ[ni] != -1:
+                continue
+            a = occ[q - c + nc]
+            if a != -1 and a == here_next:
+                continue  # a swap with the robot coming the other way
+            if gr or nc == goal:
+                s, f = (ni << 3) | hbits | 1, nt
+            else:
+                s, f = (ni << 3) | hbits, nt + dist[nc * 4 + heading]
+            if f <= eff and s not in parent:
+                parent[s] = sid
+                push(open_list, ((f * tt_span + low) << sbits) | s)
+    return None
+
+
 def _descend(grid: Grid, start: int, heading: int, goal: int, dist: list[int]) -> list[int]:
     """An optimal route on an empty table: follow the distance table down to the goal."""
     route = []
     c, h = start, heading
     fwd = grid.fwd
+    if grid.four:
+        while c != goal:
+            d = dist[c * 4 + h]
+            m = next(m for m in range(4) if fwd[c * 4 + m] >= 0 and dist[fwd[c * 4 + m] * 4 + h] == d - 1)
+            route.append(Action.MOVE_N + m)
+            c = fwd[c * 4 + m]
+        return route
     while c != goal:
         d = dist[c * 4 + h]
         nc = fwd[c * 4 + h]
@@ -332,6 +413,8 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
     """The same search done breadth-first over time with bitsets: per layer and heading, the
     set of reachable cells, before and after the goal was reached. Exact (turns, waits, the
     swap rule, reach-then-rest); returns an optimal route, or None when none exists."""
+    if grid.four:
+        return _layered_four(grid, start, heading, goal, table, eff)
     size = grid.height
     full = _consts(grid)[0]
     free, rest = _free_layers(full, table.masks, eff)
@@ -408,6 +491,65 @@ def _walk_back(grid: Grid, goal: int, layers: list[tuple], rest: list[int], rows
     cells.reverse()
     heads.reverse()
     return grid.route(cells, heads)
+
+
+def _layered_four(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int) -> list[int] | None:
+    """:func:`layered` for 4-connected robots: one reachable set per layer (before and after
+    the goal), a move along any of the four directions, the heading never changing."""
+    size = grid.height
+    full = _consts(grid)[0]
+    free, rest = _free_layers(full, table.masks, eff)
+    sbit, gbit = 1 << start, 1 << goal
+    if not free[0] & sbit:
+        return None
+    rows: dict[int, tuple] = {}
+    a, b = (0, sbit) if start == goal else (sbit, 0)
+    layers = []
+    for t in range(eff + 1):
+        layers.append((a, b))
+        if b & rest[t]:
+            return _walk_back_four(grid, heading, goal, layers, rest, rows)
+        if t == eff:
+            break
+        f = free[t + 1]
+        k0, k1, k2, k3 = rows[t] = _swap_rows(grid, table, t, a | b)
+        n = (a | ((a & k0) << 1) | (((a & k1) << size) & full) | ((a & k2) >> 1) | ((a & k3) >> size)) & f
+        if b:
+            b = (b | ((b & k0) << 1) | (((b & k1) << size) & full) | ((b & k2) >> 1) | ((b & k3) >> size)) & f
+        b |= n & gbit
+        a = n & ~gbit
+        if not (a | b):
+            break
+    return None
+
+
+def _walk_back_four(grid: Grid, heading: int, goal: int, layers: list[tuple], rest: list[int],
+                    rows: dict[int, tuple]) -> list[int]:
+    """The route of :func:`_layered_four`, walked back from a resting state of the last layer."""
+    t = len(layers) - 1
+    g = 1
+    m = layers[t][1] & rest[t]
+    c = (m & -m).bit_length() - 1
+    cells = [c]
+    while t > 0:
+        prev = layers[t - 1]
+        step = None
+        for pg in ((1, 0) if c == goal else (g,)):
+            if prev[pg] >> c & 1:
+                step = (pg, c)
+                break
+            for d in range(4):
+                back = _behind(grid, c, d)
+                if back >= 0 and prev[pg] >> back & 1 and rows[t - 1][d] >> back & 1:
+                    step = (pg, back)
+                    break
+            if step is not None:
+                break
+        g, c = step
+        cells.append(c)
+        t -= 1
+    cells.reverse()
+    return grid.route(cells, [heading] * len(cells))
 
 
 def _behind(grid: Grid, cell: int, heading: int) -> int:
@@ -487,8 +629,8 @@ def _distances_to(grid: Grid, goal: int) -> list[int]:
         back = [[] for _ in range(n * 4)]
         succ = grid.succ
         for s in range(n * 4):
-            for a in range(4):
-                nxt = succ[s * 4 + a]
+            for a in grid.actions:
+                nxt = succ[s * STRIDE + a]
                 if nxt != s:
                     back[nxt].append(s)
         _BACK[grid.key] = back

@@ -11,10 +11,12 @@ from engine.maps import BUILTIN, Map, resolve, square
 from engine.policies import POLICIES, PolicyName
 from engine.steps import STEP_ORDERS, StepOrderName
 from engine.streams import StreamMode
+from engine.types import ACTION_MODELS
 
 Loop = Literal["benchmark", "delay"]
 TaskModel = Literal["delivery", "lifelong"]
 PlannerMode = Literal["auto", "exact", "fast"]
+ActionModel = Literal["rotate", "4-connected"]
 
 #: One line of help per field; the CLI and the TOML reader use the same text.
 FIELD_HELP = {
@@ -41,13 +43,15 @@ FIELD_HELP = {
     "stuck_after": "K: a robot with a goal that has come no closer to it for K ticks is reported stuck",
     "tasks": "delivery (pickup and delivery tasks, Hungarian assignment: the paper's) or lifelong (lifelong MAPF: "
              "every robot always has a goal, a new random station as soon as it reaches one; no assignment)",
+    "actions": "rotate (turn left, turn right, forward, wait: the paper's robots) or 4-connected (one cell up, "
+               "down, left or right, or wait, no rotation: MovingAI's and POGEMA's)",
     "make_way": "true: idle robots make way for everyone (token passing too) and look for a parking cell "
                 "beyond ±2 when none is free nearer (a fix of starvation at high density; not the paper's)",
 }
 
 #: Settings added after the paper's; each appears in :meth:`SimConfig.to_dict` only when it is
 #: not its default, so that the paper's configurations, their digests and caches stay as they were.
-_LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery"}
+_LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery", "actions": "rotate"}
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,7 @@ class SimConfig:
     stuck_after: int = 100
     make_way: bool = False
     tasks: TaskModel = "delivery"
+    actions: ActionModel = "rotate"
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -160,6 +165,11 @@ class SimConfig:
         need(0 <= self.alpha <= 1, f"alpha must lie in [0, 1], got {self.alpha}")
         need(self.tasks == "delivery" or self.streams == "keyed",
              "lifelong tasks need keyed streams (reference streams reproduce the paper's pickup-and-delivery runs)")
+        need(self.actions in ACTION_MODELS,
+             f"unknown action model {self.actions!r} (choose {' or '.join(ACTION_MODELS)})")
+        need(self.actions == "rotate" or not self.exact_planner,
+             "4-connected moves need the fast planner (the exact planner and reference streams reproduce the "
+             "paper's rotating robots)")
         need(isinstance(self.make_way, bool), f"make_way must be true or false, got {self.make_way!r}")
         need(1 <= self.stuck_after <= 1_000_000, f"stuck_after must be between 1 and 1000000, got {self.stuck_after}")
 

@@ -10,26 +10,36 @@ from __future__ import annotations
 from functools import lru_cache
 
 from engine.maps import Map, square
-from engine.types import DIRS, Action, turned
+from engine.types import ACTION_MODELS, DIRS, Action, turned
 
-#: Actions in the order every enumeration uses (a wait before a forward move that goes nowhere).
-ACTIONS = (Action.WAIT, Action.LEFT, Action.RIGHT, Action.FORWARD)
+#: Entries per state in :attr:`Grid.succ`: one per action code of every model, so that a route's
+#: codes index it directly whatever the model.
+STRIDE = len(Action)
 
 
 class Grid:
-    """A W×H floor; cells are ``x * H + y``, states ``cell * 4 + heading``; obstacles are never entered."""
+    """A W×H floor and how robots move on it (an action model of :data:`ACTION_MODELS`); cells
+    are ``x * H + y``, states ``cell * 4 + heading``; obstacles are never entered."""
 
-    __slots__ = ("map", "key", "width", "height", "size", "cells", "xs", "ys", "blocked", "fwd", "succ",
-                 "_action_of", "task_cells", "pickup_cells", "delivery_cells", "spawn_cells", "parking_ok",
-                 "parking_offsets", "_travel")
+    __slots__ = ("map", "model", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
+                 "ys", "blocked", "fwd", "succ", "_action_of", "task_cells", "pickup_cells", "delivery_cells",
+                 "spawn_cells", "parking_ok", "parking_offsets", "_travel")
 
-    def __init__(self, floor: int | Map) -> None:
+    def __init__(self, floor: int | Map, actions: str = "rotate") -> None:
         if isinstance(floor, int):
             if floor < 3:
                 raise ValueError(f"grid side must be at least 3 (base size 1 plus the border), got {floor}")
             floor = square(floor)
+        if actions not in ACTION_MODELS:
+            raise ValueError(f"unknown action model {actions!r} (choose {' or '.join(ACTION_MODELS)})")
         self.map = floor
-        self.key = floor.digest  # what every per-floor table and cache is keyed by
+        self.model = actions
+        self.actions = ACTION_MODELS[actions]
+        self.codes = frozenset(int(a) for a in self.actions)
+        #: 4-connected moves: the searches use their kernels without turns.
+        self.four = actions == "4-connected"
+        # What every per-floor table and cache is keyed by (distances differ between the models).
+        self.key = floor.digest if actions == "rotate" else f"{floor.digest}+{actions}"
         w, h = self.width, self.height = floor.width, floor.height
         #: The side of the paper's square (None on other maps); only the paper's reports use it.
         self.size = w if w == h and not floor.blocked and floor.digest.startswith("square-") else None
@@ -49,17 +59,18 @@ class Grid:
                 n = nx * h + ny
                 fwd.append(n if 0 <= nx < w and 0 <= ny < h and n not in blocked and c not in blocked else -1)
         self.fwd = fwd
-        # succ[state*4 + action]: the state after the action, tabulated from :meth:`move`;
-        # _action_of[(state, next state)]: the action that leads there (a wait where a blocked
-        # forward move would too).
-        self.succ = []
-        self._action_of: dict[int, int] = {}
+        # succ[state*STRIDE + action]: the state after the action, tabulated from :meth:`move`
+        # (an action of the other model stays put; the protocol never lets one in);
+        # _action_of[(state, next state)]: the action of the model that leads there (a wait where
+        # a blocked move would too).
         n_states = self.cells * 4
+        self.succ = [s for s in range(n_states) for _ in range(STRIDE)]
+        self._action_of: dict[int, int] = {}
         for s in range(n_states):
-            for a in ACTIONS:
+            for a in self.actions:
                 c, hd = self.move(s >> 2, s & 3, a)
                 nxt = c * 4 + hd
-                self.succ.append(nxt)
+                self.succ[s * STRIDE + a] = nxt
                 if (s >> 2) not in blocked:
                     self._action_of.setdefault(s * n_states + nxt, int(a))
         # Where tasks appear (on the square: never on the border ring), where robots spawn (home
@@ -74,9 +85,13 @@ class Grid:
     # ------------------------------------------------------------------ the move rule
     def move(self, cell: int, heading: int, action: int) -> tuple[int, int]:
         """(cell, heading) after one action: turns turn, a forward move goes one cell along the
-        heading, and one that would leave the floor leaves the robot where it is (MODEL.md §2)."""
+        heading, a 4-connected move one cell in its direction, and a move that would leave the
+        floor or enter an obstacle leaves the robot where it is (MODEL.md §2)."""
         if action == Action.FORWARD:
             ahead = self.fwd[cell * 4 + heading]
+            return (cell if ahead < 0 else ahead), heading
+        if action >= Action.MOVE_N:
+            ahead = self.fwd[cell * 4 + action - Action.MOVE_N]
             return (cell if ahead < 0 else ahead), heading
         return cell, turned(heading, action)
 
@@ -91,7 +106,7 @@ class Grid:
         s = cell * 4 + heading
         cells, heads = [cell], [heading]
         for a in actions:
-            s = succ[s * 4 + a]
+            s = succ[s * STRIDE + a]
             cells.append(s >> 2)
             heads.append(s & 3)
         return tuple(cells), tuple(heads)
@@ -139,10 +154,15 @@ class Grid:
         return abs(self.xs[a] - self.xs[b]) + abs(self.ys[a] - self.ys[b])
 
     def travel_table(self) -> list[list[list[int]]]:
-        """:func:`travel_estimate` tabulated: ``[heading][dx + W - 1][dy + H - 1]`` (made once)."""
+        """:func:`travel_estimate` tabulated: ``[heading][dx + W - 1][dy + H - 1]`` (made once);
+        4-connected robots turn for nothing, so theirs is the Manhattan distance."""
         if self._travel is None:
             xspan, yspan = range(-(self.width - 1), self.width), range(-(self.height - 1), self.height)
-            self._travel = [[[travel_estimate(dx, dy, h) for dy in yspan] for dx in xspan] for h in range(4)]
+            if self.four:
+                plain = [[abs(dx) + abs(dy) for dy in yspan] for dx in xspan]
+                self._travel = [plain] * 4
+            else:
+                self._travel = [[[travel_estimate(dx, dy, h) for dy in yspan] for dx in xspan] for h in range(4)]
         return self._travel
 
     def parking_candidates(self, origin: int, reach: int = 2) -> list[int]:
@@ -171,14 +191,14 @@ def _offsets(reach: int) -> tuple[tuple[int, int], ...]:
 
 
 @lru_cache(maxsize=32)
-def grid_of(floor: int | Map) -> Grid:
-    """Shared, immutable grid for a side length (the paper's square) or a map."""
-    return Grid(floor)
+def grid_of(floor: int | Map, actions: str = "rotate") -> Grid:
+    """Shared, immutable grid for a side length (the paper's square) or a map, and an action model."""
+    return Grid(floor, actions)
 
 
 def grid_for(config) -> Grid:
-    """The grid of a run's configuration (its map, or the paper's square)."""
-    return grid_of(config.floor)
+    """The grid of a run's configuration (its map, or the paper's square, and its action model)."""
+    return grid_of(config.floor, config.actions)
 
 
 def travel_estimate(dx: int, dy: int, heading: int) -> int:

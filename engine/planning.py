@@ -7,7 +7,7 @@ costs; none of them changes anything. Counted A* calls are tallied on the :class
 from __future__ import annotations
 
 from engine.astar import distances_to_goal, min_time, search_exact, search_fast
-from engine.grid import Grid
+from engine.grid import STRIDE, Grid
 from engine.reservations import Table, TrajectoryView
 from engine.types import INF
 
@@ -27,7 +27,7 @@ def waypoint(grid: Grid, cell: int, heading: int, goal: int, horizon: int) -> in
     succ = grid.succ
     for _ in range(horizon // 2):
         d = dist[s]
-        s = next(n for n in (succ[s * 4 + a] for a in range(4)) if dist[n] == d - 1)
+        s = next(n for n in (succ[s * STRIDE + a] for a in grid.actions) if dist[n] == d - 1)
     return s >> 2
 
 

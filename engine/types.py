@@ -24,6 +24,20 @@ class Action(IntEnum):
     LEFT = 1  # "A": anticlockwise, heading - 1
     RIGHT = 2  # "C": clockwise, heading + 1
     FORWARD = 3  # "N"/"E"/"S"/"W": one cell along the current heading
+    # 4-connected robots (MovingAI, POGEMA): one cell in a direction, no turning, the heading
+    # unchanged (such a robot has no orientation; its heading stays what it spawned with).
+    MOVE_N = 4
+    MOVE_E = 5
+    MOVE_S = 6
+    MOVE_W = 7
+
+
+#: The action models: the paper's rotate/forward/wait robots, and 4-connected moves without
+#: rotation. Each lists its actions in the order every enumeration uses (a wait first).
+ACTION_MODELS: dict[str, tuple[Action, ...]] = {
+    "rotate": (Action.WAIT, Action.LEFT, Action.RIGHT, Action.FORWARD),
+    "4-connected": (Action.WAIT, Action.MOVE_N, Action.MOVE_E, Action.MOVE_S, Action.MOVE_W),
+}
 
 
 class Status(IntEnum):

@@ -19,6 +19,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from engine.config import SimConfig
+from engine.types import ACTION_MODELS
 from protocol import messages as m
 from protocol.messages import ALL, COORDINATOR
 
@@ -47,6 +48,7 @@ class World:
     rounds: int  # the most negotiation rounds of one turn
     delta: int  # the largest cost to change (a route is at most ``depth`` actions long)
     balance: float  # the largest balance magnitude a message may carry
+    codes: frozenset = frozenset({0, 1, 2, 3})  # the action codes of the run's action model
 
     @classmethod
     def of(cls, config: SimConfig) -> World:
@@ -54,7 +56,8 @@ class World:
         floor = config.world_map
         bound = max(abs(config.min_balance), abs(config.max_balance or 0), abs(config.initial_karma)) + 1e6
         return cls(config.agents, floor.width, floor.height, config.depth, config.ticks,
-                   max(10, 2 * config.agents), config.depth + 4 * floor.width * floor.height, bound)
+                   max(10, 2 * config.agents), config.depth + 4 * floor.width * floor.height, bound,
+                   frozenset(int(a) for a in ACTION_MODELS[config.actions]))
 
 
 class Refusals:
@@ -122,7 +125,9 @@ def _heading(h) -> str | None:
 def _actions(w: World, actions) -> str | None:
     if len(actions) > w.depth:
         return f"a route of {len(actions)} actions (the table is {w.depth} deep)"
-    return None if all(a in (0, 1, 2, 3) for a in actions) else "an action that is not 0-3"
+    codes = w.codes
+    return None if all(a in codes for a in actions) else \
+        f"an action that is not one of {', '.join(map(str, sorted(codes)))}"
 
 
 def _count(v, top: int, what: str) -> str | None:

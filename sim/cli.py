@@ -141,8 +141,10 @@ def format_table(summary: dict, base: SimConfig, n_seeds: int) -> str:
         rows.append([policy] + [_fmt(s[key], d) for _, key, d in TABLE])
     widths = [max(len(r[c]) for r in rows) for c in range(len(head))]
     lines = [f"{_floor(base)}, {base.agents} agents, "
-             f"T = {base.ticks}, {n_seeds} seed(s), {base.loop} loop, {base.step_order} step order, "
-             f"{base.streams} streams"
+             f"T = {base.ticks}, {n_seeds} seed(s), "
+             + ("lifelong MAPF, " if base.tasks == "lifelong" else f"{base.loop} loop, ")
+             + ("4-connected moves, " if base.actions == "4-connected" else "")
+             + f"{base.step_order} step order, {base.streams} streams"
              + (f", tau = {base.tau}" if any(POLICIES[p].uses_karma for p in summary) else "")]
     for k, r in enumerate(rows):
         lines.append("  ".join(x.rjust(w) if c else x.ljust(w) for c, (x, w) in enumerate(zip(r, widths))))

@@ -127,14 +127,14 @@ class Fleet:
 
     def move(self, index: int, action: int) -> tuple[int, int]:
         """The (dx, dy) robot ``index`` (0-based) makes with ``action`` from where it stands."""
-        if action != Action.FORWARD:
+        if action in (Action.WAIT, Action.LEFT, Action.RIGHT):
             return 0, 0
         if self._started:
             cell, h = self._view.pose(sorted(self._agents)[index])
         else:
             x, y, h = self._layout.agents[index]
             cell = self.grid.cell(x, y)
-        (x, y), (nx, ny) = self.grid.xy(cell), self.grid.xy(self.grid.move(cell, h, Action.FORWARD)[0])
+        (x, y), (nx, ny) = self.grid.xy(cell), self.grid.xy(self.grid.move(cell, h, action)[0])
         return nx - x, ny - y
 
     @staticmethod

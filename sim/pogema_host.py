@@ -1,8 +1,9 @@
 """POGEMA as the host of a :class:`sim.fleet.Fleet`: its lifelong environment on one of our
 maps, its own goals and its own throughput metric, our planner choosing every action.
 
-POGEMA has no headings: a turn is an idle step there, a forward move is a move along the
-robot's heading. Its soft collision system has our vertex and swap rules, so a collision-free
+POGEMA has no headings: with our rotating robots a turn is an idle step there and a forward
+move a move along the heading; with ``actions="4-connected"`` (POGEMA's own setting) every
+move is one of POGEMA's. Its soft collision system has our vertex and swap rules, so a collision-free
 plan runs in POGEMA exactly as planned (checked at every step).
 """
 
@@ -14,6 +15,16 @@ from sim.fleet import Fleet
 
 #: POGEMA's actions for a move along each of our headings (N, E, S, W): up, right, down, left
 POGEMA_MOVE = (1, 4, 2, 3)
+
+
+def pogema_action(action: int, heading: int) -> int:
+    """POGEMA's action for one of ours: a forward move along the heading or a 4-connected move
+    is a move, a turn or a wait an idle step."""
+    if action == Action.FORWARD:
+        return POGEMA_MOVE[heading]
+    if action >= Action.MOVE_N:
+        return POGEMA_MOVE[action - Action.MOVE_N]
+    return 0
 
 
 def pogema_map(floor: Map) -> str:
@@ -45,8 +56,7 @@ def run_in_pogema(map_name: str, agents: int, steps: int, policy: str = "karma",
     for _ in range(steps):
         goals = [ours(t) for t in env.grid.get_targets_xy(ignore_borders=True)]
         actions = fleet.step(goals, positions=positions)
-        headings = [p[2] for p in fleet.positions]
-        moves = [POGEMA_MOVE[hd] if a == Action.FORWARD else 0 for a, hd in zip(actions, headings)]
+        moves = [pogema_action(a, p[2]) for a, p in zip(actions, fleet.positions)]
         _, rewards, _, truncated, info = env.step(moves)
         reached += int(sum(rewards))
         positions = [ours(p) for p in env.grid.get_agents_xy(ignore_borders=True)]

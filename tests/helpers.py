@@ -43,13 +43,15 @@ def exhaustive_length(grid: Grid, start: int, heading: int, goal: int, table: Ta
         nxt = set()
         for c, h, gr in layer:
             if free(t + 1, c):
-                for nh in (h, (h - 1) % 4, (h + 1) % 4):
+                for nh in ((h,) if grid.four else (h, (h - 1) % 4, (h + 1) % 4)):
                     nxt.add((c, nh, gr or c == goal))
-            nc = grid.fwd[c * 4 + h]
-            if nc >= 0 and free(t + 1, nc):
-                a, b = occ[t * n + nc], occ[(t + 1) * n + c]
-                if not (a != -1 and a == b):
-                    nxt.add((nc, h, gr or nc == goal))
+            # a rotating robot moves along its heading, a 4-connected one along any direction
+            for d in (range(4) if grid.four else (h,)):
+                nc = grid.fwd[c * 4 + d]
+                if nc >= 0 and free(t + 1, nc):
+                    a, b = occ[t * n + nc], occ[(t + 1) * n + c]
+                    if not (a != -1 and a == b):
+                        nxt.add((nc, h, gr or nc == goal))
         layer = nxt
     return None
 

@@ -146,8 +146,9 @@ class RerunSink:
         emit("world/agents", rr.Boxes2D, t, centers=centres, half_sizes=[(0.38, 0.38)] * len(centres),
              colors=colours, labels=[str(a.agent) for a in rec.agents])
         emit("world/agents/body", rr.Points2D, t, positions=centres, colors=colours)
-        emit("world/agents/heading", rr.Arrows2D, t, origins=centres,
-             vectors=[(DIRS[a.heading][0] * 0.34, -DIRS[a.heading][1] * 0.34) for a in rec.agents])
+        if not g.four:  # a 4-connected robot has no orientation to show
+            emit("world/agents/heading", rr.Arrows2D, t, origins=centres,
+                 vectors=[(DIRS[a.heading][0] * 0.34, -DIRS[a.heading][1] * 0.34) for a in rec.agents])
         strips, colours = [], []
         for a in rec.agents:
             traj = self.trajs.get(a.agent)
