@@ -15,7 +15,7 @@ from collections import Counter, deque
 from agent.brain import AgentBrain
 from coordinator.brain import CoordinatorBrain
 from protocol.codec import decode, encode
-from protocol.messages import ALL, COORDINATOR, Envelope
+from protocol.messages import ALL, COORDINATOR, Envelope, Trajectory
 
 
 class Bus:
@@ -33,6 +33,12 @@ class Bus:
         self.queue: deque[tuple[int, Envelope]] = deque()
         #: agents that stopped: they get nothing more, and what they had not handed over is lost
         self.stopped: set[int] = set()
+        # Agents of one simulation share one trajectory view (sim/run.py): once the first of them
+        # has taken a route in, it is a no-op for every other, which then only needs the
+        # message if it holds messages back until it is ready. Skipping the rest saves a call
+        # per agent and route (a quadratic cost in the fleet); it changes nothing they do.
+        views = {id(a.view) for a in agents.values()}
+        self.shared_view = next(iter(agents.values())).view if len(views) == 1 else None
 
     def post(self, sender: int, envelopes: list[Envelope]) -> None:
         """Queue what a brain sent."""
@@ -78,10 +84,17 @@ class Bus:
                 self.bytes += len(data)
                 msg = decode(data)
             if dest == ALL:
+                taken = False  # the shared view has this route: the others need it only to resume
                 for aid in order:
                     if aid != sender and aid not in stopped:
-                        for env in agents[aid].handle(msg):
+                        brain = agents[aid]
+                        if taken and not brain._waiting:
+                            continue
+                        for env in brain.handle(msg):
                             queue.append((aid, env))
+                        if not taken and type(msg) is Trajectory and self.shared_view is not None:
+                            known = self.shared_view.trajectories.get(msg.agent)
+                            taken = known is not None and known.version >= msg.version
             elif dest != COORDINATOR:
                 if dest not in stopped and dest in agents:
                     for env in agents[dest].handle(msg):
