@@ -20,12 +20,18 @@ def waypoint(grid: Grid, cell: int, heading: int, goal: int, horizon: int) -> in
     horizon (a far goal on a large map: no search could reach it), the cell that route is at
     after half the horizon. Robots then drive the far goal leg by leg; on the paper's grids
     every goal is within the horizon, so nothing changes there."""
+    return partway(grid, cell, heading, goal, horizon, horizon // 2)
+
+
+def partway(grid: Grid, cell: int, heading: int, goal: int, within: int, steps: int) -> int:
+    """The goal if an unobstructed route reaches it within ``within`` actions, else the cell
+    that route (the first optimal one in action order) is at after ``steps`` actions."""
     dist = distances_to_goal(grid, goal)
     s = cell * 4 + heading
-    if dist[s] <= horizon:
+    if dist[s] <= within:
         return goal
     succ = grid.succ
-    for _ in range(horizon // 2):
+    for _ in range(steps):
         d = dist[s]
         s = next(n for n in (succ[s * STRIDE + a] for a in grid.actions) if dist[n] == d - 1)
     return s >> 2
@@ -39,6 +45,9 @@ class Planner:
         self.grid = grid
         # parking ranges tried in turn: the paper's ±2, and with make_way wider rings after it
         self.reaches = (2, 4, 8) if wide_parking else (2,)
+        # with make_way, a robot that finds no route to a goal beyond half the horizon tries the
+        # cell half-way along before it steps aside (see token_passing)
+        self.partway = wide_parking
         self.horizon = horizon
         self.max_iterations = max_iterations
         self.search = search_exact if exact else search_fast
@@ -107,8 +116,21 @@ class Planner:
         return None
 
     def token_passing(self, view: TrajectoryView, me: int, goal: int, step_aside: bool) -> list[int] | None:
-        """Route around everybody's committed trajectory; a busy agent may step aside (§9)."""
+        """Route around everybody's committed trajectory; a busy agent may step aside (§9).
+
+        With make_way (not the paper's), an agent that finds none first tries the cell half-way
+        along its unobstructed route (at most half the horizon along): under token passing,
+        which never asks a busy robot to give way, the stream of others' committed routes
+        through a busy aisle, or a goal so far that a detour exceeds the horizon, otherwise
+        starves it for good (lifelong runs on the Kiva map). The partial route is progress; the
+        next turn plans on from there."""
         route = self.around_everyone(view, me, goal)
+        if route is None and self.partway:
+            cell, heading = view.pose(me)
+            d = min_time(self.grid, cell, heading, goal)
+            if d >= 4:
+                near = partway(self.grid, cell, heading, goal, 0, min(d // 2, self.horizon // 2))
+                route = self.around_everyone(view, me, near)
         if route is None and step_aside:
             with view.excluding((me,)) as table:
                 route = self.parking(table, *view.pose(me))
