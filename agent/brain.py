@@ -332,6 +332,7 @@ class AgentBrain:
 
     def _on_release(self, msg: m.Release) -> list[Envelope]:
         self.status, self.task, self.pickup, self.delivery = Status.IDLE, None, -1, -1
+        self.balance = self.rules.credited(self.balance, msg.delay)
         return []
 
     def _on_assign(self, msg: m.Assign) -> list[Envelope]:

@@ -19,6 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from engine.config import SimConfig  # noqa: E402
+from engine.karma import MECHANISMS  # noqa: E402
 from engine.policies import POLICIES  # noqa: E402
 from sim.batch import expand, run_many  # noqa: E402
 from sim.scenario import parse_seeds  # noqa: E402
@@ -39,23 +40,25 @@ def main() -> int:
     if unknown:
         ap.error(f"unknown scenarios {sorted(unknown)} (choose {', '.join(map(str, SCENARIOS))})")
     bad = 0
-    print(f"{'scenario':10} {'policy':13} {'make_way':8} {'runs':>5} {'violations':>10} {'starving':>8} "
+    print(f"{'scenario':10} {'policy':17} {'make_way':8} {'runs':>5} {'violations':>10} {'starving':>8} "
           f"{'stuck':>5} {'at end':>6} {'seconds':>8}")
     ways = {"off": (False,), "on": (True,), "both": (False, True)}[args.make_way]
     for grid in (int(g) for g in args.scenarios.split(",")):
         agents, seeds = SCENARIOS[grid]
-        for policy in POLICIES:
+        # every policy, then every Karma mechanism beyond the paper's (engine/karma.py)
+        series = [(p, p, {}) for p in POLICIES] + [(name, "karma", s) for name, s in MECHANISMS.items()]
+        for policy, base_policy, settings in series:
             for way in ways:
                 t0 = time.perf_counter()
-                configs = expand(SimConfig(grid=grid, agents=agents, ticks=args.ticks, make_way=way), [policy],
-                                 parse_seeds(args.seeds or seeds))
+                configs = expand(SimConfig(grid=grid, agents=agents, ticks=args.ticks, make_way=way, **settings),
+                                 [base_policy], parse_seeds(args.seeds or seeds))
                 results = run_many(configs, jobs=args.jobs, progress=False)
                 violations = sum(len(r.violations) for r in results)
                 starving = sum(len(r.starving) for r in results)
                 stuck = sum(r.stuck_robots for r in results)
                 at_end = sum(r.stuck_at_end for r in results)
                 bad += violations + starving + at_end
-                print(f"{grid}x{grid}/{agents:<4} {policy:13} {'on' if way else 'off':8} {len(results):5d} "
+                print(f"{grid}x{grid}/{agents:<4} {policy:17} {'on' if way else 'off':8} {len(results):5d} "
                       f"{violations:10d} {starving:8d} {stuck:5d} {at_end:6d} {time.perf_counter() - t0:8.1f}",
                       flush=True)
     print("all safe" if bad == 0 else f"UNSAFE: {bad} violations, starving robots and robots stuck at the end")

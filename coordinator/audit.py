@@ -22,6 +22,7 @@ agree with it to the last bit.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from engine import karma
 from engine.astar import min_time
@@ -63,6 +64,13 @@ class Routes:
                 self.grid, traj.agent, traj.version, traj.t0, self.grid.cell(traj.x, traj.y), traj.heading,
                 traj.actions)
         return known
+
+
+class Credit(NamedTuple):
+    """A delivery's delay credit in the ledger's log of a tick."""
+
+    agent: int
+    delay: int
 
 
 class Auditor:
@@ -158,6 +166,12 @@ class Auditor:
         return sorted(heard.items()), None
 
     # ------------------------------------------------------------------ the ledger
+    def credit(self, agent: int, delay: int) -> None:
+        """A delivery's delay credit, booked in the order of this tick's negotiations (a payment
+        clipped at a balance limit depends on what came first)."""
+        if self.rules.delay_credit:
+            self.log.append(Credit(agent, delay))
+
     def picked_up(self, agent: int) -> None:
         """A pickup: under a resetting policy the balance returns to its initial value."""
         if self.rules.policy.resets_on_pickup:
@@ -190,6 +204,9 @@ class Auditor:
         for msg in log:
             if type(msg) is m.Decision:
                 faults.extend(self._settle(msg, offers, bids, live, levied))
+            elif type(msg) is Credit:
+                if msg.agent in self.ledger:
+                    self.ledger[msg.agent] = self.rules.credited(self.ledger[msg.agent], msg.delay)
             elif type(msg) is m.Levy and (msg.sender, msg.round) not in parties:
                 faults.append(Fault(msg.sender, msg.tick, "levy", f"a levy in round {msg.round} with no negotiation"))
                 if self.rules.policy.uses_karma and self.rules.payment == "society":  # as the agents take it

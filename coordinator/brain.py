@@ -423,7 +423,10 @@ class CoordinatorBrain:
             self.x.delivered.append(task)
             s.status[task.agent] = Status.IDLE
             self.x.events.append(TaskEvent("delivered", task.id, task.agent))
-            out.append(self._send(task.agent, m.Release, agent=task.agent, task=task.id))
+            delay = max(0, task.delay())
+            if self.auditor is not None:
+                self.auditor.credit(task.agent, delay)
+            out.append(self._send(task.agent, m.Release, agent=task.agent, task=task.id, delay=delay))
         return out, False
 
     def _top_up(self) -> tuple[list[Envelope], bool]:

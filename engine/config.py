@@ -43,6 +43,8 @@ FIELD_HELP = {
     "stuck_after": "K: a robot with a goal that has come no closer to it for K ticks is reported stuck",
     "tasks": "delivery (pickup and delivery tasks, Hungarian assignment: the paper's) or lifelong (lifelong MAPF: "
              "every robot always has a goal, a new random station as soon as it reaches one; no assignment)",
+    "delay_credit": "κ: Karma a robot earns per tick of delay, credited when its task is delivered (0: the "
+                    "paper's Karma, which only payments move)",
     "actions": "rotate (turn left, turn right, forward, wait: the paper's robots) or 4-connected (one cell up, "
                "down, left or right, or wait, no rotation: MovingAI's and POGEMA's)",
     "make_way": "true: idle robots make way for everyone (token passing too) and look for a parking cell "
@@ -51,7 +53,8 @@ FIELD_HELP = {
 
 #: Settings added after the paper's; each appears in :meth:`SimConfig.to_dict` only when it is
 #: not its default, so that the paper's configurations, their digests and caches stay as they were.
-_LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery", "actions": "rotate"}
+_LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery", "actions": "rotate",
+          "delay_credit": 0.0}
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,7 @@ class SimConfig:
     make_way: bool = False
     tasks: TaskModel = "delivery"
     actions: ActionModel = "rotate"
+    delay_credit: float = 0.0
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -131,7 +135,7 @@ class SimConfig:
                           "max_iterations", "stuck_after"):
                 need(isinstance(v, int) and not isinstance(v, bool),
                      f"{f.name} must be an integer, got {v!r}")
-            elif f.name in ("tau", "initial_karma", "min_balance", "delta_threshold", "alpha"):
+            elif f.name in ("tau", "initial_karma", "min_balance", "delta_threshold", "alpha", "delay_credit"):
                 need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
                      f"{f.name} must be a finite number, got {v!r}")
         need(self.policy in POLICIES, f"unknown policy {self.policy!r} (choose {', '.join(POLICIES)})")
@@ -144,6 +148,7 @@ class SimConfig:
         need(self.ticks >= 0, f"ticks must not be negative, got {self.ticks}")
         need(self.seed >= 0, f"seed must not be negative, got {self.seed}")
         need(self.tau >= 0, f"tau must not be negative, got {self.tau}")
+        need(0 <= self.delay_credit <= 1000, f"delay_credit must lie in [0, 1000], got {self.delay_credit}")
         need(self.payment in PAYMENTS, f"unknown payment rule {self.payment!r} (choose {', '.join(PAYMENTS)})")
         need(self.max_balance is None or (isinstance(self.max_balance, (int, float))
                                           and not isinstance(self.max_balance, bool)),

@@ -3,7 +3,9 @@
 :func:`settle` turns a decided negotiation into transfers by the run's payment rule;
 :func:`apply` is the one place a balance changes. Both parties of a negotiation settle from
 the same numbers (the Offer, the Bid and the verdict) and so apply the same transfers; every
-other agent learns of a levy from its broadcast.
+other agent learns of a levy from its broadcast. :func:`delay_credit` is the one change outside
+negotiations: Karma earned by the ticks of delay a delivered task took, which the coordinator
+books and announces in the Release.
 
 Adding a payment rule is an edit to this file (plus its tests): write the rule (a function of
 a :class:`Deal`, the balance limits and the number of agents, returning transfers), add its
@@ -16,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, NamedTuple, get_args
 
-PaymentName = Literal["peer", "society"]
+PaymentName = Literal["peer", "society", "none"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,10 +134,36 @@ def society(deal: Deal, limits: Limits) -> tuple[Transfer, ...]:
     return (Levy(deal.yielder, deal.delta_j if deal.other_yields else deal.delta_i),)
 
 
-PAYMENTS: dict[str, PaymentRule] = {"peer": peer, "society": society}
+def none(deal: Deal, limits: Limits) -> tuple[Transfer, ...]:
+    """No payment: balances move only by delay credits (urgency: who has waited most wins)."""
+    return ()
+
+
+PAYMENTS: dict[str, PaymentRule] = {"peer": peer, "society": society, "none": none}
 
 if tuple(PAYMENTS) != get_args(PaymentName):
     raise RuntimeError("PaymentName and PAYMENTS must name the same rules in the same order")
+
+
+def delay_credit(balance: float, delay: int, rate: float, limits: Limits) -> float:
+    """The balance after a delivered task's delay credit: ``rate`` per tick of its delay, as far
+    as the ceiling allows (a task delivered early earns nothing)."""
+    gain = rate * max(0, delay)
+    if limits.maximum is not None:
+        gain = min(gain, max(0.0, limits.maximum - balance))
+    return balance + gain
+
+
+#: The Karma mechanisms beyond the paper's, as settings of a Karma policy (``karma``): each is
+#: what the README's "A fairer Karma" describes, run by the fairness analysis, the safety sweep
+#: and the process-equality tests. τ of delay_credit is the one tuned on seeds 41-80
+#: (analyses/fairness.toml); delay_credit_peer was tried at τ 0.1 only.
+MECHANISMS: dict[str, dict[str, object]] = {
+    # Karma is earned only by suffering delay, 1 per tick of a delivered task's delay; no payments
+    "delay_credit": {"payment": "none", "delay_credit": 1.0, "tau": 0.15},
+    # the same credit on top of Eq. 6's payments
+    "delay_credit_peer": {"payment": "peer", "delay_credit": 1.0, "tau": 0.1},
+}
 
 
 def settle(rule: str, deal: Deal, limits: Limits) -> tuple[Transfer, ...]:

@@ -34,12 +34,21 @@ class Rules:
     limits: karma.Limits
     n_agents: int
     make_way: bool = False
+    delay_credit: float = 0.0  # Karma per tick of a delivered task's delay (Karma policies only)
 
     @classmethod
     def of(cls, config: SimConfig) -> Rules:
         """The rules of a run."""
-        return cls(POLICIES[config.policy], Terms(config.tau, config.delta_threshold), config.payment,
-                   karma.Limits(config.min_balance, config.max_balance), config.agents, config.make_way)
+        policy = POLICIES[config.policy]
+        return cls(policy, Terms(config.tau, config.delta_threshold), config.payment,
+                   karma.Limits(config.min_balance, config.max_balance), config.agents, config.make_way,
+                   config.delay_credit if policy.uses_karma else 0.0)
+
+    def credited(self, balance: float, delay: int) -> float:
+        """A balance after a delivered task's delay credit (unchanged without one)."""
+        if not self.delay_credit:
+            return balance
+        return karma.delay_credit(balance, delay, self.delay_credit, self.limits)
 
     @property
     def rule(self):

@@ -66,14 +66,63 @@ def ratio_ci(num: list[float], den: list[float], paired: bool, seed: int = 0, ro
     return est, lo, hi
 
 
+def seed_span(seeds) -> str:
+    """Seeds as ranges: 41–80, 1001–1040."""
+    seeds = sorted(set(seeds))
+    parts, start = [], None
+    for k, s in enumerate(seeds):
+        if start is None:
+            start = s
+        if k == len(seeds) - 1 or seeds[k + 1] != s + 1:
+            parts.append(f"{start}" if start == s else f"{start}–{s}")
+            start = None
+    return ", ".join(parts)
+
+
+def trip_share(runs: list[dict]) -> float:
+    """The spread the number of trips alone would make, over the real one: the std of trips ×
+    the run's mean delay per trip, over the std of cumulative delay (mean over runs)."""
+    shares = []
+    for r in runs:
+        trips, cum = r.get("tasks_per_agent"), r.get("cumulative_delays")
+        if not trips or not cum or np.std(cum) == 0:
+            continue
+        per_trip = sum(cum) / max(1, sum(trips))
+        shares.append(float(np.std(np.array(trips) * per_trip) / np.std(cum)))
+    return float(np.mean(shares)) if shares else float("nan")
+
+
+def world(config: dict) -> str:
+    """A run's world for tables and figures: the floor and the robots, e.g. 10x10/30, kiva/100."""
+    floor = config["map"] if config.get("map") else f"{config['grid']}x{config['grid']}"
+    if "\n" in floor:  # a map file's text
+        floor = "map"
+    return f"{floor}/{config['agents']}"
+
+
+def by_world(records: list[dict]) -> dict[str, list[dict]]:
+    """Records grouped by :func:`world`, in first-seen order."""
+    out: dict[str, list[dict]] = defaultdict(list)
+    for r in records:
+        out[world(r["config"])].append(r)
+    return dict(out)
+
+
 def fairness_table(records: list[dict]) -> list[dict]:
-    """Per scenario (grid, agents) and series (label, policy): fairness and its ratio to utilitarian."""
+    """Per world (floor, robots) and series (label, policy): fairness and its ratio to
+    utilitarian on the same seeds (tuning and checking seed sets are compared apart)."""
     rows = []
-    for (grid, agents), recs in by(records, "grid", "agents").items():
+    for name, recs in by_world(records).items():
+        grid, agents = recs[0]["config"]["grid"], recs[0]["config"]["agents"]
         series = by(recs, "label", "policy")
-        base = next((v for (lab, pol), v in series.items() if pol == "utilitarian"), None)
+        seeds_of = {k: frozenset(r["config"]["seed"] for r in v) for k, v in series.items()}
+        bases = {seeds_of[k]: v for k, v in series.items() if k[1] == "utilitarian"}
+        first_base = next(iter(bases.values()), None)
         for (label, policy), runs in series.items():
-            row = {"grid": grid, "agents": agents, "label": label, "policy": policy, "runs": len(runs)}
+            base = bases.get(seeds_of[(label, policy)], first_base)
+            row = {"world": name, "grid": grid, "agents": agents, "label": label, "policy": policy, "runs": len(runs),
+                   "seeds": seed_span(seeds_of[(label, policy)]), "trip_share": trip_share(runs),
+                   "config": runs[0]["config"]}
             for m in FAIR_METRICS + ("Avg Task Delay (all agents)", "Completed Tasks"):
                 row[m] = stat([r["metrics"][m] for r in runs])
             if base is not None:

@@ -27,7 +27,7 @@ def make_figures(exp, records, out: Path) -> list[Path]:
         return figures.tau(records, exp.labels, fig_dir)
     if exp.kind == "throughput":
         return figures.throughput(records, exp.labels, fig_dir)
-    return figures.fairness(records, fig_dir)
+    return figures.fairness(records, fig_dir) + figures.pareto(records, fig_dir)
 
 
 def main(argv: list[str] | None = None) -> int:

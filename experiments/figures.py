@@ -6,6 +6,7 @@ without colour. Each figure is written as PNG and PDF.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -15,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from engine.policies import POLICIES  # noqa: E402
-from experiments.analysis import by, fairness_table, ordered, stat  # noqa: E402
+from experiments.analysis import by, by_world, fairness_table, ordered, stat  # noqa: E402
 
 #: (colour, marker, hatch) per policy; a policy without one gets the spare styles in turn
 STYLE = {
@@ -165,14 +166,14 @@ def _series_name(policy: str, label: str, base: str) -> str:
 def fairness(records: list[dict], out: Path) -> list[Path]:
     """Std of cumulative delay as a ratio to utilitarian (95 % CI), and over time."""
     rows = fairness_table(records)
-    groups = by(records, "grid", "agents")
+    groups = by_world(records)
     most = max(len(by(recs, "label", "policy")) for recs in groups.values())
     fig, axes = plt.subplots(2, len(groups), figsize=(5.6 * len(groups), 4.2 + 0.32 * most), squeeze=False,
                              gridspec_kw={"height_ratios": [max(1.0, 0.3 * most), 1.6]})
-    for col, ((grid, agents), recs) in enumerate(groups.items()):
+    for col, (name, recs) in enumerate(groups.items()):
         base = recs[0]["label"]
         ax = axes[0][col]
-        mine = [r for r in rows if (r["grid"], r["agents"]) == (grid, agents)]
+        mine = [r for r in rows if r["world"] == name]
         names, est, lo, hi, colours, hatches = [], [], [], [], [], []
         for r in mine:
             e, low, high = r.get("ratio Std Cumulative Delay (per agent)", (np.nan,) * 3)
@@ -191,12 +192,14 @@ def fairness(records: list[dict], out: Path) -> list[Path]:
         ax.axvline(1.0, color="black", lw=0.8, ls="--")
         ax.set_yticks(list(ys), names, fontsize=8)
         ax.set_xlabel("std of cumulative delay / utilitarian (95 % CI)")
-        ax.set_title(f"{grid}x{grid}/{agents}")
+        ax.set_title(name)
         ax2 = axes[1][col]
         for (label, policy), runs in by(recs, "label", "policy").items():
             colour, marker, _, _ = _style(policy)
             ts = [t for t, _ in runs[0]["fairness_over_time"]]
-            ys = np.nanmean([[v for _, v in r["fairness_over_time"]] for r in runs], axis=0)
+            with warnings.catch_warnings():  # early ticks, before any robot delivered: NaN, not a warning
+                warnings.simplefilter("ignore", RuntimeWarning)
+                ys = np.nanmean([[v for _, v in r["fairness_over_time"]] for r in runs], axis=0)
             ax2.plot(ts, ys, color=colour, marker=marker, markevery=max(1, len(ts) // 6),
                      ls="-" if label == base else ":", label=_series_name(policy, label, base))
         ax2.set_xlabel("t")
@@ -206,3 +209,51 @@ def fairness(records: list[dict], out: Path) -> list[Path]:
     fig.suptitle("Fairness: across-agent spread of cumulative delay")
     fig.tight_layout()
     return _save(fig, out, "fairness")
+
+
+#: The goal of a fairer Karma: at most this spread of cumulative delay and mean task delay,
+#: as ratios to utilitarian's on the same seeds.
+GOAL = (0.75, 1.02)
+
+
+def pareto(records: list[dict], out: Path, widest: float = 1.25) -> list[Path]:
+    """Spread ratio against delay ratio, one point per series (95 % intervals both ways),
+    utilitarian at (1, 1), the goal's corner shaded; hollow points: seeds tuning never saw.
+    Series costlier than ``widest`` are named below the panel instead of squeezing it."""
+    rows = fairness_table(records)
+    groups = list(dict.fromkeys(r["world"] for r in rows))
+    fig, axes = plt.subplots(1, len(groups), figsize=(6.2 * len(groups), 5.6), squeeze=False)
+    tuning = min((r["seeds"] for r in rows), key=lambda s: int(s.split("–")[0].split(",")[0]))
+    for ax, world in zip(axes[0], groups):
+        mine = [r for r in rows if r["world"] == world]
+        base = mine[0]["label"]
+        off = []
+        for r in mine:
+            s, d = r.get("ratio Std Cumulative Delay (per agent)"), r.get("ratio Avg Task Delay (all agents)")
+            if s is None or d is None:
+                continue
+            unseen = r["seeds"] != tuning
+            series = _series_name(r["policy"], r["label"], base) + (f" [{r['seeds']}]" if unseen else "")
+            if d[0] > widest:
+                off.append(f"{series}: ({d[0]:.2f}, {s[0]:.2f})")
+                continue
+            colour, marker, _, _ = _style(r["policy"])
+            ax.errorbar(d[0], s[0], xerr=[[d[0] - d[1]], [d[2] - d[0]]], yerr=[[s[0] - s[1]], [s[2] - s[0]]],
+                        fmt=marker, color=colour, mfc="white" if unseen else colour, ms=7, capsize=2, lw=0.8,
+                        alpha=0.9)
+            ax.annotate(series, (d[0], s[0]), textcoords="offset points", xytext=(5, 3), fontsize=6.5)
+        ax.axvline(1.0, color="black", lw=0.6, ls="--")
+        ax.axhline(1.0, color="black", lw=0.6, ls="--")
+        (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+        x0, y0 = min(x0, 0.95), min(y0, GOAL[0] - 0.05)
+        ax.fill_between([x0, GOAL[1]], y0, GOAL[0], color="#009E73", alpha=0.12, label="the goal", zorder=0)
+        ax.set_xlim(x0, max(x1, GOAL[1] + 0.01))
+        ax.set_ylim(y0, y1)
+        ax.set_xlabel("mean task delay / utilitarian's" + ("\noff the chart: " + "; ".join(off) if off else ""))
+        ax.set_ylabel("std of cumulative delay / utilitarian's")
+        ax.set_title(world)
+        ax.grid(alpha=0.3)
+        ax.legend(frameon=False, fontsize=7, loc="lower right")
+    fig.suptitle("Fairness against cost, one point per mechanism and setting (95 % CI)")
+    fig.tight_layout()
+    return _save(fig, out, "fairness_pareto")

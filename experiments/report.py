@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.config import SimConfig
 from engine.policies import POLICIES
 from experiments import paper
 from experiments.analysis import by, fairness_table, ordered, stat
@@ -189,23 +190,111 @@ def tau(exp: Experiment, records: list[dict]) -> list[str]:
     return lines + [GAPS_TAU]
 
 
+#: The goal of a fairer Karma (the same as the Pareto figure's): spread and cost as ratios to utilitarian.
+GOAL_SPREAD, GOAL_DELAY = 0.75, 1.02
+#: The settings that make a mechanism, beside its policy.
+MECHANISM_FIELDS = ("tau", "payment", "delay_credit", "initial_karma", "min_balance", "max_balance",
+                    "delta_threshold")
+
+
+def mechanism(row: dict) -> tuple:
+    """What makes a series' mechanism: its policy and its Karma settings (not its seeds)."""
+    cfg = row["config"]
+    karma = POLICIES[row["policy"]].uses_karma
+    return (row["policy"],) + tuple(cfg.get(f) if karma else None for f in MECHANISM_FIELDS)
+
+
+def _verdict(row: dict) -> str:
+    s, d = row.get("ratio Std Cumulative Delay (per agent)"), row.get("ratio Avg Task Delay (all agents)")
+    if s is None or d is None or row["policy"] == "utilitarian":
+        return ""
+    return "yes" if s[0] <= GOAL_SPREAD and d[0] <= GOAL_DELAY else "no"
+
+
+def choose(rows: list[dict], seeds: str) -> tuple | None:
+    """The mechanism tuning picks: on the given seeds, among those within the delay goal on every
+    scenario, the one whose worst spread ratio is lowest (None: no Karma mechanism ran)."""
+    by_mech: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r["seeds"] == seeds and POLICIES[r["policy"]].uses_karma and "ratio Std Cumulative Delay (per agent)" in r:
+            by_mech.setdefault(mechanism(r), []).append(r)
+    n_scen = len({r["world"] for r in rows if r["seeds"] == seeds})
+    scored = []
+    for mech, rs in by_mech.items():
+        if len(rs) < n_scen:
+            continue
+        worst_spread = max(r["ratio Std Cumulative Delay (per agent)"][0] for r in rs)
+        worst_delay = max(r["ratio Avg Task Delay (all agents)"][0] for r in rs)
+        scored.append((worst_delay > GOAL_DELAY, worst_spread, worst_delay, mech))
+    return min(scored)[3] if scored else None
+
+
 def fairness(exp: Experiment, records: list[dict]) -> list[str]:
-    """Std and Gini of cumulative delay, and their ratios to utilitarian with 95 % intervals."""
-    rows = []
+    """Std and Gini of cumulative delay, their ratios to utilitarian with 95 % intervals, on the
+    tuning seeds and on the checking seeds; the mechanism tuning chose; what the spread is made of."""
     def ratio(r: dict, m: str) -> str:
         e = r.get("ratio " + m)
         return "–" if e is None else f"{e[0]:.2f} [{e[1]:.2f}, {e[2]:.2f}]"
 
-    for r in fairness_table(records):
-        rows.append([f"{r['grid']}×{r['grid']}/{r['agents']}", r["label"], r["policy"], str(r["runs"]),
-                     _ms(r["Std Cumulative Delay (per agent)"], 2), ratio(r, "Std Cumulative Delay (per agent)"),
-                     _ms(r["Gini Cumulative Delay (per agent)"], 3), ratio(r, "Gini Cumulative Delay (per agent)"),
-                     _ms(r["Avg Task Delay (all agents)"], 2), ratio(r, "Avg Task Delay (all agents)")])
-    head = ["scenario", "series", "policy", "runs", "std cum. delay", "÷ utilitarian [95 % CI]", "Gini",
-            "÷ utilitarian", "task delay", "÷ utilitarian"]
-    return ["## Fairness per policy", "", _table(head, rows), "",
-            "Ratios are mean over seeds divided by utilitarian's mean, with a bootstrap interval over "
-            "seeds (paired: the same seeds give the same worlds).", "", GAPS_FAIRNESS]
+    table = fairness_table(records)
+    seed_sets = sorted({r["seeds"] for r in table}, key=lambda s: int(s.split("–")[0].split(",")[0]))
+    head = ["scenario", "series", "policy", "runs", "std cum. delay", "÷ utilitarian [95 % CI]", "Gini ÷ util.",
+            "task delay", "÷ utilitarian [95 % CI]", "trips alone", "goal"]
+    lines = []
+    names = {}
+    for r in table:
+        base = r["world"]
+        names.setdefault(mechanism(r), (r["label"][len(base):].lstrip(" ,") or POLICIES[r["policy"]].label))
+    for k, seeds in enumerate(seed_sets):
+        rows = [[r["world"], r["label"], r["policy"], str(r["runs"]),
+                 _ms(r["Std Cumulative Delay (per agent)"], 2), ratio(r, "Std Cumulative Delay (per agent)"),
+                 _f(r.get("ratio Gini Cumulative Delay (per agent)", (float("nan"),))[0]),
+                 _ms(r["Avg Task Delay (all agents)"], 2), ratio(r, "Avg Task Delay (all agents)"),
+                 _f(r["trip_share"]), _verdict(r)] for r in table if r["seeds"] == seeds]
+        title = "Tuning" if k == 0 else "Checking, on seeds tuning never saw"
+        lines += [f"## {title}: seeds {seeds}", "", _table(head, rows), ""]
+    chosen = choose(table, seed_sets[0]) if seed_sets else None
+    if chosen is not None:
+        lines += ["## The chosen mechanism", ""]
+        picked = [r for r in table if mechanism(r) == chosen]
+        defaults = SimConfig()
+        settings = [f"{f} = {v}" for f, v in zip(MECHANISM_FIELDS, chosen[1:])
+                    if v is not None and (f == "tau" or v != getattr(defaults, f))]
+        lines.append(f"Tuning (seeds {seed_sets[0]}) picks **{names[chosen]}** (policy {chosen[0]}, "
+                     + ", ".join(settings) + f"): the fairest within +{100 * (GOAL_DELAY - 1):.0f} % mean task "
+                     "delay on every scenario (or, if none is, the cheapest).")
+        lines.append("")
+        for r in picked:
+            s, d = r["ratio Std Cumulative Delay (per agent)"], r["ratio Avg Task Delay (all agents)"]
+            lines.append(f"- {r['world']}, seeds {r['seeds']}: spread {s[0]:.2f}× "
+                         f"[{s[1]:.2f}, {s[2]:.2f}], mean task delay {100 * (d[0] - 1):+.1f} % "
+                         f"[{100 * (d[1] - 1):+.1f}, {100 * (d[2] - 1):+.1f}]: goal {_verdict(r)}")
+        unseen = [r for r in picked if r["seeds"] != seed_sets[0]]
+        if len(seed_sets) > 1 and not unseen:
+            lines.append("- It has not been run on the checking seeds: add it to the checking scenarios.")
+        missed = [r["world"] for r in unseen if _verdict(r) != "yes"]
+        if unseen:
+            lines += ["", ("On the checking seeds it meets the goal everywhere." if not missed else
+                           f"On the checking seeds it misses the goal on {', '.join(missed)}; beside it there, "
+                           "the paper's Karma (same seeds):")]
+            for w in missed:
+                karma = next((r for r in table if r["world"] == w and r["seeds"] in {x["seeds"] for x in unseen}
+                              and mechanism(r)[0] == "karma" and r["config"].get("payment", "peer") == "peer"
+                              and not r["config"].get("delay_credit")), None)
+                if karma is not None:
+                    s, d = karma["ratio Std Cumulative Delay (per agent)"], karma["ratio Avg Task Delay (all agents)"]
+                    lines.append(f"- {w}: the paper's Karma {s[0]:.2f}× at {100 * (d[0] - 1):+.1f} %")
+        lines.append("")
+    return lines + [
+        f"The goal: spread at most {GOAL_SPREAD}× utilitarian's with mean task delay at most "
+        f"+{100 * (GOAL_DELAY - 1):.0f} %. Ratios are mean over seeds divided by utilitarian's mean on the same "
+        "seeds, with a bootstrap interval over seeds (paired: the same seeds give the same worlds). "
+        "\"Trips alone\" is what the spread would be if every trip of a run had the run's mean delay (the "
+        "std over robots of trips × mean delay per trip), over the real spread: how much of it the number "
+        "of trips a robot made would make by itself, which no negotiation reaches. Near 1 and above, the "
+        "rest of the spread is gone or works against it (robots with more trips had less delay per "
+        "trip).", "",
+        GAPS_FAIRNESS]
 
 
 def throughput(exp: Experiment, records: list[dict]) -> list[str]:

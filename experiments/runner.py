@@ -48,6 +48,7 @@ def run_record(run: Run) -> dict:
         "task_times": [t.task_time(STEP_ORDERS[run.config.step_order].task_time_from_spawn) for t in tasks],
         "service_times": [t.service_time() for t in tasks],
         "cumulative_delays": [float(sum(t.delay() for t in lst)) for lst in result.completed.values()],
+        "tasks_per_agent": [len(lst) for lst in result.completed.values()],
         "fairness_over_time": fairness_over_time(result.completed, run.config.ticks),
     }
 

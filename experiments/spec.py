@@ -32,7 +32,7 @@ from engine.policies import POLICIES
 from sim.scenario import ScenarioError, parse_policies, parse_seeds
 
 KINDS = ("efficiency", "distribution", "tau", "fairness", "throughput")
-KARMA_FIELDS = ("tau", "initial_karma", "payment", "min_balance", "max_balance", "delta_threshold")
+KARMA_FIELDS = ("tau", "initial_karma", "payment", "min_balance", "max_balance", "delta_threshold", "delay_credit")
 _CONFIG_FIELDS = {f.name for f in fields(SimConfig)} - {"policy", "seed"}
 
 

@@ -84,10 +84,12 @@ class Trajectory(Message, tag=True):
 
 
 class Release(Message, tag=True):
-    """Coordinator → agent: your delivery is booked; you are idle."""
+    """Coordinator → agent: your delivery is booked; you are idle. ``delay``: the task's delay
+    as booked (its Karma credit under a delay-credit rule)."""
 
     agent: int
     task: int
+    delay: int = 0
 
 
 class Assign(Message, tag=True):

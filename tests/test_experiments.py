@@ -63,11 +63,34 @@ def test_every_kind_writes_its_figures_and_report(tmp_path, name, figure):
     assert "Safety violations: 0" in text
     if figure == "fairness":
         assert "÷ utilitarian" in text and "1.00 [1.00, 1.00]" in text  # utilitarian against itself
+        assert (tmp_path / "figures" / "fairness_pareto.png").exists()
+        # tuning and checking apart, each against utilitarian on its own seeds
+        assert "## Tuning: seeds 41–42" in text and "## Checking, on seeds tuning never saw: seeds 1001–1002" in text
+        assert "picks **" in text and ("seeds 1001–1002: spread" in text or "has not been run on the checking" in text)
     if figure == "throughput":  # both maps, the one beside the file read from there
         runs = [json.loads(line) for line in (tmp_path / "runs.jsonl").read_text().splitlines()]
         assert {r["label"] for r in runs} == {"kiva", "a map file beside the experiment, lifelong"}
         assert "## kiva (T = 20, tasks per tick)" in text and "goals per tick" in text
         assert all(r["throughput"] == r["metrics"]["Completed Tasks"] / 20 for r in runs)
+
+
+def _row(world, policy, spread, delay, seeds="41–80", **cfg):
+    return {"world": world, "policy": policy, "seeds": seeds, "config": {"tau": 0.15, **cfg},
+            "ratio Std Cumulative Delay (per agent)": (spread, spread, spread),
+            "ratio Avg Task Delay (all agents)": (delay, delay, delay)}
+
+
+def test_tuning_picks_the_fairest_mechanism_within_the_delay_goal_on_every_world():
+    from experiments.report import choose, mechanism
+
+    rows = [_row("a", "utilitarian", 1, 1), _row("b", "utilitarian", 1, 1),
+            _row("a", "karma", 0.4, 1.05, tau=0.3), _row("b", "karma", 0.5, 1.01, tau=0.3),  # too costly on a
+            _row("a", "karma", 0.6, 1.01, tau=0.1), _row("b", "karma", 0.7, 1.0, tau=0.1),
+            _row("a", "karma", 0.55, 1.0, tau=0.2), _row("b", "karma", 0.8, 1.0, tau=0.2),  # worse on b
+            _row("a", "karma", 0.1, 1.0, tau=0.5, seeds="1001–1040")]  # checking seeds never choose
+    assert choose(rows, "41–80") == mechanism(rows[4])
+    costly = [r for r in rows if r["config"]["tau"] == 0.3]
+    assert choose(costly, "41–80") == mechanism(costly[0])  # none within the goal: the cheapest
 
 
 def test_the_shipped_analyses_are_valid():

@@ -98,7 +98,7 @@ def test_a_levy_never_takes_a_payer_below_its_floor():
 
 
 def test_the_payment_rules_are_a_registry():
-    assert set(PAYMENTS) == {"peer", "society"}
+    assert set(PAYMENTS) == {"peer", "society", "none"}
     with pytest.raises(ValueError, match="unknown payment rule 'bank'"):
         SimConfig(payment="bank")
 

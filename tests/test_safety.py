@@ -6,6 +6,7 @@ import pytest
 
 from engine.config import SimConfig
 from engine.grid import Grid
+from engine.karma import MECHANISMS
 from engine.safety import check_tick
 from sim.batch import expand, run_many
 from sim.run import simulate
@@ -47,6 +48,14 @@ def _unsafe(configs, jobs=None):
 @pytest.mark.parametrize("grid, agents", [(5, 10), (10, 30)])
 def test_no_violation_and_no_starving_agent(grid, agents):
     assert _unsafe(expand(SimConfig(grid=grid, agents=agents, ticks=100), POLICIES, range(41, 44)), jobs=1) == []
+
+
+@pytest.mark.parametrize("name", sorted(MECHANISMS))
+def test_no_violation_and_no_starving_agent_under_the_karma_mechanisms(name):
+    configs = [c for loop in ("benchmark", "delay") for g, n in ((5, 10), (10, 30))
+               for c in expand(SimConfig(grid=g, agents=n, ticks=100, loop=loop, **MECHANISMS[name]), ["karma"],
+                               range(41, 44))]
+    assert _unsafe(configs, jobs=1) == []
 
 
 @pytest.mark.heavy
