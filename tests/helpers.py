@@ -21,6 +21,24 @@ def table_from(grid: Grid, layers: list[dict[tuple[int, int], int]]) -> Table:
     return table
 
 
+def assert_valid_route(grid: Grid, table: Table, start: int, heading: int, goal: int, route, horizon: int):
+    """A search's answer obeys the model: its action codes, free cells, no swap, a safe rest, the goal on the
+    way; a 4-connected robot never turns."""
+    assert all(a in grid.codes for a in route)
+    cells, heads = grid.replay(start, heading, route)
+    if grid.four:
+        assert set(heads) == {heading}
+    n = grid.cells
+    for t in range(1, len(cells)):
+        assert cells[t] not in grid.blocked and table.occ[t * n + cells[t]] == -1
+        assert grid.manhattan(cells[t], cells[t - 1]) <= 1
+        a, b = table.occ[(t - 1) * n + cells[t]], table.occ[t * n + cells[t - 1]]
+        assert not (cells[t] != cells[t - 1] and a != -1 and a == b), "swap"
+    eff = min(horizon, table.depth)
+    assert all(table.occ[t * n + cells[-1]] == -1 for t in range(len(cells) - 1, eff + 1)), "unsafe rest"
+    assert goal in cells
+
+
 def exhaustive_length(grid: Grid, start: int, heading: int, goal: int, table: Table, horizon: int):
     """Shortest reach-then-rest route length by breadth-first search over time (or None)."""
     n, occ = grid.cells, table.occ

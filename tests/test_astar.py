@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import random
 
-from helpers import exhaustive_length, literal_reference_astar, table_from
+from helpers import assert_valid_route, exhaustive_length, literal_reference_astar, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -39,17 +39,6 @@ def _case(params):
     return grid, table, start, rng.randrange(4), goal, rng.choice([depth, max(1, depth - 3), 50])
 
 
-def _valid(grid, table, start, heading, route, horizon):
-    cells, _ = grid.replay(start, heading, route)
-    n = grid.cells
-    for t in range(1, len(cells)):
-        assert table.occ[t * n + cells[t]] == -1
-        a, b = table.occ[(t - 1) * n + cells[t]], table.occ[t * n + cells[t - 1]]
-        assert not (cells[t] != cells[t - 1] and a != -1 and a == b), "swap"
-    eff = min(horizon, table.depth)
-    assert all(table.occ[t * n + cells[-1]] == -1 for t in range(len(cells) - 1, eff + 1)), "unsafe rest"
-
-
 @settings(max_examples=250, deadline=None)
 @given(instances)
 def test_fast_search_is_optimal_against_exhaustive_search(params):
@@ -59,9 +48,7 @@ def test_fast_search_is_optimal_against_exhaustive_search(params):
     assert (got is None) == (want is None)
     if got is not None:
         assert len(got) == want
-        _valid(grid, table, start, heading, got, horizon)
-        cells, _ = grid.replay(start, heading, got)
-        assert goal in cells
+        assert_valid_route(grid, table, start, heading, goal, got, horizon)
 
 
 @settings(max_examples=250, deadline=None)
@@ -122,8 +109,7 @@ def test_layered_search_is_exact(params):
     assert (got is None) == (want is None)
     if got is not None:
         assert len(got) == want
-        _valid(grid, table, start, heading, got, horizon)
-        assert goal in grid.replay(start, heading, got)[0]
+        assert_valid_route(grid, table, start, heading, goal, got, horizon)
 
 
 @settings(max_examples=200, deadline=None)

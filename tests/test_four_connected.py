@@ -10,7 +10,7 @@ import sys
 import warnings
 
 import pytest
-from helpers import exhaustive_length, table_from
+from helpers import assert_valid_route, exhaustive_length, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -58,48 +58,22 @@ def _case(params):
     return grid, table, start, rng.randrange(4), goal, rng.choice([depth, max(1, depth - 3), 50])
 
 
-def _valid(grid, table, start, heading, route, horizon):
-    assert all(a in grid.codes for a in route)
-    cells, heads = grid.replay(start, heading, route)
-    assert set(heads) == {heading}  # no turning, ever
-    n = grid.cells
-    for t in range(1, len(cells)):
-        assert cells[t] not in grid.blocked and table.occ[t * n + cells[t]] == -1
-        assert grid.manhattan(cells[t], cells[t - 1]) <= 1
-        a, b = table.occ[(t - 1) * n + cells[t]], table.occ[t * n + cells[t - 1]]
-        assert not (cells[t] != cells[t - 1] and a != -1 and a == b), "swap"
-    eff = min(horizon, table.depth)
-    assert all(table.occ[t * n + cells[-1]] == -1 for t in range(len(cells) - 1, eff + 1)), "unsafe rest"
-    assert grid.cell(*grid.xy(cells[-1])) == cells[-1]
-
-
 @settings(max_examples=250, deadline=None)
-@given(instances)
-def test_the_search_is_optimal_against_exhaustive_search(params):
-    grid, table, start, heading, goal, horizon = _case(params)
-    want = exhaustive_length(grid, start, heading, goal, table, horizon)
-    got = search_fast(grid, start, heading, goal, table, horizon)
-    assert (got is None) == (want is None)
-    if got is not None:
-        assert len(got) == want
-        _valid(grid, table, start, heading, got, horizon)
-        assert goal in grid.replay(start, heading, got)[0]
-
-
-@settings(max_examples=250, deadline=None)
-@given(instances)
-def test_the_layered_search_is_exact(params):
+@given(instances, st.sampled_from(["astar", "layered"]))
+def test_both_searches_are_optimal_against_exhaustive_search(params, search):
     grid, table, start, heading, goal, horizon = _case(params)
     eff = min(horizon, table.depth)
     want = exhaustive_length(grid, start, heading, goal, table, horizon)
-    got = layered(grid, start, heading, goal, table, eff)
+    if search == "astar":
+        got = search_fast(grid, start, heading, goal, table, horizon)
+    else:
+        got = layered(grid, start, heading, goal, table, eff)
+        if hopeless(grid, start, goal, table, eff):  # the relaxation holds for these moves too
+            assert want is None
     assert (got is None) == (want is None)
     if got is not None:
         assert len(got) == want
-        _valid(grid, table, start, heading, got, horizon)
-        assert goal in grid.replay(start, heading, got)[0]
-    if hopeless(grid, start, goal, table, eff):  # the relaxation holds for these moves too
-        assert want is None
+        assert_valid_route(grid, table, start, heading, goal, got, horizon)
 
 
 @settings(max_examples=150, deadline=None)
