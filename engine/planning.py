@@ -118,18 +118,19 @@ class Planner:
     def token_passing(self, view: TrajectoryView, me: int, goal: int, step_aside: bool) -> list[int] | None:
         """Route around everybody's committed trajectory; a busy agent may step aside (§9).
 
-        With make_way (not the paper's), an agent that finds none first tries the cell half-way
-        along its unobstructed route (at most half the horizon along): under token passing,
-        which never asks a busy robot to give way, the stream of others' committed routes
-        through a busy aisle, or a goal so far that a detour exceeds the horizon, otherwise
-        starves it for good (lifelong runs on the Kiva map). The partial route is progress; the
-        next turn plans on from there."""
+        With make_way (not the paper's), an agent that finds none to a goal more than half the
+        horizon away first tries the cell half the horizon along its unobstructed route: a goal
+        near the horizon leaves a search no room for a detour, and under token passing, which
+        never asks a busy robot to give way, the stream of others' committed routes otherwise
+        starves such a robot for good (lifelong runs on the Kiva map). The partial route is
+        progress; the next turn plans on from there. (Nearer goals step aside as before: driving
+        part-way into a dense little world blocks it.)"""
         route = self.around_everyone(view, me, goal)
         if route is None and self.partway:
             cell, heading = view.pose(me)
-            d = min_time(self.grid, cell, heading, goal)
-            if d >= 4:
-                near = partway(self.grid, cell, heading, goal, 0, min(d // 2, self.horizon // 2))
+            half = self.horizon // 2
+            near = partway(self.grid, cell, heading, goal, half, half)
+            if near != goal:
                 route = self.around_everyone(view, me, near)
         if route is None and step_aside:
             with view.excluding((me,)) as table:

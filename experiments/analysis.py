@@ -108,6 +108,20 @@ def by_world(records: list[dict]) -> dict[str, list[dict]]:
     return dict(out)
 
 
+def correlation(runs: list[dict], what: str) -> float:
+    """Mean over runs of the correlation across robots between cumulative delay and ``what`` of
+    :func:`experiments.runner.per_agent` (NaN where a run has no spread in either)."""
+    out = []
+    for r in runs:
+        pa = r.get("per_agent")
+        if not pa or len(pa["delay"]) < 3:
+            continue
+        x, y = np.array(pa["delay"], dtype=float), np.array(pa[what], dtype=float)
+        if x.std() > 0 and y.std() > 0:
+            out.append(float(np.corrcoef(x, y)[0, 1]))
+    return float(np.mean(out)) if out else float("nan")
+
+
 def fairness_table(records: list[dict]) -> list[dict]:
     """Per world (floor, robots) and series (label, policy): fairness and its ratio to
     utilitarian on the same seeds (tuning and checking seed sets are compared apart)."""
@@ -122,6 +136,7 @@ def fairness_table(records: list[dict]) -> list[dict]:
             base = bases.get(seeds_of[(label, policy)], first_base)
             row = {"world": name, "grid": grid, "agents": agents, "label": label, "policy": policy, "runs": len(runs),
                    "seeds": seed_span(seeds_of[(label, policy)]), "trip_share": trip_share(runs),
+                   "with_yields": correlation(runs, "yields"), "with_idle": correlation(runs, "idle"),
                    "config": runs[0]["config"]}
             for m in FAIR_METRICS + ("Avg Task Delay (all agents)", "Completed Tasks"):
                 row[m] = stat([r["metrics"][m] for r in runs])

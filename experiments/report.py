@@ -239,7 +239,7 @@ def fairness(exp: Experiment, records: list[dict]) -> list[str]:
     table = fairness_table(records)
     seed_sets = sorted({r["seeds"] for r in table}, key=lambda s: int(s.split("–")[0].split(",")[0]))
     head = ["scenario", "series", "policy", "runs", "std cum. delay", "÷ utilitarian [95 % CI]", "Gini ÷ util.",
-            "task delay", "÷ utilitarian [95 % CI]", "trips alone", "goal"]
+            "task delay", "÷ utilitarian [95 % CI]", "trips alone", "r yields", "r idle", "goal"]
     lines = []
     names = {}
     for r in table:
@@ -250,7 +250,8 @@ def fairness(exp: Experiment, records: list[dict]) -> list[str]:
                  _ms(r["Std Cumulative Delay (per agent)"], 2), ratio(r, "Std Cumulative Delay (per agent)"),
                  _f(r.get("ratio Gini Cumulative Delay (per agent)", (float("nan"),))[0]),
                  _ms(r["Avg Task Delay (all agents)"], 2), ratio(r, "Avg Task Delay (all agents)"),
-                 _f(r["trip_share"]), _verdict(r)] for r in table if r["seeds"] == seeds]
+                 _f(r["trip_share"]), _f(r["with_yields"]), _f(r["with_idle"]), _verdict(r)]
+                for r in table if r["seeds"] == seeds]
         title = "Tuning" if k == 0 else "Checking, on seeds tuning never saw"
         lines += [f"## {title}: seeds {seeds}", "", _table(head, rows), ""]
     chosen = choose(table, seed_sets[0]) if seed_sets else None
@@ -293,7 +294,9 @@ def fairness(exp: Experiment, records: list[dict]) -> list[str]:
         "std over robots of trips × mean delay per trip), over the real spread: how much of it the number "
         "of trips a robot made would make by itself, which no negotiation reaches. Near 1 and above, the "
         "rest of the spread is gone or works against it (robots with more trips had less delay per "
-        "trip).", "",
+        "trip). \"r yields\" and \"r idle\" are the correlations across robots (mean over runs) of cumulative "
+        "delay with the times a robot gave way while busy and with the ticks it stood idle: what the rest "
+        "is made of.", "",
         GAPS_FAIRNESS]
 
 

@@ -15,6 +15,9 @@ from sim.batch import progress_bar
 from sim.run import simulate
 
 RUNS_FILE = "runs.jsonl"
+#: The shape of a run record; a cached record of another shape lacks what the analyses read, so
+#: it is run again.
+RECORD_VERSION = 2
 
 
 def fairness_over_time(completed: dict[int, list], ticks: int, every: int = 10) -> list[tuple[int, float]]:
@@ -27,11 +30,32 @@ def fairness_over_time(completed: dict[int, list], ticks: int, every: int = 10) 
     return out
 
 
+def per_agent(result) -> dict[str, list]:
+    """What each robot with a delivery went through (the robots of the fairness metrics, in their
+    order): its trips, its cumulative delay, the times it gave way while busy, its idle ticks."""
+    yields: dict[int, int] = {}
+    idle: dict[int, int] = {}
+    for rec in result.records:
+        for n in rec.negotiations:
+            if n.other_yields and not n.idle:
+                yields[n.other] = yields.get(n.other, 0) + 1
+            elif not n.other_yields and n.alternative:
+                yields[n.planner] = yields.get(n.planner, 0) + 1
+        for a in rec.agents:
+            if a.status == 0:
+                idle[a.agent] = idle.get(a.agent, 0) + 1
+    ids = list(result.completed)
+    return {"ids": ids, "trips": [len(result.completed[a]) for a in ids],
+            "delay": [float(sum(t.delay() for t in result.completed[a])) for a in ids],
+            "yields": [yields.get(a, 0) for a in ids], "idle": [idle.get(a, 0) for a in ids]}
+
+
 def run_record(run: Run) -> dict:
     """Simulate one run and keep what the analyses need (metrics, per-task times, fairness)."""
     result = simulate(run.config)
     tasks = [t for lst in result.completed.values() for t in lst]
     return {
+        "version": RECORD_VERSION,
         "key": run.key,
         "label": run.label,
         "config": run.config.to_dict(),
@@ -49,6 +73,7 @@ def run_record(run: Run) -> dict:
         "service_times": [t.service_time() for t in tasks],
         "cumulative_delays": [float(sum(t.delay() for t in lst)) for lst in result.completed.values()],
         "tasks_per_agent": [len(lst) for lst in result.completed.values()],
+        "per_agent": per_agent(result),
         "fairness_over_time": fairness_over_time(result.completed, run.config.ticks),
     }
 
@@ -63,7 +88,8 @@ def load_cache(out: Path) -> dict[tuple[str, str], dict]:
         for line in fh:
             try:
                 rec = json.loads(line)
-                done[(rec["label"], rec["key"])] = rec
+                if rec.get("version") == RECORD_VERSION:
+                    done[(rec["label"], rec["key"])] = rec
             except (json.JSONDecodeError, KeyError, TypeError):
                 continue  # an interrupted write: that run is simply done again
     return done

@@ -113,17 +113,17 @@ def test_the_rules_of_a_run_come_from_its_configuration():
     assert replace(r, payment="peer").payment == "peer"
 
 
-def test_with_make_way_a_robot_that_cannot_reach_its_goal_drives_half_way_instead_of_stepping_aside():
+def test_with_make_way_a_robot_that_cannot_reach_a_far_goal_drives_half_the_horizon_instead_of_stepping_aside():
     from engine.maps import parse
 
     # a corridor one cell wide (y = 1) under a shelf, open above its first cells; robot 2 rests
-    # on the goal (13, 1) for the whole table, so no route reaches it
+    # on the goal for the whole table, so no route reaches it
     corridor = parse("type octile\nheight 4\nwidth 14\nmap\n..............\n.....@@@@@@@@@\n..............\n"
                      "@@@@@@@@@@@@@@\n")
     grid = Grid(corridor)
-    goal = grid.cell(13, 1)
+    near_start = {grid.cell(x, y) for x in range(5) for y in range(4)}
 
-    def turn(make_way):
+    def turn(goal, make_way):
         view = TrajectoryView(grid, 20)
         view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(0, 1), 1, ()))
         view.update(Trajectory.build(grid, 2, 1, 0, goal, 3, ()))
@@ -131,5 +131,7 @@ def test_with_make_way_a_robot_that_cannot_reach_its_goal_drives_half_way_instea
         route = planner.token_passing(view, 1, goal, step_aside=True)
         return grid.replay(grid.cell(0, 1), 1, route)[0][-1] if route else None
 
-    assert turn(make_way=False) in {grid.cell(x, y) for x in range(3) for y in range(3)}  # parks within ±2
-    assert turn(make_way=True) == grid.cell(6, 1)  # half of its 13 moves along the corridor
+    far, near = grid.cell(13, 1), grid.cell(8, 1)
+    assert turn(far, make_way=False) in near_start  # the paper's robot parks within ±2
+    assert turn(far, make_way=True) == grid.cell(10, 1)  # half the horizon (20) of its 13 moves
+    assert turn(near, make_way=True) in near_start  # a goal within half the horizon: it steps aside
