@@ -172,6 +172,10 @@ class Auditor:
         if self.rules.delay_credit:
             self.log.append(Credit(agent, delay))
 
+    def keep_only(self, live: set[int]) -> None:
+        """Forget what agents that are no longer live said this tick, and their credits."""
+        self.log = [msg for msg in self.log if (msg.agent if type(msg) is Credit else msg.sender) in live]
+
     def picked_up(self, agent: int) -> None:
         """A pickup: under a resetting policy the balance returns to its initial value."""
         if self.rules.policy.resets_on_pickup:

@@ -673,7 +673,7 @@ class CoordinatorBrain:
                 if planner in s.live:
                     out.extend(self._fault(planner, "rule", f"a decision on a bid agent {partner} never sent "
                                                             f"(round {rnd})", wake=False))
-            self.auditor.log = [msg for msg in self.auditor.log if msg.sender in s.live]
+            self.auditor.keep_only(s.live)
         return out + (self._next_tick() if self.phase is Phase.ROUTES else [])
 
     def _interlock(self) -> bool:

@@ -86,3 +86,18 @@ def test_every_mechanism_over_zenoh_equals_the_simulator(name, order, tmp_path):
     run, records = processes(cfg, tmp_path, world=f"credit-{name}")
     assert_same(run, records, cfg)
     assert len(set(run["karma_balances"])) > 1
+
+
+def test_a_watchdog_that_forgets_gone_agents_keeps_the_credits_of_live_ones():
+    # the coordinator's watchdog (routes overdue) drops what stopped agents said this tick from
+    # the ledger's log; delay credits are the coordinator's own entries and stay for live robots
+    from coordinator.audit import Credit
+    from coordinator.brain import CoordinatorBrain
+
+    c = CoordinatorBrain(SimConfig(policy="karma", grid=5, agents=4, payment="none", delay_credit=1.0), audit=True)
+    c.auditor.credit(2, 5)
+    c.auditor.credit(4, 3)
+    c.auditor.log.append(m.Levy(tick=1, sender=4, round=1, yielder=4, delta=2))
+    c.s.live = {1, 2, 3}
+    c.routes_overdue()
+    assert c.auditor.log == [Credit(2, 5)]
