@@ -611,8 +611,43 @@ def distances_to_goal(grid: Grid, goal: int) -> list[int]:
 
 
 def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
-    """Actions of the unobstructed time-optimal route from a pose to a cell (uncounted)."""
-    return _distance_table(grid, goal)[start * 4 + heading]
+    """Actions of the unobstructed time-optimal route from a pose to a cell (uncounted; -1: none).
+
+    From the goal's distance table if one is at hand, else by a point-to-point search: the
+    coordinator and the agents ask this of every robot's goal and of every new task, and on a
+    large map with hundreds of robots building (and caching) a whole table for each such
+    question evicted the tables the searches need, at 15 ms a table on the MovingAI warehouse."""
+    dist = _DIST_CACHE.get((grid.key, goal))
+    if dist is not None:
+        return dist[start * 4 + heading]
+    return _point_distance(grid, start, heading, goal)
+
+
+def _point_distance(grid: Grid, start: int, heading: int, goal: int) -> int:
+    # A* over (cell, heading) with the Manhattan distance, admissible for both action models
+    # (every action moves at most one cell): the same number as the distance table's.
+    if start == goal:
+        return 0
+    xs, ys, succ, actions = grid.xs, grid.ys, grid.succ, grid.actions
+    gx, gy = xs[goal], ys[goal]
+    s0 = start * 4 + heading
+    best = {s0: 0}
+    open_list = [(abs(xs[start] - gx) + abs(ys[start] - gy), 0, s0)]
+    pop, push = heapq.heappop, heapq.heappush
+    while open_list:
+        _, g, s = pop(open_list)
+        if g > best[s]:
+            continue
+        if s >> 2 == goal:
+            return g
+        ng = g + 1
+        for a in actions:
+            n = succ[s * STRIDE + a]
+            if n != s and ng < best.get(n, ng + 1):
+                best[n] = ng
+                c = n >> 2
+                push(open_list, (ng + abs(xs[c] - gx) + abs(ys[c] - gy), ng, n))
+    return -1
 
 
 def _distances_to(grid: Grid, goal: int) -> list[int]:

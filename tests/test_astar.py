@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 
+import pytest
 from helpers import assert_valid_route, exhaustive_length, literal_reference_astar, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -128,3 +129,21 @@ def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
     assert (fast is None) == (want is None) and (fast is None or len(fast) == want)
     lit = literal_reference_astar(grid, start, heading, goal, table, horizon)
     assert exact == (None if lit is None else grid.route([c for c, _ in lit], [h for _, h in lit]))
+
+
+@pytest.mark.parametrize("floor, model", [(7, "rotate"), ("kiva", "rotate"), ("kiva", "4-connected")])
+def test_min_time_without_a_table_is_the_tables_number(floor, model):
+    # min_time answers from the goal's distance table when one is cached, else by a
+    # point-to-point search: both must give the same number for every pose
+    import engine.astar as astar
+    from engine.grid import grid_of
+    from engine.maps import resolve
+
+    grid = grid_of(resolve(floor) if isinstance(floor, str) else floor, model)
+    rng = random.Random(5)
+    for _ in range(200):
+        a, b, h = rng.choice(grid.spawn_cells), rng.choice(grid.spawn_cells), rng.randrange(4)
+        astar._DIST_CACHE.pop((grid.key, b), None)
+        without = min_time(grid, a, h, b)
+        assert (grid.key, b) not in astar._DIST_CACHE  # the question built no table
+        assert without == astar.distances_to_goal(grid, b)[a * 4 + h] == min_time(grid, a, h, b)
