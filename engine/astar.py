@@ -158,7 +158,7 @@ def search_fast(
     if not any(table.masks[: eff + 1]):
         return _descend(grid, start, heading, goal, dist)
     if grid.four:
-        return _search_four(grid, start, heading, goal, table, eff, max_iterations, dist)
+        return _search_four(grid, goal, table, eff, max_iterations, dist, tt_span, sbits, sid0, h0)
     open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
     # Every state is pushed once, by its first parent, and only onto free cells, so a popped
     # state needs neither a closed set nor a second occupancy check.
@@ -230,19 +230,18 @@ def search_fast(
     return None
 
 
-def _search_four(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int,
-                 max_iterations: int, dist: list[int]) -> list[int] | None:
-    """:func:`search_fast` for 4-connected robots: a wait or a move to any of four neighbours,
-    the heading never changing (so one heading bit pattern throughout, and no turns)."""
+def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
+                 tt_span: int, sbits: int, sid0: int, h0: int) -> list[int] | None:
+    """:func:`search_fast` for 4-connected robots, from its start state ``sid0`` (the same state
+    ids and keys): a wait or a move to any of four neighbours, the heading never changing (so
+    one heading bit pattern throughout, and no turns)."""
     n_cells = grid.cells
     occ = table.occ
     fwd = grid.fwd
-    tt_span = eff + 2
-    sbits = ((eff + 1) * n_cells * 8).bit_length()
     smask = (1 << sbits) - 1
+    start, heading = sid0 >> 3, (sid0 >> 1) & 3
     hbits = heading << 1
-    sid0 = (start << 3) | hbits | (start == goal)
-    open_list = [((dist[start * 4 + heading] * tt_span + tt_span - 1) << sbits) | sid0]
+    open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
     parent = {sid0: -1}
     last_busy: dict[int, int] = {}
     push, pop = heapq.heappush, heapq.heappop

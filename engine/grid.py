@@ -10,7 +10,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 from engine.maps import Map, square
-from engine.types import ACTION_MODELS, DIRS, Action, turned
+from engine.types import ACTION_CODES, ACTION_MODELS, DIRS, Action, turned
 
 #: Entries per state in :attr:`Grid.succ`: one per action code of every model, so that a route's
 #: codes index it directly whatever the model.
@@ -21,7 +21,7 @@ class Grid:
     """A W×H floor and how robots move on it (an action model of :data:`ACTION_MODELS`); cells
     are ``x * H + y``, states ``cell * 4 + heading``; obstacles are never entered."""
 
-    __slots__ = ("map", "model", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
+    __slots__ = ("map", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
                  "ys", "blocked", "fwd", "succ", "_action_of", "task_cells", "pickup_cells", "delivery_cells",
                  "spawn_cells", "parking_ok", "parking_offsets", "_travel")
 
@@ -33,9 +33,8 @@ class Grid:
         if actions not in ACTION_MODELS:
             raise ValueError(f"unknown action model {actions!r} (choose {' or '.join(ACTION_MODELS)})")
         self.map = floor
-        self.model = actions
         self.actions = ACTION_MODELS[actions]
-        self.codes = frozenset(int(a) for a in self.actions)
+        self.codes = ACTION_CODES[actions]
         #: 4-connected moves: the searches use their kernels without turns.
         self.four = actions == "4-connected"
         # What every per-floor table and cache is keyed by (distances differ between the models).

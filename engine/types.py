@@ -38,6 +38,8 @@ ACTION_MODELS: dict[str, tuple[Action, ...]] = {
     "rotate": (Action.WAIT, Action.LEFT, Action.RIGHT, Action.FORWARD),
     "4-connected": (Action.WAIT, Action.MOVE_N, Action.MOVE_E, Action.MOVE_S, Action.MOVE_W),
 }
+#: The action codes each model lets into a route (what the protocol and the grid accept).
+ACTION_CODES: dict[str, frozenset[int]] = {m: frozenset(int(a) for a in acts) for m, acts in ACTION_MODELS.items()}
 
 
 class Status(IntEnum):

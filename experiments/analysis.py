@@ -84,7 +84,8 @@ def trip_share(runs: list[dict]) -> float:
     the run's mean delay per trip, over the std of cumulative delay (mean over runs)."""
     shares = []
     for r in runs:
-        trips, cum = r.get("tasks_per_agent"), r.get("cumulative_delays")
+        pa = r.get("per_agent") or {}
+        trips, cum = pa.get("trips"), pa.get("delay")
         if not trips or not cum or np.std(cum) == 0:
             continue
         per_trip = sum(cum) / max(1, sum(trips))

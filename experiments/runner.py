@@ -72,7 +72,6 @@ def run_record(run: Run) -> dict:
         "task_times": [t.task_time(STEP_ORDERS[run.config.step_order].task_time_from_spawn) for t in tasks],
         "service_times": [t.service_time() for t in tasks],
         "cumulative_delays": [float(sum(t.delay() for t in lst)) for lst in result.completed.values()],
-        "tasks_per_agent": [len(lst) for lst in result.completed.values()],
         "per_agent": per_agent(result),
         "fairness_over_time": fairness_over_time(result.completed, run.config.ticks),
     }

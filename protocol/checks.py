@@ -19,7 +19,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from engine.config import SimConfig
-from engine.types import ACTION_MODELS
+from engine.types import ACTION_CODES
 from protocol import messages as m
 from protocol.messages import ALL, COORDINATOR
 
@@ -57,7 +57,7 @@ class World:
         bound = max(abs(config.min_balance), abs(config.max_balance or 0), abs(config.initial_karma)) + 1e6
         return cls(config.agents, floor.width, floor.height, config.depth, config.ticks,
                    max(10, 2 * config.agents), config.depth + 4 * floor.width * floor.height, bound,
-                   frozenset(int(a) for a in ACTION_MODELS[config.actions]))
+                   ACTION_CODES[config.actions])
 
 
 class Refusals:
