@@ -1,7 +1,8 @@
 # One image for the world's processes (hub, coordinator, agents, the keystore) without the viewer
 # extra, and a "viewer" target that adds Rerun (about 500 MB) for the viewer slot only.
 FROM python:3.11-slim AS runtime
-ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
+# The search kernels are compiled once, here, into a cache every container of the image loads
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 NUMBA_CACHE_DIR=/numba-cache
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY engine ./engine
@@ -16,7 +17,8 @@ COPY viz ./viz
 COPY analyses ./analyses
 COPY reference ./reference
 COPY maps ./maps
-RUN pip install --no-cache-dir . && useradd --create-home karma && mkdir /keystore /keys /results && chown karma /keystore /keys /results
+RUN pip install --no-cache-dir . && useradd --create-home karma && mkdir /keystore /keys /results /numba-cache && \
+    cd / && python -m engine.kernels && chown karma /keystore /keys /results && chown -R karma /numba-cache
 USER karma
 CMD ["karma-sim"]
 

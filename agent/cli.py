@@ -19,6 +19,9 @@ def build_parser() -> OneLineParser:
                    help="seconds without a coordinator before the agent leaves")
     p.add_argument("--bid-timeout", type=seconds, default=2.0,
                    help="seconds to wait for a Bid; an agent that does not answer is an obstacle for that decision")
+    p.add_argument("--compiled-search", action="store_true",
+                   help="plan with the compiled search kernels (numba: the same routes, faster on large maps, "
+                        "about 170 MB more per process); default: the Python search")
     p.add_argument("--log", default="warning", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(p)
     return p
@@ -41,6 +44,12 @@ def run(p: OneLineParser, args, runtime=None) -> int:
     except ValueError as exc:
         p.error(str(exc))
     from agent.runtime import AgentRuntime, DuplicateIdentity  # zenoh starts only after the checks
+    from engine.astar import use_compiled, warm_kernels
+
+    use_compiled(args.compiled_search)
+    if args.compiled_search:
+        # loaded (or compiled) now, not by the first search, while a partner's bid timeout runs
+        warm_kernels()
 
     runtime = runtime or AgentRuntime
 

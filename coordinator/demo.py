@@ -110,6 +110,11 @@ def run_world(config_args: list[str], agents: int, world: str = "demo", hub: boo
     choice can exclude), the world is started again on another one. With a ``keystore`` the
     world is secured: mutual TLS, through a hub that enforces the world's access control.
     """
+    if "--compiled-search" in (extra_agent_args or []):
+        from engine.astar import warm_kernels
+
+        # compiled here once, so that the agents load the search kernels rather than each compile them
+        warm_kernels()
     rc = 1
     for _ in range(3 if port is None else 1):
         try:
@@ -176,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="FILE", help="write the run's metrics as JSON (as karma-sim does)")
     p.add_argument("--events", metavar="FILE", help="write the per-tick event record as JSON Lines")
     p.add_argument("--timeout", type=seconds, default=600.0, help="seconds the whole run may take")
+    p.add_argument("--compiled-search", action="store_true",
+                   help="the agents plan with the compiled search kernels (karma-agent --compiled-search)")
     args = p.parse_args(argv)
     try:
         cfg = config_from_args(args)
@@ -193,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             create(os.path.join(keystore, "keys"), args.world, cfg.agents)
         return run_world(config_to_args(cfg), cfg.agents, world=args.world, hub=args.hub, port=args.port,
                          json_out=args.json, events_out=args.events, progress=True, timeout=args.timeout,
+                         extra_agent_args=["--compiled-search"] if args.compiled_search else None,
                          keystore=os.path.join(keystore, "keys") if keystore else None)
     except KeyboardInterrupt:
         sys.stderr.write("karma-demo: interrupted; every process was stopped\n")

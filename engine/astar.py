@@ -18,11 +18,16 @@ Unobstructed "minimum time" searches are breadth-first distance tables (:func:`m
 from __future__ import annotations
 
 import heapq
+from array import array
 from collections import OrderedDict, deque
+from typing import TYPE_CHECKING
 
 from engine.grid import STRIDE, Grid
 from engine.reservations import Table
 from engine.types import Action
+
+if TYPE_CHECKING:
+    import numpy as np
 
 MAX_ITERATIONS = 100_000
 #: Pops after which a search first asks whether it can succeed at all (see :func:`hopeless`).
@@ -143,20 +148,32 @@ def search_fast(
     if depth < 0:
         return None
     eff = min(horizon, depth)
-    fwd = grid.fwd
     dist = _distance_table(grid, goal)
     h0 = dist[start * 4 + heading]
     if h0 > eff:
         return None
     tt_span = eff + 2
     sbits = ((eff + 1) * n_cells * 8).bit_length()
-    smask = (1 << sbits) - 1
     # State id: ((t * G² + cell) << 3) | heading << 1 | goal_reached.
     sid0 = (start << 3) | (heading << 1) | (start == goal)
     if occ[start] != -1:
         return None
     if not any(table.masks[: eff + 1]):
         return _descend(grid, start, heading, goal, dist)
+    kernels = _kernels if _kernels is not None else _compiled()
+    if kernels and sbits + ((eff + 1) * tt_span).bit_length() < 63:
+        return _search_compiled(kernels, grid, start, heading, goal, table, eff, max_iterations, sid0, h0, sbits)
+    return _search_python(grid, goal, table, eff, max_iterations, dist, tt_span, sbits, sid0, h0)
+
+
+def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
+                   tt_span: int, sbits: int, sid0: int, h0: int) -> list[int] | None:
+    """:func:`search_fast` after its preamble, in Python (the reference for :mod:`engine.kernels`)."""
+    n_cells = grid.cells
+    occ = table.occ
+    fwd = grid.fwd
+    smask = (1 << sbits) - 1
+    start, heading = sid0 >> 3, (sid0 >> 1) & 3
     if grid.four:
         return _search_four(grid, goal, table, eff, max_iterations, dist, tt_span, sbits, sid0, h0)
     open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
@@ -228,6 +245,151 @@ def search_fast(
                         parent[s] = sid
                         push(open_list, ((f * tt_span + low) << sbits) | s)
     return None
+
+
+#: engine.kernels once loaded (numba imported), False while the searches stay in Python, None
+#: before the first search asks (see :func:`use_compiled`).
+_kernels = None
+
+
+def use_compiled(on: bool) -> None:
+    """Whether :func:`search_fast` may run in the compiled kernels (the default where one process
+    plans for a fleet) or stays in Python (an agent process planning for one robot, where numba
+    would cost ~170 MB and 0.7 s to start); the routes are the same either way."""
+    global _kernels
+    _kernels = None if on else False
+
+
+def _compiled():
+    global _kernels
+    if _kernels is None:
+        try:
+            from engine import kernels
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _kernels = False
+        else:
+            _kernels = kernels if kernels.AVAILABLE else False
+    return _kernels
+
+
+class _GridArrays:
+    """A floor's tables as the kernels take them: forward moves, the reverse-move lists (CSR)
+    of the distance tables, and the bitset constants of :func:`_consts` in 64-bit words."""
+
+    __slots__ = ("fwd", "back_start", "back", "words", "full", "not_ymax", "not_ymin")
+
+    def __init__(self, grid: Grid) -> None:
+        import numpy as np
+
+        self.fwd = np.array(grid.fwd, np.int32)
+        back = _back(grid)
+        self.back_start = np.cumsum([0] + [len(b) for b in back], dtype=np.int64)
+        self.back = np.array([p for b in back for p in b], np.int32)
+        self.words = (grid.cells + 63) // 64
+        self.full, self.not_ymax, self.not_ymin = (_words([x], self.words)[0] for x in _consts(grid))
+
+
+_ARRAYS: dict[str, _GridArrays] = {}
+
+
+def _arrays(grid: Grid) -> _GridArrays:
+    ga = _ARRAYS.get(grid.key)
+    if ga is None:
+        ga = _ARRAYS[grid.key] = _GridArrays(grid)
+    return ga
+
+
+def _words(ints: list[int], words: int) -> np.ndarray:
+    """Big-int bitsets as rows of 64-bit words, least significant word first."""
+    import numpy as np
+
+    raw = b"".join(x.to_bytes(words * 8, "little") for x in ints)
+    return np.frombuffer(raw, "<u8").astype(np.uint64, copy=False).reshape(len(ints), words)
+
+
+class _Scratch:
+    """The compiled A* phase's buffers, reused by every search of this process: its open list,
+    its first-parent hash (a power of two, at most a third full), the route it writes."""
+
+    def __init__(self, depth: int) -> None:
+        import numpy as np
+
+        pushes = 1 + 5 * LAYERED_AFTER  # at most five successors per pop before the hand-over
+        self.heap = np.empty(pushes, np.int64)
+        self.keys = np.empty(1 << (3 * pushes).bit_length(), np.int64)
+        self.vals = np.empty(self.keys.size, np.int64)
+        self.cells = np.empty(depth + 1, np.int32)
+        self.heads = np.empty(depth + 1, np.int32)
+
+
+_SCRATCH: list[_Scratch] = []
+assert array("i").itemsize == 4, "reservation tables are read by the kernels as 32-bit ints"
+
+
+def _search_compiled(kernels, grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int,
+                     max_iterations: int, sid0: int, h0: int, sbits: int) -> list[int] | None:
+    """:func:`_search_python` in :mod:`engine.kernels` (the same route)."""
+    ga = _arrays(grid)
+    if not _SCRATCH or _SCRATCH[0].cells.size <= eff:
+        _SCRATCH[:] = [_Scratch(eff)]
+    sc = _SCRATCH[0]
+    occ = kernels.np.frombuffer(table.occ, kernels.np.int32)
+    dist = _distance_array(kernels, grid, goal)
+    n_cells, four = grid.cells, grid.four
+    masks = None
+    proved = False
+    while True:
+        k = kernels.astar_phase(occ, n_cells, eff, ga.fwd, dist, sid0, h0, goal, four, max_iterations,
+                                PROOF_AFTER, LAYERED_AFTER, proved, sbits, sc.heap, sc.keys, sc.vals,
+                                sc.cells, sc.heads)
+        if k != kernels.ASK_PROOF:
+            break
+        masks = _words(table.masks[: eff + 1], ga.words)
+        if kernels.hopeless(masks, ga.full, ga.not_ymax, ga.not_ymin, grid.height, start, goal, eff):
+            return None
+        proved = True
+    if k == kernels.GO_LAYERED:
+        if masks is None:
+            masks = _words(table.masks[: eff + 1], ga.words)
+        k = kernels.layered(masks, occ, ga.fwd, n_cells, ga.full, ga.not_ymax, ga.not_ymin, grid.height,
+                            start, heading, goal, eff, four, sc.cells, sc.heads)
+    if k < 0:
+        return None
+    return grid.route(sc.cells[:k].tolist(), sc.heads[:k].tolist())
+
+
+#: Searches of :func:`warm_kernels` per action model: enough to reach every kernel (a test checks).
+WARM_SEARCHES = 30
+
+
+def warm_kernels() -> bool:
+    """Compile (or load from numba's disk cache) every kernel the searches use, by searching a
+    small crowded floor in both action models: a process that plans against a clock (an agent
+    in a negotiation) calls this before it joins, and a launcher before it starts a fleet, so
+    that its agents load the cache instead of each compiling it. Whether kernels are in use."""
+    kernels = _kernels if _kernels is not None else _compiled()
+    if not kernels:
+        return False
+    with kernels.compile_lock():
+        _warm()
+    return True
+
+
+def _warm() -> None:
+    import random
+
+    rng = random.Random(0)
+    for actions in ("rotate", "4-connected"):
+        grid = Grid(12, actions)
+        free = [c for c in range(grid.cells) if c not in grid.blocked]
+        for aid in range(WARM_SEARCHES):
+            table = Table.empty(grid.cells, 24)
+            for other in range(aid % 40 + 10):
+                path = [rng.choice(free)]
+                for _ in range(rng.randrange(24)):
+                    path.append(rng.choice([path[-1], *(n for n in grid.fwd[path[-1] * 4:path[-1] * 4 + 4] if n >= 0)]))
+                table.write_path(path, other, only_free=True)
+            search_fast(grid, rng.choice(free), rng.randrange(4), rng.choice(free), table, 24)
 
 
 def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
@@ -583,25 +745,41 @@ def _neighbours(grid: Grid) -> list[tuple[tuple[int, int], ...]]:
 
 #: Distance tables by (floor, goal cell), least recently used first; bounded in entries so
 #: that a map with thousands of stations does not hold a table for each one.
-_DIST_CACHE: OrderedDict[tuple[str, int], list[int]] = OrderedDict()
+_DIST_CACHE: OrderedDict[tuple[str, int], tuple[list[int], np.ndarray | None]] = OrderedDict()
 _DIST_BUDGET = 20_000_000
 _dist_entries = 0
 _BACK: dict[str, list[list[int]]] = {}
 
 
-def _distance_table(grid: Grid, goal: int) -> list[int]:
+def _distance_entry(grid: Grid, goal: int) -> tuple[list[int], np.ndarray | None]:
+    """A goal's distance table, as a list for Python and (with the kernels) as an array."""
     global _dist_entries
     key = (grid.key, goal)
-    dist = _DIST_CACHE.get(key)
-    if dist is None:
-        dist = _distances_to(grid, goal)
-        _DIST_CACHE[key] = dist
-        _dist_entries += len(dist)
+    entry = _DIST_CACHE.get(key)
+    if entry is None:
+        kernels = _kernels if _kernels is not None else _compiled()
+        if kernels:
+            ga = _arrays(grid)
+            arr = kernels.distances(ga.back_start, ga.back, goal, grid.cells * 4)
+            entry = (arr.tolist(), arr)
+        else:
+            entry = (_distances_to(grid, goal), None)
+        _DIST_CACHE[key] = entry
+        _dist_entries += len(entry[0])
         while _dist_entries > _DIST_BUDGET and len(_DIST_CACHE) > 1:
-            _dist_entries -= len(_DIST_CACHE.popitem(last=False)[1])
+            _dist_entries -= len(_DIST_CACHE.popitem(last=False)[1][0])
     else:
         _DIST_CACHE.move_to_end(key)
-    return dist
+    return entry
+
+
+def _distance_table(grid: Grid, goal: int) -> list[int]:
+    return _distance_entry(grid, goal)[0]
+
+
+def _distance_array(kernels, grid: Grid, goal: int) -> np.ndarray:
+    arr = _distance_entry(grid, goal)[1]
+    return kernels.np.array(_distance_table(grid, goal), kernels.np.int32) if arr is None else arr
 
 
 def distances_to_goal(grid: Grid, goal: int) -> list[int]:
@@ -616,9 +794,9 @@ def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
     coordinator and the agents ask this of every robot's goal and of every new task, and on a
     large map with hundreds of robots building (and caching) a whole table for each such
     question evicted the tables the searches need, at 15 ms a table on the MovingAI warehouse."""
-    dist = _DIST_CACHE.get((grid.key, goal))
-    if dist is not None:
-        return dist[start * 4 + heading]
+    entry = _DIST_CACHE.get((grid.key, goal))
+    if entry is not None:
+        return entry[0][start * 4 + heading]
     return _point_distance(grid, start, heading, goal)
 
 
@@ -658,16 +836,7 @@ def _distances_to(grid: Grid, goal: int) -> list[int]:
     for h in range(4):
         dist[goal * 4 + h] = 0
         queue.append(goal * 4 + h)
-    back = _BACK.get(grid.key)
-    if back is None:
-        back = [[] for _ in range(n * 4)]
-        succ = grid.succ
-        for s in range(n * 4):
-            for a in grid.actions:
-                nxt = succ[s * STRIDE + a]
-                if nxt != s:
-                    back[nxt].append(s)
-        _BACK[grid.key] = back
+    back = _back(grid)
     while queue:
         s = queue.popleft()
         d = dist[s] + 1
@@ -676,3 +845,19 @@ def _distances_to(grid: Grid, goal: int) -> list[int]:
                 dist[p] = d
                 queue.append(p)
     return dist
+
+
+def _back(grid: Grid) -> list[list[int]]:
+    """Per state, the states one action leads from into it (the reverse moves)."""
+    back = _BACK.get(grid.key)
+    if back is None:
+        n = grid.cells
+        back = [[] for _ in range(n * 4)]
+        succ = grid.succ
+        for s in range(n * 4):
+            for a in grid.actions:
+                nxt = succ[s * STRIDE + a]
+                if nxt != s:
+                    back[nxt].append(s)
+        _BACK[grid.key] = back
+    return back

@@ -9,9 +9,16 @@ reference semantics exactly, including the rule that where two listed agents sha
 
 from __future__ import annotations
 
+from array import array
 from contextlib import contextmanager
 
 from engine.grid import Grid
+
+
+def filled(value: int, k: int) -> array:
+    """``k`` copies of ``value`` in the tables' storage: C ints, which the compiled search
+    kernels (:mod:`engine.kernels`) read in place, and which Python indexes like a list."""
+    return array("i", (value,)) * k
 
 
 class Trajectory:
@@ -63,12 +70,13 @@ class Trajectory:
 
 
 class Table:
-    """A reservation table: ``occ[t * G² + cell]`` = id or -1, and per layer a bitmask of the
-    occupied cells (bit ``cell``), which lets A* prove a search hopeless in a few big-int ops."""
+    """A reservation table: ``occ[t * G² + cell]`` = id or -1 (an ``array('i')``), and per layer
+    a bitmask of the occupied cells (bit ``cell``), which lets A* prove a search hopeless in a
+    few big-int ops."""
 
     __slots__ = ("occ", "masks", "n_cells", "depth", "log")
 
-    def __init__(self, occ: list[int], masks: list[int], n_cells: int) -> None:
+    def __init__(self, occ: array, masks: list[int], n_cells: int) -> None:
         self.occ = occ
         self.masks = masks
         self.n_cells = n_cells
@@ -79,7 +87,7 @@ class Table:
     @staticmethod
     def empty(n_cells: int, depth: int) -> Table:
         """A table with nobody in it."""
-        return Table([-1] * ((depth + 1) * n_cells), [0] * (depth + 1), n_cells)
+        return Table(filled(-1, (depth + 1) * n_cells), [0] * (depth + 1), n_cells)
 
     def write_path(self, cells, aid: int, only_free: bool) -> None:
         """Write a path's cells (t = 0..) and hold its last cell through the depth."""
@@ -101,7 +109,7 @@ class Table:
                 start = (last + 1) * n + c
                 seg = occ[start::n]
                 if -1 in seg:
-                    occ[start::n] = [aid if v == -1 else v for v in seg]
+                    occ[start::n] = array("i", [aid if v == -1 else v for v in seg])
                     for k, v in enumerate(seg):
                         if v == -1:
                             masks[last + 1 + k] |= bit
@@ -112,13 +120,13 @@ class Table:
                 masks[t] |= 1 << c
             if last <= depth:
                 c = cells[-1]
-                occ[last * n + c::n] = [aid] * (depth + 1 - last)
+                occ[last * n + c::n] = filled(aid, depth + 1 - last)
                 bit = 1 << c
                 for t in range(last, depth + 1):
                     masks[t] |= bit
 
 
-def _clear_path(occ: list[int], masks: list[int], n: int, depth: int, cells, aid: int) -> None:
+def _clear_path(occ: array, masks: list[int], n: int, depth: int, cells, aid: int) -> None:
     """Take a path that shares no (t, cell) with anyone out of a table (the fast common case)."""
     last = len(cells) - 1
     for t in range(last):
@@ -128,13 +136,13 @@ def _clear_path(occ: list[int], masks: list[int], n: int, depth: int, cells, aid
             occ[i] = -1
             masks[t] &= ~(1 << c)
     c = cells[-1]
-    occ[last * n + c::n] = [-1] * (depth + 1 - last)
+    occ[last * n + c::n] = filled(-1, depth + 1 - last)
     keep = ~(1 << c)
     for t in range(last, depth + 1):
         masks[t] &= keep
 
 
-def _unwrite(occ: list[int], n: int, depth: int, cells, aid: int) -> None:
+def _unwrite(occ: array, n: int, depth: int, cells, aid: int) -> None:
     """Undo :meth:`Table.write_path` of an agent that was not in the table before: wherever the
     path (and its held last cell) shows ``aid``, the cell is free again."""
     last = len(cells) - 1
@@ -146,7 +154,7 @@ def _unwrite(occ: list[int], n: int, depth: int, cells, aid: int) -> None:
         start = last * n + cells[-1]
         seg = occ[start::n]
         if aid in seg:
-            occ[start::n] = [-1 if v == aid else v for v in seg]
+            occ[start::n] = array("i", [-1 if v == aid else v for v in seg])
 
 
 class TrajectoryView:
@@ -159,7 +167,7 @@ class TrajectoryView:
         self.trajectories: dict[int, Trajectory] = {}
         self.ids: list[int] = []
         size = (depth + 1) * grid.cells
-        self.occ = [-1] * size
+        self.occ = filled(-1, size)
         self.masks = [0] * (depth + 1)
         # (index) -> every id that stands there, only where two or more do.
         self.overlap: dict[int, list[int]] = {}
@@ -186,7 +194,7 @@ class TrajectoryView:
 
     def _rebuild(self) -> None:
         n, depth = self.grid.cells, self.depth
-        self.occ = [-1] * ((depth + 1) * n)
+        self.occ = filled(-1, (depth + 1) * n)
         self.masks = [0] * (depth + 1)
         self.overlap = {}
         for aid in self.ids:
@@ -248,7 +256,7 @@ class TrajectoryView:
                 for t, i in enumerate(head):
                     occ[i] = aid
                     masks[t] |= 1 << cells[t]
-                occ[start::n] = [aid] * (depth + 1 - last)
+                occ[start::n] = filled(aid, depth + 1 - last)
                 bit = 1 << cells[-1]
                 for t in range(last, depth + 1):
                     masks[t] |= bit
@@ -271,7 +279,7 @@ class TrajectoryView:
             return
         self._erase(self.occ, self.masks, aid, cells, (aid,), keep_overlap=False)
 
-    def _erase(self, occ: list[int], masks: list[int], aid: int, cells, excluded: tuple[int, ...],
+    def _erase(self, occ: array, masks: list[int], aid: int, cells, excluded: tuple[int, ...],
                keep_overlap: bool) -> None:
         """Take ``aid`` out of a table; where others stand too, the last remaining one is seen."""
         n, overlap = self.grid.cells, self.overlap
@@ -324,7 +332,7 @@ class TrajectoryView:
 
     def table_excluding(self, excluded: tuple[int, ...]) -> Table:
         """Reservation of every agent in the world except ``excluded`` (a fresh table)."""
-        occ = self.occ.copy()
+        occ = self.occ[:]
         masks = self.masks.copy()
         overlap = self.overlap
         n, depth = self.grid.cells, self.depth

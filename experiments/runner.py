@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from engine.astar import warm_kernels
 from engine.steps import STEP_ORDERS
 from experiments.spec import Experiment, Run
 from sim.batch import progress_bar
@@ -126,7 +127,7 @@ def run_experiment(exp: Experiment, out: Path, jobs: int | None = None, progress
             # the slow runs first, so the last minutes are not spent waiting for one of them
             order = sorted(todo, key=lambda r: -(r.config.agents * r.config.ticks
                                                  * (3 if r.config.policy == "egoistic" else 1)))
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
+            with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), initializer=warm_kernels) as pool:
                 futures = [pool.submit(run_record, r) for r in order]
                 for fut in as_completed(futures):
                     keep(fut.result())

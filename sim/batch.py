@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 
+from engine.astar import warm_kernels
 from engine.config import SimConfig
 from engine.metrics import METRIC_KEYS, summarize
 from engine.results import RunResult
@@ -72,7 +73,7 @@ def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bo
             bar.update()
         bar.close()
         return results  # type: ignore[return-value]
-    with ProcessPoolExecutor(max_workers=min(jobs, len(configs))) as pool:
+    with ProcessPoolExecutor(max_workers=min(jobs, len(configs)), initializer=warm_kernels) as pool:
         futures = {pool.submit(_run_one, (cfg, keep_records, views[k])): k for k, cfg in enumerate(configs)}
         for fut in as_completed(futures):
             k = futures[fut]

@@ -6,6 +6,7 @@ world: keystore, hub, coordinator, agents) on loopback to the simulator's result
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import shutil
 import subprocess
@@ -68,7 +69,7 @@ def test_each_service_holds_its_own_enclave_and_nothing_else_of_the_keystore():
 def runtime_stage() -> tuple[list[tuple[list[str], str]], list[str]]:
     """The COPY lines (sources, destination) and RUN commands of the Dockerfile's first stage."""
     copies, runs, stage = [], [], 0
-    for line in (ROOT / "Dockerfile").read_text().splitlines():
+    for line in (ROOT / "Dockerfile").read_text().replace("\\\n", " ").splitlines():
         words = shlex.split(line, comments=True)
         if not words:
             continue
@@ -102,14 +103,22 @@ def image(tmp_path_factory) -> Path:
     pips = [r for r in runs if r.startswith("pip ")]
     assert pips, "the Dockerfile installs the project with pip"
     for r in runs:  # the image's user and folders are the container's business, not this machine's
-        assert r.startswith(("pip ", "useradd ", "mkdir ", "chown ")), r
+        assert r.startswith(("pip ", "useradd ", "mkdir ", "chown ", "cd /", "python -m engine.kernels")), r
     for r in pips:
         subprocess.run([str(env_dir / "bin" / "python"), "-m", *shlex.split(r)], cwd=app, check=True,
                        stdout=subprocess.DEVNULL)
+    # the image compiles its search kernels into the cache its containers load (NUMBA_CACHE_DIR)
+    assert "python -m engine.kernels" in runs and "NUMBA_CACHE_DIR=/numba-cache" in (ROOT / "Dockerfile").read_text()
+    cache = app.parent / "numba-cache"
+    warm = subprocess.run([str(env_dir / "bin" / "python"), "-m", "engine.kernels"], cwd=app.parent, check=True,
+                          capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
+    assert "compiled and cached" in warm.stdout and any(cache.rglob("*.nbi"))
     return env_dir / "bin"
 
 
-def test_every_service_runs_from_the_image_install_secured(image, tmp_path):
+def test_every_service_runs_from_the_image_install_secured(image, tmp_path, monkeypatch):
+    # the image's ENV: its processes load the kernels its build compiled
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(image.parent.parent / "numba-cache"))
     services = compose_config()
     port = free_port()
     keys, results = tmp_path / "keys", tmp_path / "results"

@@ -145,12 +145,15 @@ def test_a_run_on_the_kiva_map(policy):
     assert r.throughput == r.metrics["Completed Tasks"] / 60
 
 
-def test_agents_over_zenoh_on_the_kiva_map_equal_the_simulator(tmp_path):
-    """The map travels in the Start message: the agents are started with nothing but their id."""
+@pytest.mark.parametrize("compiled", [False, True])
+def test_agents_over_zenoh_on_the_kiva_map_equal_the_simulator(compiled, tmp_path):
+    """The map travels in the Start message: the agents are started with nothing but their id
+    (and, if asked, plan with the compiled kernels: the simulator's routes either way)."""
     from tests.test_processes import assert_same, processes
 
     cfg = SimConfig(policy="karma", map="kiva", agents=12, ticks=40, seed=5)
-    run, records = processes(cfg, tmp_path, world="kiva", hub=True)
+    run, records = processes(cfg, tmp_path, world=f"kiva-{compiled}", hub=True,
+                             agent_args=["--compiled-search"] if compiled else None)
     assert_same(run, records, cfg)
 
 

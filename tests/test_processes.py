@@ -26,10 +26,10 @@ def _args(cfg: SimConfig) -> list[str]:
 
 
 def processes(cfg: SimConfig, tmp_path, world: str = "w", hub: bool = False, port: int | None = None,
-              extra: list[str] | None = None):
+              extra: list[str] | None = None, agent_args: list[str] | None = None):
     js, ev = tmp_path / f"{world}.json", tmp_path / f"{world}.jsonl"
     rc = run_world(_args(cfg) + (extra or []), cfg.agents, world=world, hub=hub, port=port, json_out=str(js),
-                   events_out=str(ev), timeout=240)
+                   events_out=str(ev), timeout=240, extra_agent_args=agent_args)
     assert rc == 0
     run = json.loads(js.read_text())["runs"][0]
     records = [json.loads(line)["record"] for line in ev.read_text().splitlines()]

@@ -66,7 +66,7 @@ def test_view_matches_tables_built_from_scratch(seed):
         sub = rng.sample(view.ids, k=min(len(view.ids), 3))
         assert view.table_of(sub).occ == scratch(view, sub).occ
         # the lent tables: the same as the copies, and the view exactly as before afterwards
-        before = (view.occ.copy(), view.masks.copy())
+        before = (view.occ[:], view.masks.copy())
         probe_cells = Trajectory.build(grid, 0, 0, view.tick, rng.randrange(grid.cells), 0,
                                        [rng.choice(list(Action)) for _ in range(rng.randint(0, 14))]).cells
         copy = view.table_excluding(ex)
@@ -115,7 +115,7 @@ def test_a_lent_table_leaves_the_view_exactly_as_it_was():
     view.update(Trajectory.build(grid, 2, 1, 0, grid.cell(4, 1), 0, [F, L, F]))
     view.update(Trajectory.build(grid, 3, 1, 0, grid.cell(2, 5), 1, []))
     assert not view.overlap  # the in-place case
-    before = (view.occ.copy(), view.masks.copy())
+    before = (view.occ[:], view.masks.copy())
     avoid = Trajectory.build(grid, 1, 0, 0, grid.cell(2, 2), 3, [F, L, F, F]).cells
     want = view.table_excluding((1, 2))
     want.write_path(avoid, 1, only_free=True)

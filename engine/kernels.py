@@ -1,0 +1,616 @@
+"""Compiled kernels of the default mode's space-time search (numba), same answers as the Python.
+
+:mod:`engine.astar` keeps the reference implementation of every search in Python; these are
+line-for-line ports of :func:`~engine.astar.search_fast`'s hot loops (its A* phase, the proof
+of :func:`~engine.astar.hopeless`, the bitset search of :func:`~engine.astar.layered` and the
+walk back of its route, in both action models) and of the reverse breadth-first distance
+tables. They return the same routes, state for state: the A* phase pops unique integer keys,
+so any binary heap pops them in the order :mod:`heapq` does, and the bitsets are the same sets
+held in 64-bit words instead of Python big ints. ``tests/test_kernels.py`` holds them to that.
+
+The reference mode's :func:`~engine.astar.search_exact` is not compiled: its open list's ties
+are decided by :mod:`heapq`'s layout, which the reference rows depend on digit for digit.
+
+numba installs from a wheel (no compiler); without it, or with ``KARMA_DMAPF_JIT=0`` in the
+environment, :data:`AVAILABLE` is False and the Python implementation runs instead. The
+kernels compile on first use and are cached on disk (``cache=True``); :func:`warm` compiles
+them up front, so that a fleet of agent processes started after it loads them instead.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+
+import numpy as np
+
+try:
+    if os.environ.get("KARMA_DMAPF_JIT", "1") == "0":
+        raise ImportError("disabled by KARMA_DMAPF_JIT=0")
+    from numba import njit
+    AVAILABLE = True
+except ImportError:  # pragma: no cover - numba is a dependency; this is the documented way out
+    AVAILABLE = False
+
+    def njit(*args, **kwargs):
+        """Stand-in decorator: the functions stay plain Python (never called by the searches)."""
+        return (lambda f: f) if not (len(args) == 1 and callable(args[0])) else args[0]
+
+@contextmanager
+def compile_lock():
+    """One process of this machine at a time compiles the kernels; the others wait, then load
+    what it cached (a fleet of agents started together would otherwise each compile them, for
+    about 12 s of CPU apiece). Without file locks (or a lock file one may not open) no lock."""
+    try:
+        import fcntl
+
+        handle = open(os.path.join(tempfile.gettempdir(), "karma-dmapf-kernels.lock"), "a")
+    except (ImportError, OSError):
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+#: Search outcomes other than a route's length in states.
+NO_ROUTE, ASK_PROOF, GO_LAYERED = -1, -2, -3
+
+_U1 = np.uint64(1)
+_ZERO = np.uint64(0)
+# The GIL stays held: the searches share scratch buffers (see engine.astar), and an agent's
+# network callbacks may run on other threads.
+_jit = njit(cache=True)
+
+
+# --------------------------------------------------------------------------- distance tables
+@_jit
+def distances(back_start, back, goal, n_states):
+    """Reverse breadth-first search over (cell, heading): actions from each state to ``goal``."""
+    dist = np.full(n_states, -1, np.int32)
+    queue = np.empty(n_states, np.int32)
+    head = tail = 0
+    for h in range(4):
+        dist[goal * 4 + h] = 0
+        queue[tail] = goal * 4 + h
+        tail += 1
+    while head < tail:
+        s = queue[head]
+        head += 1
+        d = dist[s] + 1
+        for k in range(back_start[s], back_start[s + 1]):
+            p = back[k]
+            if dist[p] < 0:
+                dist[p] = d
+                queue[tail] = p
+                tail += 1
+    return dist
+
+
+# --------------------------------------------------------------------------- the A* phase
+@_jit
+def _slot(keys, s, mask):
+    i = (s * 2654435761) & mask
+    while keys[i] != -1 and keys[i] != s:
+        i = (i + 1) & mask
+    return i
+
+
+@_jit
+def _push(heap, n, key):
+    i = n
+    while i > 0:
+        up = (i - 1) >> 1
+        if heap[up] <= key:
+            break
+        heap[i] = heap[up]
+        i = up
+    heap[i] = key
+    return n + 1
+
+
+@_jit
+def _pop(heap, n):
+    top = heap[0]
+    n -= 1
+    last = heap[n]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= n:
+            break
+        if child + 1 < n and heap[child + 1] < heap[child]:
+            child += 1
+        if heap[child] >= last:
+            break
+        heap[i] = heap[child]
+        i = child
+    heap[i] = last
+    return top, n
+
+
+@_jit
+def _last_busy(occ, n_cells, cell, eff):
+    for t in range(eff, -1, -1):
+        if occ[t * n_cells + cell] != -1:
+            return t
+    return -1
+
+
+@_jit
+def _unwind(keys, vals, mask, sid, n_cells, out_cells, out_heads):
+    k = 0
+    s = sid
+    while s != -1:
+        k += 1
+        s = vals[_slot(keys, s, mask)]
+    s = sid
+    for i in range(k - 1, -1, -1):
+        out_cells[i] = (s >> 3) % n_cells
+        out_heads[i] = (s >> 1) & 3
+        s = vals[_slot(keys, s, mask)]
+    return k
+
+
+@_jit
+def _offer(heap, n, keys, vals, mask, s, parent, key):
+    """Push state ``s`` (first parent wins, as the Python's ``parent`` dict); the heap's size."""
+    i = _slot(keys, s, mask)
+    if keys[i] == s:
+        return n
+    keys[i] = s
+    vals[i] = parent
+    return _push(heap, n, key)
+
+
+@_jit
+def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iterations, proof_after,
+                layered_after, proved, sbits, heap, keys, vals, out_cells, out_heads):
+    """:func:`engine.astar.search_fast` from its first pop until it would hand over: a route's
+    length in states (written to ``out_*``), NO_ROUTE, ASK_PROOF (at ``proof_after`` pops, unless
+    ``proved``) or GO_LAYERED (at ``layered_after`` pops)."""
+    mask = keys.size - 1
+    keys[:] = -1
+    tt_span = eff + 2
+    smask = (np.int64(1) << sbits) - 1
+    hbits = sid0 & 6
+    heading = hbits >> 1
+    n = _offer(heap, 0, keys, vals, mask, sid0, -1, ((h0 * tt_span + tt_span - 1) << sbits) | sid0)
+    steps = 0
+    while n > 0:
+        steps += 1
+        if steps > max_iterations:
+            return NO_ROUTE
+        if steps == proof_after and not proved:
+            return ASK_PROOF
+        if steps == layered_after:
+            return GO_LAYERED
+        key, n = _pop(heap, n)
+        sid = key & smask
+        q = sid >> 3
+        t = q // n_cells
+        c = q - t * n_cells
+        hd = (sid >> 1) & 3
+        gr = sid & 1
+        if gr and _last_busy(occ, n_cells, c, eff) < t:
+            return _unwind(keys, vals, mask, sid, n_cells, out_cells, out_heads)
+        nt = t + 1
+        if nt > eff:
+            continue
+        nq = q + n_cells
+        low = tt_span - 1 - nt
+        if four:
+            here_next = occ[nq]
+            if here_next == -1:  # wait
+                if gr or c == goal:
+                    s, f = (nq << 3) | hbits | 1, nt
+                else:
+                    s, f = (nq << 3) | hbits, nt + dist[c * 4 + heading]
+                if f <= eff:
+                    n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
+            for m in range(4):
+                nc = fwd[c * 4 + m]
+                if nc < 0:
+                    continue
+                ni = nq - c + nc
+                if occ[ni] != -1:
+                    continue
+                a = occ[q - c + nc]
+                if a != -1 and a == here_next:
+                    continue
+                if gr or nc == goal:
+                    s, f = (ni << 3) | hbits | 1, nt
+                else:
+                    s, f = (ni << 3) | hbits, nt + dist[nc * 4 + heading]
+                if f <= eff:
+                    n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
+            continue
+        c4 = c * 4
+        if occ[nq] == -1:
+            # wait, turn left, turn right: same cell, next layer
+            for k in range(3):
+                nh = hd if k == 0 else ((hd - 1) & 3 if k == 1 else (hd + 1) & 3)
+                if gr or c == goal:
+                    s = (nq << 3) | (nh << 1) | 1
+                    n = _offer(heap, n, keys, vals, mask, s, sid, ((nt * tt_span + low) << sbits) | s)
+                else:
+                    f = nt + dist[c4 + nh]
+                    if f <= eff:
+                        s = (nq << 3) | (nh << 1)
+                        n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
+        nc = fwd[c4 + hd]
+        if nc >= 0:
+            ni = nq - c + nc
+            if occ[ni] == -1:
+                a = occ[q - c + nc]
+                if a == -1 or a != occ[nq]:
+                    if gr or nc == goal:
+                        s = (ni << 3) | (hd << 1) | 1
+                        f = nt
+                    else:
+                        s = (ni << 3) | (hd << 1)
+                        f = nt + dist[nc * 4 + hd]
+                    if f <= eff:
+                        n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
+    return NO_ROUTE
+
+
+# --------------------------------------------------------------------------- bitsets in words
+@_jit
+def _shl(src, k, out):
+    """out = src << k (bits past the last word drop off)."""
+    w = src.size
+    q, r = k >> 6, np.uint64(k & 63)
+    for i in range(w - 1, -1, -1):
+        j = i - q
+        if j < 0:
+            out[i] = _ZERO
+            continue
+        v = src[j] << r
+        if r != _ZERO and j > 0:
+            v |= src[j - 1] >> (np.uint64(64) - r)
+        out[i] = v
+
+
+@_jit
+def _shr(src, k, out):
+    """out = src >> k."""
+    w = src.size
+    q, r = k >> 6, np.uint64(k & 63)
+    for i in range(w):
+        j = i + q
+        if j >= w:
+            out[i] = _ZERO
+            continue
+        v = src[j] >> r
+        if r != _ZERO and j + 1 < w:
+            v |= src[j + 1] << (np.uint64(64) - r)
+        out[i] = v
+
+
+@_jit
+def _any(x):
+    for i in range(x.size):
+        if x[i] != _ZERO:
+            return True
+    return False
+
+
+@_jit
+def _any_row(x):
+    for j in range(x.shape[0]):
+        if _any(x[j]):
+            return True
+    return False
+
+
+@_jit
+def _meets(x, y):
+    for i in range(x.size):
+        if x[i] & y[i] != _ZERO:
+            return True
+    return False
+
+
+@_jit
+def _bit(x, c):
+    return (x[c >> 6] >> np.uint64(c & 63)) & _U1 != _ZERO
+
+
+@_jit
+def _lowest(x):
+    for i in range(x.size):
+        v = x[i]
+        if v != _ZERO:
+            b = 0
+            while (v >> np.uint64(b)) & _U1 == _ZERO:
+                b += 1
+            return i * 64 + b
+    return -1
+
+
+@_jit
+def _free_layers(masks, full, eff):
+    w = full.size
+    free = np.empty((eff + 1, w), np.uint64)
+    rest = np.empty((eff + 1, w), np.uint64)
+    for t in range(eff + 1):
+        for i in range(w):
+            free[t, i] = full[i] & ~masks[t, i]
+    acc = full.copy()
+    for t in range(eff, -1, -1):
+        for i in range(w):
+            acc[i] &= free[t, i]
+            rest[t, i] = acc[i]
+    return free, rest
+
+
+@_jit
+def _spread(x, size, full, not_ymax, not_ymin, f, tmp, out):
+    """out = (x | x moved one cell in any direction) & f: the relaxation of :func:`hopeless`."""
+    w = x.size
+    for i in range(w):
+        out[i] = x[i]
+    _shl(x, size, tmp)
+    for i in range(w):
+        out[i] |= tmp[i] & full[i]
+    _shr(x, size, tmp)
+    for i in range(w):
+        out[i] |= tmp[i]
+    for i in range(w):
+        tmp[i] = x[i] & not_ymax[i]
+    _shl(tmp.copy(), 1, tmp)
+    for i in range(w):
+        out[i] |= tmp[i]
+    for i in range(w):
+        tmp[i] = x[i] & not_ymin[i]
+    _shr(tmp.copy(), 1, tmp)
+    for i in range(w):
+        out[i] = (out[i] | tmp[i]) & f[i]
+
+
+@_jit
+def hopeless(masks, full, not_ymax, not_ymin, size, start, goal, eff):
+    """:func:`engine.astar.hopeless` over the table's masks as words (``masks[t, word]``)."""
+    w = full.size
+    free, rest = _free_layers(masks, full, eff)
+    if not _bit(free[0], start):
+        return True
+    ng = np.zeros(w, np.uint64)
+    gr = np.zeros(w, np.uint64)
+    sw, sb = start >> 6, _U1 << np.uint64(start & 63)
+    gw, gb = goal >> 6, _U1 << np.uint64(goal & 63)
+    if start == goal:
+        gr[sw] = sb
+    else:
+        ng[sw] = sb
+    e_ng = np.empty(w, np.uint64)
+    e_gr = np.empty(w, np.uint64)
+    tmp = np.empty(w, np.uint64)
+    for t in range(eff + 1):
+        if _meets(gr, rest[t]):
+            return False
+        if t == eff:
+            break
+        _spread(ng, size, full, not_ymax, not_ymin, free[t + 1], tmp, e_ng)
+        _spread(gr, size, full, not_ymax, not_ymin, free[t + 1], tmp, e_gr)
+        for i in range(w):
+            gr[i] = e_gr[i]
+            ng[i] = e_ng[i]
+        gr[gw] |= e_ng[gw] & gb
+        ng[gw] &= ~gb
+        if not (_any(ng) or _any(gr)):
+            return True
+    return True
+
+
+@_jit
+def _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows):
+    """:func:`engine.astar._swap_rows` into ``rows[0..3]``."""
+    w = full.size
+    for i in range(w):
+        rows[0, i] = not_ymax[i]
+        rows[1, i] = full[i]
+        rows[2, i] = not_ymin[i]
+        rows[3, i] = full[i]
+    base0, base1 = t * n_cells, (t + 1) * n_cells
+    for i in range(w):
+        m = masks[t + 1, i] & ~masks[t, i] & frontier[i]
+        while m != _ZERO:
+            b = 0
+            while (m >> np.uint64(b)) & _U1 == _ZERO:
+                b += 1
+            bit = _U1 << np.uint64(b)
+            m &= ~bit
+            c = i * 64 + b
+            aid = occ[base1 + c]
+            for h in range(4):
+                nc = fwd[c * 4 + h]
+                if nc >= 0 and occ[base0 + nc] == aid:
+                    rows[h, i] &= ~bit
+                    break
+
+
+@_jit
+def _advance(x, k, f, full, size, tmp, out):
+    """One layer of the rotating robots' reachable sets: per heading, wait or turn into it, or
+    move forward along it where the swap rows ``k`` allow (:func:`engine.astar.layered`)."""
+    w = full.size
+    for h in range(4):
+        for i in range(w):
+            tmp[i] = x[h, i] & k[h, i]
+        if h == 0:
+            _shl(tmp.copy(), 1, tmp)
+        elif h == 1:
+            _shl(tmp.copy(), size, tmp)
+            for i in range(w):
+                tmp[i] &= full[i]
+        elif h == 2:
+            _shr(tmp.copy(), 1, tmp)
+        else:
+            _shr(tmp.copy(), size, tmp)
+        left, right = (h + 1) & 3, (h - 1) & 3
+        for i in range(w):
+            out[h, i] = (x[h, i] | x[left, i] | x[right, i] | tmp[i]) & f[i]
+
+
+@_jit
+def _advance_four(x, k, f, full, size, tmp, out):
+    """One layer of a 4-connected robot's reachable set (:func:`engine.astar._layered_four`)."""
+    w = full.size
+    for i in range(w):
+        out[i] = x[i]
+    for h in range(4):
+        for i in range(w):
+            tmp[i] = x[i] & k[h, i]
+        if h == 0:
+            _shl(tmp.copy(), 1, tmp)
+        elif h == 1:
+            _shl(tmp.copy(), size, tmp)
+            for i in range(w):
+                tmp[i] &= full[i]
+        elif h == 2:
+            _shr(tmp.copy(), 1, tmp)
+        else:
+            _shr(tmp.copy(), size, tmp)
+        for i in range(w):
+            out[i] |= tmp[i]
+    for i in range(w):
+        out[i] &= f[i]
+
+
+@_jit
+def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, heading, goal, eff, four,
+            out_cells, out_heads):
+    """:func:`engine.astar.layered` (and its 4-connected form) with its walk back: the route's
+    length in states (written to ``out_*``) or NO_ROUTE."""
+    w = full.size
+    free, rest = _free_layers(masks, full, eff)
+    if not _bit(free[0], start):
+        return NO_ROUTE
+    sets = 1 if four else 4
+    # layers[t, g * sets + h]: reachable cells at t with heading h, before (g = 0) and after
+    # (g = 1) the goal was reached; 4-connected robots keep one heading (h = 0 here).
+    layers = np.zeros((eff + 1, 2 * sets, w), np.uint64)
+    rows = np.zeros((eff + 1, 4, w), np.uint64)
+    cur = np.zeros((2 * sets, w), np.uint64)
+    nxt = np.zeros((2 * sets, w), np.uint64)
+    tmp = np.empty(w, np.uint64)
+    frontier = np.empty(w, np.uint64)
+    gw, gb = goal >> 6, _U1 << np.uint64(goal & 63)
+    h0 = 0 if four else heading
+    cur[(sets if start == goal else 0) + h0, start >> 6] = _U1 << np.uint64(start & 63)
+    for t in range(eff + 1):
+        layers[t] = cur
+        done = False
+        for h in range(sets):
+            if _meets(cur[sets + h], rest[t]):
+                done = True
+        if done:
+            return _walk_back(layers, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads)
+        if t == eff:
+            break
+        for i in range(w):
+            v = _ZERO
+            for j in range(2 * sets):
+                v |= cur[j, i]
+            frontier[i] = v
+        _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows[t])
+        f = free[t + 1]
+        if four:
+            _advance_four(cur[0], rows[t], f, full, size, tmp, nxt[0])
+            if _any(cur[1]):
+                _advance_four(cur[1], rows[t], f, full, size, tmp, nxt[1])
+            else:
+                nxt[1, :] = _ZERO
+        else:
+            _advance(cur[0:4], rows[t], f, full, size, tmp, nxt[0:4])
+            if _any_row(cur[4:8]):
+                _advance(cur[4:8], rows[t], f, full, size, tmp, nxt[4:8])
+            else:
+                nxt[4:8, :] = _ZERO
+        for h in range(sets):
+            nxt[sets + h, gw] |= nxt[h, gw] & gb
+            nxt[h, gw] &= ~gb
+        for j in range(2 * sets):
+            for i in range(w):
+                cur[j, i] = nxt[j, i]
+        if not _any(frontier_of(cur, frontier)):
+            break
+    return NO_ROUTE
+
+
+@_jit
+def frontier_of(cur, out):
+    """The union of a layer's reachable sets, into ``out``."""
+    for i in range(out.size):
+        v = _ZERO
+        for j in range(cur.shape[0]):
+            v |= cur[j, i]
+        out[i] = v
+    return out
+
+
+@_jit
+def _walk_back(layers, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads):
+    """:func:`engine.astar._walk_back` (and ``_walk_back_four``): from a resting goal-reached
+    state of layer ``t`` back to the start, into ``out_*``."""
+    sets = 1 if four else 4
+    tmp = np.empty(rest.shape[1], np.uint64)
+    h = 0
+    for hh in range(sets):
+        if _meets(layers[t, sets + hh], rest[t]):
+            h = hh
+            break
+    for i in range(tmp.size):
+        tmp[i] = layers[t, sets + h, i] & rest[t, i]
+    c = _lowest(tmp)
+    k = t + 1
+    g = 1
+    out_cells[t] = c
+    out_heads[t] = heading if four else h
+    while t > 0:
+        found = False
+        pg_first = 1 if c == goal else g
+        pg_count = 2 if c == goal else 1
+        ng, nh, ncell = 0, 0, 0
+        for pi in range(pg_count):
+            pg = pg_first if pi == 0 else 0
+            prev = layers[t - 1, pg * sets:(pg + 1) * sets]
+            if four:
+                if _bit(prev[0], c):
+                    found, ng, nh, ncell = True, pg, 0, c
+                else:
+                    for d in range(4):
+                        back = fwd[c * 4 + ((d + 2) & 3)]
+                        if back >= 0 and _bit(prev[0], back) and _bit(rows[t - 1, d], back):
+                            found, ng, nh, ncell = True, pg, 0, back
+                            break
+            else:
+                for j in range(3):
+                    ph = h if j == 0 else ((h + 1) & 3 if j == 1 else (h - 1) & 3)
+                    if _bit(prev[ph], c):
+                        found, ng, nh, ncell = True, pg, ph, c
+                        break
+                if not found:
+                    back = fwd[c * 4 + ((h + 2) & 3)]
+                    if back >= 0 and _bit(prev[h], back) and _bit(rows[t - 1, h], back):
+                        found, ng, nh, ncell = True, pg, h, back
+            if found:
+                break
+        g, h, c = ng, nh, ncell
+        t -= 1
+        out_cells[t] = c
+        out_heads[t] = heading if four else h
+    return k
+
+
+if __name__ == "__main__":  # python -m engine.kernels: fill the cache (the Dockerfile does)
+    from engine.astar import warm_kernels
+
+    print("search kernels:", "compiled and cached" if warm_kernels() else
+          "not in use (numba is missing or KARMA_DMAPF_JIT=0), the Python searches run")

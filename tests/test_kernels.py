@@ -1,0 +1,136 @@
+"""The compiled search kernels give the Python search's answers, route for route, on every map
+shape (one word of cells and many; columns shorter and longer than a word), in both action
+models, through every phase (the A* phase, the proof of hopelessness, the layered search)."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+
+import pytest
+
+from engine import astar, kernels
+from engine.grid import Grid
+from engine.maps import parse, resolve
+from engine.reservations import Table
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def tall_map(width: int, height: int, seed: int) -> str:
+    """A MovingAI map taller than a 64-bit word, with scattered obstacles."""
+    rng = random.Random(seed)
+    rows = ["".join("@" if rng.random() < 0.12 else "." for _ in range(width)) for _ in range(height)]
+    return f"type octile\nheight {height}\nwidth {width}\nmap\n" + "\n".join(rows) + "\n"
+
+
+FLOORS = {
+    "square 7": lambda: 7,
+    "square 12": lambda: 12,
+    "kiva": lambda: resolve("kiva"),
+    "tall 5x70": lambda: parse(tall_map(5, 70, 3), "tall"),
+}
+
+
+def crowded(grid: Grid, depth: int, rng: random.Random, robots: int) -> Table:
+    """A table of random walks (some written over others, as the negotiation does)."""
+    table = Table.empty(grid.cells, depth)
+    free = [c for c in range(grid.cells) if c not in grid.blocked]
+    for aid in range(robots):
+        path = [rng.choice(free)]
+        for _ in range(rng.randrange(depth + 2)):
+            c = path[-1]
+            path.append(rng.choice([c, *(n for n in grid.fwd[c * 4:c * 4 + 4] if n >= 0)]))
+        table.write_path(path, aid, only_free=rng.random() < 0.5)
+    return table
+
+
+class Phases:
+    """Counts which kernels a search reached (so that no test passes on the easy phase alone)."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.seen: dict[str, int] = {}
+        for name in ("astar_phase", "hopeless", "layered"):
+            real = getattr(kernels, name)
+
+            def counted(*args, _real=real, _name=name):
+                self.seen[_name] = self.seen.get(_name, 0) + 1
+                return _real(*args)
+
+            monkeypatch.setattr(kernels, name, counted)
+
+
+@pytest.mark.parametrize("actions", ["rotate", "4-connected"])
+@pytest.mark.parametrize("floor", FLOORS)
+def test_compiled_searches_return_the_python_routes(floor, actions, monkeypatch):
+    monkeypatch.setattr(astar, "_kernels", kernels)
+    grid = Grid(FLOORS[floor](), actions)
+    rng = random.Random(zlib.crc32(f"{floor} {actions}".encode()))
+    phases = Phases(monkeypatch)
+    free = [c for c in range(grid.cells) if c not in grid.blocked]
+    depth = 16 if grid.cells < 200 else 30
+    outcomes = {"route": 0, "none": 0}
+    # searches until every phase and outcome was met often enough (random tables rarely need the
+    # layered search), within a bound
+    for i in range(3000):
+        if min(outcomes.values()) >= 10 and min(phases.seen.get(k, 0) for k in ("hopeless", "layered")) >= 5:
+            break
+        table = crowded(grid, depth, rng, rng.randrange(len(free) // 30, len(free) // 3))
+        start, goal, heading = rng.choice(free), rng.choice(free), rng.randrange(4)
+        horizon = rng.choice([depth, depth - 4, depth + 3])
+        max_iterations = rng.choice([astar.MAX_ITERATIONS, 30, 60])
+        compiled = astar.search_fast(grid, start, heading, goal, table, horizon, max_iterations)
+        astar.use_compiled(False)
+        python = astar.search_fast(grid, start, heading, goal, table, horizon, max_iterations)
+        astar.use_compiled(True)
+        assert compiled == python, f"search {i}: {start}->{goal} heading {heading} horizon {horizon}"
+        outcomes["none" if python is None else "route"] += 1
+    assert min(outcomes.values()) >= 10, outcomes
+    assert phases.seen.get("hopeless", 0) >= 5 and phases.seen.get("layered", 0) >= 5, phases.seen
+
+
+@pytest.mark.parametrize("actions", ["rotate", "4-connected"])
+def test_compiled_distance_tables_equal_the_breadth_first_search(actions):
+    for floor in ("kiva", 9):
+        grid = Grid(resolve(floor) if isinstance(floor, str) else floor, actions)
+        ga = astar._arrays(grid)
+        for goal in random.Random(1).sample(grid.spawn_cells, 5):
+            got = kernels.distances(ga.back_start, ga.back, goal, grid.cells * 4).tolist()
+            assert got == astar._distances_to(grid, goal)
+
+
+def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
+    seen = set()
+    for name, four_at in (("astar_phase", 8), ("layered", 12), ("hopeless", None)):
+        real = getattr(kernels, name)
+
+        def spy(*args, _real=real, _name=name, _at=four_at):
+            seen.add((_name, None if _at is None else bool(args[_at])))
+            return _real(*args)
+
+        monkeypatch.setattr(kernels, name, spy)
+    monkeypatch.setattr(astar, "_kernels", kernels)
+    assert astar.warm_kernels()
+    assert {("astar_phase", False), ("astar_phase", True), ("layered", False), ("layered", True),
+            ("hopeless", None)} <= seen
+
+
+def test_a_run_without_the_kernels_is_the_same_run():
+    """KARMA_DMAPF_JIT=0 (or no numba) falls back to the Python searches: the same records."""
+    code = ("import json, sys, hashlib, msgspec; sys.path.insert(0, sys.argv[1]);"
+            "from engine import kernels; from engine.config import SimConfig; from sim.run import simulate;"
+            "r = simulate(SimConfig(policy='karma', map='kiva', agents=30, ticks=30, seed=3, make_way=True));"
+            "print(json.dumps([kernels.AVAILABLE, hashlib.sha256(msgspec.json.encode(r.records)).hexdigest()]))")
+    out = {}
+    for jit in ("1", "0"):
+        proc = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True, text=True, check=True,
+                              env={**os.environ, "KARMA_DMAPF_JIT": jit})
+        out[jit] = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["1"][0] is True and out["0"][0] is False
+    assert out["1"][1] == out["0"][1]
