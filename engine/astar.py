@@ -276,12 +276,13 @@ class _GridArrays:
     """A floor's tables as the kernels take them: forward moves, the reverse-move lists (CSR)
     of the distance tables, and the bitset constants of :func:`_consts` in 64-bit words."""
 
-    __slots__ = ("fwd", "back_start", "back", "words", "full", "not_ymax", "not_ymin")
+    __slots__ = ("fwd", "xs", "ys", "back_start", "back", "words", "full", "not_ymax", "not_ymin")
 
     def __init__(self, grid: Grid) -> None:
         import numpy as np
 
         self.fwd = np.array(grid.fwd, np.int32)
+        self.xs, self.ys = np.array(grid.xs, np.int64), np.array(grid.ys, np.int64)
         back = _back(grid)
         self.back_start = np.cumsum([0] + [len(b) for b in back], dtype=np.int64)
         self.back = np.array([p for b in back for p in b], np.int32)
@@ -371,11 +372,11 @@ def warm_kernels() -> bool:
     if not kernels:
         return False
     with kernels.compile_lock():
-        _warm()
+        _warm(kernels)
     return True
 
 
-def _warm() -> None:
+def _warm(kernels) -> None:
     import random
 
     rng = random.Random(0)
@@ -390,6 +391,8 @@ def _warm() -> None:
                     path.append(rng.choice([path[-1], *(n for n in grid.fwd[path[-1] * 4:path[-1] * 4 + 4] if n >= 0)]))
                 table.write_path(path, other, only_free=True)
             search_fast(grid, rng.choice(free), rng.randrange(4), rng.choice(free), table, 24)
+        ga = _arrays(grid)  # min_time's kernel, which a cached distance table would bypass
+        kernels.point_distance(ga.fwd, ga.xs, ga.ys, free[0], 0, free[-1], grid.four)
 
 
 def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
@@ -797,6 +800,10 @@ def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
     entry = _DIST_CACHE.get((grid.key, goal))
     if entry is not None:
         return entry[0][start * 4 + heading]
+    kernels = _kernels if _kernels is not None else _compiled()
+    if kernels and grid.cells * 4 < 1 << 21:
+        ga = _arrays(grid)
+        return int(kernels.point_distance(ga.fwd, ga.xs, ga.ys, start, heading, goal, grid.four))
     return _point_distance(grid, start, heading, goal)
 
 

@@ -91,6 +91,53 @@ def distances(back_start, back, goal, n_states):
     return dist
 
 
+@_jit
+def _relax(heap, n, best, ns, ng, xs, ys, gx, gy):
+    if ng < best[ns]:
+        best[ns] = ng
+        c = ns >> 2
+        n = _push(heap, n, ((ng + abs(xs[c] - gx) + abs(ys[c] - gy)) << 42) | (ng << 21) | ns)
+    return n
+
+
+@_jit
+def point_distance(fwd, xs, ys, start, heading, goal, four):
+    """:func:`engine.astar._point_distance`: actions of the unobstructed time-optimal route from
+    a pose to a cell (-1: none), by A* with the Manhattan distance (states < 2**21)."""
+    if start == goal:
+        return 0
+    n_states = fwd.size
+    best = np.full(n_states, 1 << 30, np.int64)
+    heap = np.empty(5 * n_states + 1, np.int64)
+    gx, gy = xs[goal], ys[goal]
+    s0 = start * 4 + heading
+    best[s0] = 0
+    n = _push(heap, 0, ((abs(xs[start] - gx) + abs(ys[start] - gy)) << 42) | s0)
+    low = (1 << 21) - 1
+    while n > 0:
+        key, n = _pop(heap, n)
+        s = key & low
+        g = (key >> 21) & low
+        if g > best[s]:
+            continue
+        c = s >> 2
+        if c == goal:
+            return g
+        h = s & 3
+        if four:
+            for m in range(4):
+                nc = fwd[c * 4 + m]
+                if nc >= 0:
+                    n = _relax(heap, n, best, nc * 4 + h, g + 1, xs, ys, gx, gy)
+        else:
+            n = _relax(heap, n, best, c * 4 + ((h - 1) & 3), g + 1, xs, ys, gx, gy)
+            n = _relax(heap, n, best, c * 4 + ((h + 1) & 3), g + 1, xs, ys, gx, gy)
+            nc = fwd[c * 4 + h]
+            if nc >= 0:
+                n = _relax(heap, n, best, nc * 4 + h, g + 1, xs, ys, gx, gy)
+    return -1
+
+
 # --------------------------------------------------------------------------- the A* phase
 @_jit
 def _slot(keys, s, mask):
@@ -260,70 +307,71 @@ def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iteratio
 
 
 # --------------------------------------------------------------------------- bitsets in words
+# A set of cells is an array of 64-bit words (cell c is bit c & 63 of word c >> 6). The searches
+# spread from one start cell by at most one cell a layer, so every loop runs over the words
+# lo..hi the sets can have reached, widened by ``_reach`` words a layer; every buffer is zero
+# outside the words written so far, and the range only grows.
 @_jit
-def _shl(src, k, out):
-    """out = src << k (bits past the last word drop off)."""
-    w = src.size
+def _reach(size):
+    """Words a set can spread into in one layer (a move of ``size`` bits, across a column)."""
+    return (size >> 6) + 1
+
+
+@_jit
+def _shl(src, k, out, lo, hi):
+    """out = src << k over words lo..hi (src is zero outside them)."""
     q, r = k >> 6, np.uint64(k & 63)
-    for i in range(w - 1, -1, -1):
+    for i in range(hi, lo - 1, -1):
         j = i - q
-        if j < 0:
-            out[i] = _ZERO
-            continue
-        v = src[j] << r
-        if r != _ZERO and j > 0:
-            v |= src[j - 1] >> (np.uint64(64) - r)
+        v = _ZERO
+        if j >= 0:
+            v = src[j] << r
+            if r != _ZERO and j > 0:
+                v |= src[j - 1] >> (np.uint64(64) - r)
         out[i] = v
 
 
 @_jit
-def _shr(src, k, out):
-    """out = src >> k."""
+def _shr(src, k, out, lo, hi):
+    """out = src >> k over words lo..hi."""
     w = src.size
     q, r = k >> 6, np.uint64(k & 63)
-    for i in range(w):
+    for i in range(lo, hi + 1):
         j = i + q
-        if j >= w:
-            out[i] = _ZERO
-            continue
-        v = src[j] >> r
-        if r != _ZERO and j + 1 < w:
-            v |= src[j + 1] << (np.uint64(64) - r)
+        v = _ZERO
+        if j < w:
+            v = src[j] >> r
+            if r != _ZERO and j + 1 < w:
+                v |= src[j + 1] << (np.uint64(64) - r)
         out[i] = v
 
 
 @_jit
-def _any(x):
-    for i in range(x.size):
+def _any(x, lo, hi):
+    for i in range(lo, hi + 1):
         if x[i] != _ZERO:
             return True
     return False
 
 
 @_jit
-def _any_row(x):
-    for j in range(x.shape[0]):
-        if _any(x[j]):
-            return True
-    return False
-
-
-@_jit
-def _meets(x, y):
-    for i in range(x.size):
+def _meets(x, y, lo, hi):
+    for i in range(lo, hi + 1):
         if x[i] & y[i] != _ZERO:
             return True
     return False
 
 
 @_jit
-def _bit(x, c):
-    return (x[c >> 6] >> np.uint64(c & 63)) & _U1 != _ZERO
+def _bit(x, c, lo, hi):
+    """Bit ``c`` of a set whose words lo..hi are the only ones written."""
+    i = c >> 6
+    return lo <= i <= hi and (x[i] >> np.uint64(c & 63)) & _U1 != _ZERO
 
 
 @_jit
-def _lowest(x):
-    for i in range(x.size):
+def _lowest(x, lo, hi):
+    for i in range(lo, hi + 1):
         v = x[i]
         if v != _ZERO:
             b = 0
@@ -350,27 +398,33 @@ def _free_layers(masks, full, eff):
 
 
 @_jit
-def _spread(x, size, full, not_ymax, not_ymin, f, tmp, out):
+def _shifted(x, h, size, full, tmp, out, lo, hi):
+    """out = x moved one cell along heading h (N: +1 bit, E: +size, S: -1, W: -size)."""
+    if h == 0:
+        _shl(x, 1, out, lo, hi)
+    elif h == 1:
+        _shl(x, size, out, lo, hi)
+        for i in range(lo, hi + 1):
+            out[i] &= full[i]
+    elif h == 2:
+        _shr(x, 1, out, lo, hi)
+    else:
+        _shr(x, size, out, lo, hi)
+
+
+@_jit
+def _spread(x, size, full, not_ymax, not_ymin, f, tmp, tmp2, out, lo, hi):
     """out = (x | x moved one cell in any direction) & f: the relaxation of :func:`hopeless`."""
-    w = x.size
-    for i in range(w):
+    for i in range(lo, hi + 1):
         out[i] = x[i]
-    _shl(x, size, tmp)
-    for i in range(w):
-        out[i] |= tmp[i] & full[i]
-    _shr(x, size, tmp)
-    for i in range(w):
-        out[i] |= tmp[i]
-    for i in range(w):
-        tmp[i] = x[i] & not_ymax[i]
-    _shl(tmp.copy(), 1, tmp)
-    for i in range(w):
-        out[i] |= tmp[i]
-    for i in range(w):
-        tmp[i] = x[i] & not_ymin[i]
-    _shr(tmp.copy(), 1, tmp)
-    for i in range(w):
-        out[i] = (out[i] | tmp[i]) & f[i]
+    for h in range(4):
+        for i in range(lo, hi + 1):
+            tmp[i] = x[i] & (not_ymax[i] if h == 0 else (not_ymin[i] if h == 2 else full[i]))
+        _shifted(tmp, h, size, full, tmp, tmp2, lo, hi)
+        for i in range(lo, hi + 1):
+            out[i] |= tmp2[i]
+    for i in range(lo, hi + 1):
+        out[i] &= f[i]
 
 
 @_jit
@@ -378,47 +432,51 @@ def hopeless(masks, full, not_ymax, not_ymin, size, start, goal, eff):
     """:func:`engine.astar.hopeless` over the table's masks as words (``masks[t, word]``)."""
     w = full.size
     free, rest = _free_layers(masks, full, eff)
-    if not _bit(free[0], start):
+    lo = hi = start >> 6
+    if not _bit(free[0], start, lo, hi):
         return True
     ng = np.zeros(w, np.uint64)
     gr = np.zeros(w, np.uint64)
-    sw, sb = start >> 6, _U1 << np.uint64(start & 63)
+    sb = _U1 << np.uint64(start & 63)
     gw, gb = goal >> 6, _U1 << np.uint64(goal & 63)
     if start == goal:
-        gr[sw] = sb
+        gr[lo] = sb
     else:
-        ng[sw] = sb
-    e_ng = np.empty(w, np.uint64)
-    e_gr = np.empty(w, np.uint64)
-    tmp = np.empty(w, np.uint64)
+        ng[lo] = sb
+    e_ng = np.zeros(w, np.uint64)
+    e_gr = np.zeros(w, np.uint64)
+    tmp = np.zeros(w, np.uint64)
+    tmp2 = np.zeros(w, np.uint64)
+    d = _reach(size)
     for t in range(eff + 1):
-        if _meets(gr, rest[t]):
+        if _meets(gr, rest[t], lo, hi):
             return False
         if t == eff:
             break
-        _spread(ng, size, full, not_ymax, not_ymin, free[t + 1], tmp, e_ng)
-        _spread(gr, size, full, not_ymax, not_ymin, free[t + 1], tmp, e_gr)
-        for i in range(w):
+        lo, hi = max(0, lo - d), min(w - 1, hi + d)
+        _spread(ng, size, full, not_ymax, not_ymin, free[t + 1], tmp, tmp2, e_ng, lo, hi)
+        _spread(gr, size, full, not_ymax, not_ymin, free[t + 1], tmp, tmp2, e_gr, lo, hi)
+        for i in range(lo, hi + 1):
             gr[i] = e_gr[i]
             ng[i] = e_ng[i]
-        gr[gw] |= e_ng[gw] & gb
-        ng[gw] &= ~gb
-        if not (_any(ng) or _any(gr)):
+        if lo <= gw <= hi:
+            gr[gw] |= e_ng[gw] & gb
+            ng[gw] &= ~gb
+        if not (_any(ng, lo, hi) or _any(gr, lo, hi)):
             return True
     return True
 
 
 @_jit
-def _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows):
-    """:func:`engine.astar._swap_rows` into ``rows[0..3]``."""
-    w = full.size
-    for i in range(w):
+def _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows, lo, hi):
+    """:func:`engine.astar._swap_rows` into ``rows[0..3]``, over words lo..hi."""
+    for i in range(lo, hi + 1):
         rows[0, i] = not_ymax[i]
         rows[1, i] = full[i]
         rows[2, i] = not_ymin[i]
         rows[3, i] = full[i]
     base0, base1 = t * n_cells, (t + 1) * n_cells
-    for i in range(w):
+    for i in range(lo, hi + 1):
         m = masks[t + 1, i] & ~masks[t, i] & frontier[i]
         while m != _ZERO:
             b = 0
@@ -436,50 +494,30 @@ def _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, 
 
 
 @_jit
-def _advance(x, k, f, full, size, tmp, out):
+def _advance(x, k, f, full, size, tmp, tmp2, out, lo, hi):
     """One layer of the rotating robots' reachable sets: per heading, wait or turn into it, or
     move forward along it where the swap rows ``k`` allow (:func:`engine.astar.layered`)."""
-    w = full.size
     for h in range(4):
-        for i in range(w):
+        for i in range(lo, hi + 1):
             tmp[i] = x[h, i] & k[h, i]
-        if h == 0:
-            _shl(tmp.copy(), 1, tmp)
-        elif h == 1:
-            _shl(tmp.copy(), size, tmp)
-            for i in range(w):
-                tmp[i] &= full[i]
-        elif h == 2:
-            _shr(tmp.copy(), 1, tmp)
-        else:
-            _shr(tmp.copy(), size, tmp)
+        _shifted(tmp, h, size, full, tmp, tmp2, lo, hi)
         left, right = (h + 1) & 3, (h - 1) & 3
-        for i in range(w):
-            out[h, i] = (x[h, i] | x[left, i] | x[right, i] | tmp[i]) & f[i]
+        for i in range(lo, hi + 1):
+            out[h, i] = (x[h, i] | x[left, i] | x[right, i] | tmp2[i]) & f[i]
 
 
 @_jit
-def _advance_four(x, k, f, full, size, tmp, out):
+def _advance_four(x, k, f, full, size, tmp, tmp2, out, lo, hi):
     """One layer of a 4-connected robot's reachable set (:func:`engine.astar._layered_four`)."""
-    w = full.size
-    for i in range(w):
+    for i in range(lo, hi + 1):
         out[i] = x[i]
     for h in range(4):
-        for i in range(w):
+        for i in range(lo, hi + 1):
             tmp[i] = x[i] & k[h, i]
-        if h == 0:
-            _shl(tmp.copy(), 1, tmp)
-        elif h == 1:
-            _shl(tmp.copy(), size, tmp)
-            for i in range(w):
-                tmp[i] &= full[i]
-        elif h == 2:
-            _shr(tmp.copy(), 1, tmp)
-        else:
-            _shr(tmp.copy(), size, tmp)
-        for i in range(w):
-            out[i] |= tmp[i]
-    for i in range(w):
+        _shifted(tmp, h, size, full, tmp, tmp2, lo, hi)
+        for i in range(lo, hi + 1):
+            out[i] |= tmp2[i]
+    for i in range(lo, hi + 1):
         out[i] &= f[i]
 
 
@@ -490,90 +528,91 @@ def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, hea
     length in states (written to ``out_*``) or NO_ROUTE."""
     w = full.size
     free, rest = _free_layers(masks, full, eff)
-    if not _bit(free[0], start):
+    lo = hi = start >> 6
+    if not _bit(free[0], start, lo, hi):
         return NO_ROUTE
     sets = 1 if four else 4
     # layers[t, g * sets + h]: reachable cells at t with heading h, before (g = 0) and after
-    # (g = 1) the goal was reached; 4-connected robots keep one heading (h = 0 here).
-    layers = np.zeros((eff + 1, 2 * sets, w), np.uint64)
-    rows = np.zeros((eff + 1, 4, w), np.uint64)
+    # (g = 1) the goal was reached; 4-connected robots keep one heading (h = 0 here). Only the
+    # words spans[t] of layer t are written.
+    layers = np.empty((eff + 1, 2 * sets, w), np.uint64)
+    spans = np.empty((eff + 1, 2), np.int64)
+    rows = np.empty((eff + 1, 4, w), np.uint64)  # read only where a layer's set has a bit
     cur = np.zeros((2 * sets, w), np.uint64)
     nxt = np.zeros((2 * sets, w), np.uint64)
-    tmp = np.empty(w, np.uint64)
-    frontier = np.empty(w, np.uint64)
+    tmp = np.zeros(w, np.uint64)
+    tmp2 = np.zeros(w, np.uint64)
+    frontier = np.zeros(w, np.uint64)
     gw, gb = goal >> 6, _U1 << np.uint64(goal & 63)
     h0 = 0 if four else heading
-    cur[(sets if start == goal else 0) + h0, start >> 6] = _U1 << np.uint64(start & 63)
+    cur[(sets if start == goal else 0) + h0, lo] = _U1 << np.uint64(start & 63)
+    d = _reach(size)
     for t in range(eff + 1):
-        layers[t] = cur
-        done = False
+        layers[t, :, lo:hi + 1] = cur[:, lo:hi + 1]
+        spans[t, 0], spans[t, 1] = lo, hi
         for h in range(sets):
-            if _meets(cur[sets + h], rest[t]):
-                done = True
-        if done:
-            return _walk_back(layers, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads)
+            if _meets(cur[sets + h], rest[t], lo, hi):
+                return _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads)
         if t == eff:
             break
-        for i in range(w):
+        for i in range(lo, hi + 1):
             v = _ZERO
             for j in range(2 * sets):
                 v |= cur[j, i]
             frontier[i] = v
-        _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows[t])
+        lo, hi = max(0, lo - d), min(w - 1, hi + d)
+        _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows[t], lo, hi)
         f = free[t + 1]
-        if four:
-            _advance_four(cur[0], rows[t], f, full, size, tmp, nxt[0])
-            if _any(cur[1]):
-                _advance_four(cur[1], rows[t], f, full, size, tmp, nxt[1])
-            else:
-                nxt[1, :] = _ZERO
-        else:
-            _advance(cur[0:4], rows[t], f, full, size, tmp, nxt[0:4])
-            if _any_row(cur[4:8]):
-                _advance(cur[4:8], rows[t], f, full, size, tmp, nxt[4:8])
-            else:
-                nxt[4:8, :] = _ZERO
+        reached = False
         for h in range(sets):
-            nxt[sets + h, gw] |= nxt[h, gw] & gb
-            nxt[h, gw] &= ~gb
+            if _any(cur[sets + h], lo, hi):
+                reached = True
+        if four:
+            _advance_four(cur[0], rows[t], f, full, size, tmp, tmp2, nxt[0], lo, hi)
+            if reached:
+                _advance_four(cur[1], rows[t], f, full, size, tmp, tmp2, nxt[1], lo, hi)
+        else:
+            _advance(cur[0:4], rows[t], f, full, size, tmp, tmp2, nxt[0:4], lo, hi)
+            if reached:
+                _advance(cur[4:8], rows[t], f, full, size, tmp, tmp2, nxt[4:8], lo, hi)
+        if not reached:
+            nxt[sets:, lo:hi + 1] = _ZERO
+        if lo <= gw <= hi:
+            for h in range(sets):
+                nxt[sets + h, gw] |= nxt[h, gw] & gb
+                nxt[h, gw] &= ~gb
+        alive = False
         for j in range(2 * sets):
-            for i in range(w):
+            for i in range(lo, hi + 1):
                 cur[j, i] = nxt[j, i]
-        if not _any(frontier_of(cur, frontier)):
+                if nxt[j, i] != _ZERO:
+                    alive = True
+        if not alive:
             break
     return NO_ROUTE
 
 
 @_jit
-def frontier_of(cur, out):
-    """The union of a layer's reachable sets, into ``out``."""
-    for i in range(out.size):
-        v = _ZERO
-        for j in range(cur.shape[0]):
-            v |= cur[j, i]
-        out[i] = v
-    return out
-
-
-@_jit
-def _walk_back(layers, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads):
+def _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads):
     """:func:`engine.astar._walk_back` (and ``_walk_back_four``): from a resting goal-reached
     state of layer ``t`` back to the start, into ``out_*``."""
     sets = 1 if four else 4
-    tmp = np.empty(rest.shape[1], np.uint64)
+    lo, hi = spans[t, 0], spans[t, 1]
+    tmp = np.zeros(rest.shape[1], np.uint64)
     h = 0
     for hh in range(sets):
-        if _meets(layers[t, sets + hh], rest[t]):
+        if _meets(layers[t, sets + hh], rest[t], lo, hi):
             h = hh
             break
-    for i in range(tmp.size):
+    for i in range(lo, hi + 1):
         tmp[i] = layers[t, sets + h, i] & rest[t, i]
-    c = _lowest(tmp)
+    c = _lowest(tmp, lo, hi)
     k = t + 1
     g = 1
     out_cells[t] = c
     out_heads[t] = heading if four else h
     while t > 0:
+        lo, hi = spans[t - 1, 0], spans[t - 1, 1]
         found = False
         pg_first = 1 if c == goal else g
         pg_count = 2 if c == goal else 1
@@ -582,23 +621,23 @@ def _walk_back(layers, rest, rows, fwd, goal, heading, t, four, out_cells, out_h
             pg = pg_first if pi == 0 else 0
             prev = layers[t - 1, pg * sets:(pg + 1) * sets]
             if four:
-                if _bit(prev[0], c):
+                if _bit(prev[0], c, lo, hi):
                     found, ng, nh, ncell = True, pg, 0, c
                 else:
                     for d in range(4):
                         back = fwd[c * 4 + ((d + 2) & 3)]
-                        if back >= 0 and _bit(prev[0], back) and _bit(rows[t - 1, d], back):
+                        if back >= 0 and _bit(prev[0], back, lo, hi) and _bit(rows[t - 1, d], back, 0, rows.shape[2]):
                             found, ng, nh, ncell = True, pg, 0, back
                             break
             else:
                 for j in range(3):
                     ph = h if j == 0 else ((h + 1) & 3 if j == 1 else (h - 1) & 3)
-                    if _bit(prev[ph], c):
+                    if _bit(prev[ph], c, lo, hi):
                         found, ng, nh, ncell = True, pg, ph, c
                         break
                 if not found:
                     back = fwd[c * 4 + ((h + 2) & 3)]
-                    if back >= 0 and _bit(prev[h], back) and _bit(rows[t - 1, h], back):
+                    if back >= 0 and _bit(prev[h], back, lo, hi) and _bit(rows[t - 1, h], back, 0, rows.shape[2]):
                         found, ng, nh, ncell = True, pg, h, back
             if found:
                 break

@@ -105,9 +105,20 @@ def test_compiled_distance_tables_equal_the_breadth_first_search(actions):
             assert got == astar._distances_to(grid, goal)
 
 
+@pytest.mark.parametrize("actions", ["rotate", "4-connected"])
+def test_compiled_point_distances_equal_the_python_search(actions):
+    grid = Grid(resolve("kiva"), actions)
+    ga = astar._arrays(grid)
+    rng = random.Random(2)
+    free = [c for c in range(grid.cells) if c not in grid.blocked]
+    for _ in range(200):
+        a, b, h = rng.choice(free), rng.choice(free), rng.randrange(4)
+        assert kernels.point_distance(ga.fwd, ga.xs, ga.ys, a, h, b, grid.four) == astar._point_distance(grid, a, h, b)
+
+
 def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
     seen = set()
-    for name, four_at in (("astar_phase", 8), ("layered", 12), ("hopeless", None)):
+    for name, four_at in (("astar_phase", 8), ("layered", 12), ("hopeless", None), ("point_distance", 6)):
         real = getattr(kernels, name)
 
         def spy(*args, _real=real, _name=name, _at=four_at):
@@ -118,7 +129,7 @@ def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
     monkeypatch.setattr(astar, "_kernels", kernels)
     assert astar.warm_kernels()
     assert {("astar_phase", False), ("astar_phase", True), ("layered", False), ("layered", True),
-            ("hopeless", None)} <= seen
+            ("hopeless", None), ("point_distance", False), ("point_distance", True)} <= seen
 
 
 def test_a_run_without_the_kernels_is_the_same_run():
