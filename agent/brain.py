@@ -160,7 +160,7 @@ class AgentBrain:
         return m.Trajectory(run=self.run, tick=self.tick, sender=self.id, seq=0, **fields)
 
     def _versions(self) -> list[tuple[int, int]]:
-        return [(a, self.view.trajectories[a].version) for a in self.view.ids]
+        return self.view.versions()
 
     def _pick_up(self) -> int:
         """Switch to carrying at the pickup cell; returns the unobstructed delivery time."""
@@ -241,6 +241,9 @@ class AgentBrain:
 
     def missing(self, versions) -> list[int]:
         """Agents whose trajectory this agent holds in an older version than ``versions``."""
+        mine = self.view.versions()
+        if versions is mine or versions == mine:  # the common case, a sender with the same view
+            return []
         trajs, ghosts = self.view.trajectories, self.view.ghosts
         return [a for a, v in versions
                 if a != self.id and a not in ghosts and (a not in trajs or trajs[a].version < v)]

@@ -337,21 +337,13 @@ def _search_compiled(kernels, grid: Grid, start: int, heading: int, goal: int, t
     occ = kernels.np.frombuffer(table.occ, kernels.np.int32)
     dist = _distance_array(kernels, grid, goal)
     n_cells, four = grid.cells, grid.four
-    masks = None
-    proved = False
-    while True:
-        k = kernels.astar_phase(occ, n_cells, eff, ga.fwd, dist, sid0, h0, goal, four, max_iterations,
-                                PROOF_AFTER, LAYERED_AFTER, proved, sbits, sc.heap, sc.keys, sc.vals,
-                                sc.cells, sc.heads)
-        if k != kernels.ASK_PROOF:
-            break
-        masks = _words(table.masks[: eff + 1], ga.words)
-        if kernels.hopeless(masks, ga.full, ga.not_ymax, ga.not_ymin, grid.height, start, goal, eff):
-            return None
-        proved = True
+    # No proof of hopelessness at PROOF_AFTER pops: it only ever answers "no route", which the
+    # layered search, exact, answers as well; compiled, the layered search costs less than the
+    # proof it would spare (the same answers, 10 % more ticks/s on the warehouse maps).
+    k = kernels.astar_phase(occ, n_cells, eff, ga.fwd, dist, sid0, h0, goal, four, max_iterations, LAYERED_AFTER,
+                            sbits, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
     if k == kernels.GO_LAYERED:
-        if masks is None:
-            masks = _words(table.masks[: eff + 1], ga.words)
+        masks = _words(table.masks[: eff + 1], ga.words)
         k = kernels.layered(masks, occ, ga.fwd, n_cells, ga.full, ga.not_ymax, ga.not_ymin, grid.height,
                             start, heading, goal, eff, four, sc.cells, sc.heads)
     if k < 0:

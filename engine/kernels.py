@@ -1,12 +1,12 @@
 """Compiled kernels of the default mode's space-time search (numba), same answers as the Python.
 
 :mod:`engine.astar` keeps the reference implementation of every search in Python; these are
-line-for-line ports of :func:`~engine.astar.search_fast`'s hot loops (its A* phase, the proof
-of :func:`~engine.astar.hopeless`, the bitset search of :func:`~engine.astar.layered` and the
-walk back of its route, in both action models) and of the reverse breadth-first distance
-tables. They return the same routes, state for state: the A* phase pops unique integer keys,
-so any binary heap pops them in the order :mod:`heapq` does, and the bitsets are the same sets
-held in 64-bit words instead of Python big ints. ``tests/test_kernels.py`` holds them to that.
+line-for-line ports of :func:`~engine.astar.search_fast`'s hot loops (its A* phase, the bitset
+search of :func:`~engine.astar.layered` and the walk back of its route, in both action models),
+of the reverse breadth-first distance tables and of min_time's point-to-point search. They
+return the same routes, state for state: the A* phase pops unique integer keys, so any binary
+heap pops them in the order :mod:`heapq` does, and the bitsets are the same sets held in 64-bit
+words instead of Python big ints. ``tests/test_kernels.py`` holds them to that.
 
 The reference mode's :func:`~engine.astar.search_exact` is not compiled: its open list's ties
 are decided by :mod:`heapq`'s layout, which the reference rows depend on digit for digit.
@@ -58,7 +58,7 @@ def compile_lock():
 
 
 #: Search outcomes other than a route's length in states.
-NO_ROUTE, ASK_PROOF, GO_LAYERED = -1, -2, -3
+NO_ROUTE, GO_LAYERED = -1, -3
 
 _U1 = np.uint64(1)
 _ZERO = np.uint64(0)
@@ -215,11 +215,11 @@ def _offer(heap, n, keys, vals, mask, s, parent, key):
 
 
 @_jit
-def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iterations, proof_after,
-                layered_after, proved, sbits, heap, keys, vals, out_cells, out_heads):
+def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iterations, layered_after, sbits,
+                heap, keys, vals, out_cells, out_heads):
     """:func:`engine.astar.search_fast` from its first pop until it would hand over: a route's
-    length in states (written to ``out_*``), NO_ROUTE, ASK_PROOF (at ``proof_after`` pops, unless
-    ``proved``) or GO_LAYERED (at ``layered_after`` pops)."""
+    length in states (written to ``out_*``), NO_ROUTE, or GO_LAYERED (at ``layered_after`` pops).
+    It skips the Python's proof of hopelessness (see :func:`engine.astar._search_compiled`)."""
     mask = keys.size - 1
     keys[:] = -1
     tt_span = eff + 2
@@ -232,8 +232,6 @@ def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iteratio
         steps += 1
         if steps > max_iterations:
             return NO_ROUTE
-        if steps == proof_after and not proved:
-            return ASK_PROOF
         if steps == layered_after:
             return GO_LAYERED
         key, n = _pop(heap, n)
@@ -410,61 +408,6 @@ def _shifted(x, h, size, full, tmp, out, lo, hi):
         _shr(x, 1, out, lo, hi)
     else:
         _shr(x, size, out, lo, hi)
-
-
-@_jit
-def _spread(x, size, full, not_ymax, not_ymin, f, tmp, tmp2, out, lo, hi):
-    """out = (x | x moved one cell in any direction) & f: the relaxation of :func:`hopeless`."""
-    for i in range(lo, hi + 1):
-        out[i] = x[i]
-    for h in range(4):
-        for i in range(lo, hi + 1):
-            tmp[i] = x[i] & (not_ymax[i] if h == 0 else (not_ymin[i] if h == 2 else full[i]))
-        _shifted(tmp, h, size, full, tmp, tmp2, lo, hi)
-        for i in range(lo, hi + 1):
-            out[i] |= tmp2[i]
-    for i in range(lo, hi + 1):
-        out[i] &= f[i]
-
-
-@_jit
-def hopeless(masks, full, not_ymax, not_ymin, size, start, goal, eff):
-    """:func:`engine.astar.hopeless` over the table's masks as words (``masks[t, word]``)."""
-    w = full.size
-    free, rest = _free_layers(masks, full, eff)
-    lo = hi = start >> 6
-    if not _bit(free[0], start, lo, hi):
-        return True
-    ng = np.zeros(w, np.uint64)
-    gr = np.zeros(w, np.uint64)
-    sb = _U1 << np.uint64(start & 63)
-    gw, gb = goal >> 6, _U1 << np.uint64(goal & 63)
-    if start == goal:
-        gr[lo] = sb
-    else:
-        ng[lo] = sb
-    e_ng = np.zeros(w, np.uint64)
-    e_gr = np.zeros(w, np.uint64)
-    tmp = np.zeros(w, np.uint64)
-    tmp2 = np.zeros(w, np.uint64)
-    d = _reach(size)
-    for t in range(eff + 1):
-        if _meets(gr, rest[t], lo, hi):
-            return False
-        if t == eff:
-            break
-        lo, hi = max(0, lo - d), min(w - 1, hi + d)
-        _spread(ng, size, full, not_ymax, not_ymin, free[t + 1], tmp, tmp2, e_ng, lo, hi)
-        _spread(gr, size, full, not_ymax, not_ymin, free[t + 1], tmp, tmp2, e_gr, lo, hi)
-        for i in range(lo, hi + 1):
-            gr[i] = e_gr[i]
-            ng[i] = e_ng[i]
-        if lo <= gw <= hi:
-            gr[gw] |= e_ng[gw] & gb
-            ng[gw] &= ~gb
-        if not (_any(ng, lo, hi) or _any(gr, lo, hi)):
-            return True
-    return True
 
 
 @_jit

@@ -172,6 +172,11 @@ class TrajectoryView:
         # (index) -> every id that stands there, only where two or more do.
         self.overlap: dict[int, list[int]] = {}
         self.stamp = 0  # changes whenever the table changes (a cache key)
+        # versions(): the list handed out last, each id's place in it, and the ids whose version
+        # changed since (None: agents came or went, build it anew)
+        self._versions: list[tuple[int, int]] = []
+        self._version_at: dict[int, int] = {}
+        self._versions_stale: set[int] | None = None
         # Agents that stopped for good (a crash, a lost link): cells they block forever.
         self.ghosts: dict[int, tuple[int, ...]] = {}
         self._scratch: Table | None = None  # an empty table to lend (:meth:`of_agents`)
@@ -222,9 +227,12 @@ class TrajectoryView:
             raise ValueError(f"trajectory of agent {traj.agent} is longer than the table depth {self.depth}")
         if old is not None:
             self._remove(old.agent, old.cells_from(self.tick))
+            if self._versions_stale is not None:
+                self._versions_stale.add(traj.agent)
         else:
             self.ids.append(traj.agent)
             self.ids.sort()
+            self._versions_stale = None
         self.trajectories[traj.agent] = traj
         self._add(traj.agent, traj.cells_from(self.tick))
         self.stamp += 1
@@ -236,6 +244,7 @@ class TrajectoryView:
             return
         self._remove(aid, old.cells_from(self.tick))
         self.ids.remove(aid)
+        self._versions_stale = None
         self.stamp += 1
 
     def _indices(self, cells) -> list[int]:
@@ -301,6 +310,23 @@ class TrajectoryView:
                     overlap[i] = rest
 
     # ----------------------------------------------------------------- queries
+    def versions(self) -> list[tuple[int, int]]:
+        """(id, version) of every agent's trajectory by ascending id, built once per change of
+        the view: every Turn, Offer and PlanDone carries it (read only)."""
+        stale, trajs = self._versions_stale, self.trajectories
+        if stale is None:
+            self._versions = [(a, trajs[a].version) for a in self.ids]
+            self._version_at = {a: k for k, a in enumerate(self.ids)}
+            self._versions_stale = set()
+        elif stale:
+            # a copy: messages already sent hold the old list
+            listed, at = self._versions.copy(), self._version_at
+            for a in stale:
+                listed[at[a]] = (a, trajs[a].version)
+            self._versions = listed
+            stale.clear()
+        return self._versions
+
     def pose(self, aid: int) -> tuple[int, int]:
         """Current (cell, heading) of an agent."""
         tr = self.trajectories[aid]

@@ -1,6 +1,7 @@
 """The compiled search kernels give the Python search's answers, route for route, on every map
 shape (one word of cells and many; columns shorter and longer than a word), in both action
-models, through every phase (the A* phase, the proof of hopelessness, the layered search)."""
+models, through every phase (the A* phase, the layered search; and the Python's proof of hopelessness,
+which the compiled path leaves to the layered search, gives no other answer)."""
 
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ class Phases:
 
     def __init__(self, monkeypatch) -> None:
         self.seen: dict[str, int] = {}
-        for name in ("astar_phase", "hopeless", "layered"):
+        for name in ("astar_phase", "layered"):
             real = getattr(kernels, name)
 
             def counted(*args, _real=real, _name=name):
@@ -73,13 +74,22 @@ def test_compiled_searches_return_the_python_routes(floor, actions, monkeypatch)
     grid = Grid(FLOORS[floor](), actions)
     rng = random.Random(zlib.crc32(f"{floor} {actions}".encode()))
     phases = Phases(monkeypatch)
+    proofs = [0]  # searches the Python path proved hopeless (the compiled one must find none there)
+    real_hopeless = astar.hopeless
+
+    def hopeless(*args):
+        found = real_hopeless(*args)
+        proofs[0] += found
+        return found
+
+    monkeypatch.setattr(astar, "hopeless", hopeless)
     free = [c for c in range(grid.cells) if c not in grid.blocked]
     depth = 16 if grid.cells < 200 else 30
     outcomes = {"route": 0, "none": 0}
     # searches until every phase and outcome was met often enough (random tables rarely need the
     # layered search), within a bound
     for i in range(3000):
-        if min(outcomes.values()) >= 10 and min(phases.seen.get(k, 0) for k in ("hopeless", "layered")) >= 5:
+        if min(outcomes.values()) >= 10 and phases.seen.get("layered", 0) >= 5 and proofs[0] >= 5:
             break
         table = crowded(grid, depth, rng, rng.randrange(len(free) // 30, len(free) // 3))
         start, goal, heading = rng.choice(free), rng.choice(free), rng.randrange(4)
@@ -92,7 +102,7 @@ def test_compiled_searches_return_the_python_routes(floor, actions, monkeypatch)
         assert compiled == python, f"search {i}: {start}->{goal} heading {heading} horizon {horizon}"
         outcomes["none" if python is None else "route"] += 1
     assert min(outcomes.values()) >= 10, outcomes
-    assert phases.seen.get("hopeless", 0) >= 5 and phases.seen.get("layered", 0) >= 5, phases.seen
+    assert phases.seen.get("layered", 0) >= 5 and proofs[0] >= 5, (phases.seen, proofs)
 
 
 @pytest.mark.parametrize("actions", ["rotate", "4-connected"])
@@ -118,7 +128,7 @@ def test_compiled_point_distances_equal_the_python_search(actions):
 
 def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
     seen = set()
-    for name, four_at in (("astar_phase", 8), ("layered", 12), ("hopeless", None), ("point_distance", 6)):
+    for name, four_at in (("astar_phase", 8), ("layered", 12), ("point_distance", 6)):
         real = getattr(kernels, name)
 
         def spy(*args, _real=real, _name=name, _at=four_at):
@@ -129,7 +139,7 @@ def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
     monkeypatch.setattr(astar, "_kernels", kernels)
     assert astar.warm_kernels()
     assert {("astar_phase", False), ("astar_phase", True), ("layered", False), ("layered", True),
-            ("hopeless", None), ("point_distance", False), ("point_distance", True)} <= seen
+            ("point_distance", False), ("point_distance", True)} <= seen
 
 
 def test_a_run_without_the_kernels_is_the_same_run():

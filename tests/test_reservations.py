@@ -131,3 +131,24 @@ def test_a_lent_table_leaves_the_view_exactly_as_it_was():
     except KeyError:
         pass
     assert (view.occ, view.masks) == before  # put back even then
+
+
+def test_the_versions_list_follows_every_change_and_never_alters_one_handed_out():
+    grid = Grid(8)
+    view = TrajectoryView(grid, 10)
+    rng = random.Random(1)
+    version: dict[int, int] = {}
+    handed: list[tuple[list, list]] = []
+    for _ in range(2000):
+        a, op = rng.randrange(1, 12), rng.random()
+        if op < 0.7:
+            version[a] = version.get(a, 0) + rng.choice([0, 1, 1, 2])
+            view.update(Trajectory.build(grid, a, version[a], 0, rng.choice(grid.spawn_cells), 0, ()))
+        elif op < 0.8:
+            view.remove_agent(a)
+        elif op < 0.85:
+            view.make_ghost(a, (rng.choice(grid.spawn_cells),))
+        listed = view.versions()
+        assert listed == [(x, view.trajectories[x].version) for x in view.ids]
+        handed.append((listed, list(listed)))
+    assert all(got == kept for got, kept in handed)  # a message holding an earlier list keeps it
