@@ -396,7 +396,7 @@ def _free_layers(masks, full, eff):
 
 
 @_jit
-def _shifted(x, h, size, full, tmp, out, lo, hi):
+def _shifted(x, h, size, full, out, lo, hi):
     """out = x moved one cell along heading h (N: +1 bit, E: +size, S: -1, W: -size)."""
     if h == 0:
         _shl(x, 1, out, lo, hi)
@@ -443,7 +443,7 @@ def _advance(x, k, f, full, size, tmp, tmp2, out, lo, hi):
     for h in range(4):
         for i in range(lo, hi + 1):
             tmp[i] = x[h, i] & k[h, i]
-        _shifted(tmp, h, size, full, tmp, tmp2, lo, hi)
+        _shifted(tmp, h, size, full, tmp2, lo, hi)
         left, right = (h + 1) & 3, (h - 1) & 3
         for i in range(lo, hi + 1):
             out[h, i] = (x[h, i] | x[left, i] | x[right, i] | tmp2[i]) & f[i]
@@ -457,7 +457,7 @@ def _advance_four(x, k, f, full, size, tmp, tmp2, out, lo, hi):
     for h in range(4):
         for i in range(lo, hi + 1):
             tmp[i] = x[i] & k[h, i]
-        _shifted(tmp, h, size, full, tmp, tmp2, lo, hi)
+        _shifted(tmp, h, size, full, tmp2, lo, hi)
         for i in range(lo, hi + 1):
             out[i] |= tmp2[i]
     for i in range(lo, hi + 1):
