@@ -160,7 +160,7 @@ def search_fast(
         return None
     if not any(table.masks[: eff + 1]):
         return _descend(grid, start, heading, goal, dist)
-    kernels = _kernels if _kernels is not None else _compiled()
+    kernels = _compiled()
     if kernels and sbits + ((eff + 1) * tt_span).bit_length() < 63:
         return _search_compiled(kernels, grid, start, heading, goal, table, eff, max_iterations, sid0, h0, sbits)
     return _search_python(grid, goal, table, eff, max_iterations, dist, tt_span, sbits, sid0, h0)
@@ -261,6 +261,7 @@ def use_compiled(on: bool) -> None:
 
 
 def _compiled():
+    """engine.kernels if the searches may use it (imported on the first question), else False."""
     global _kernels
     if _kernels is None:
         try:
@@ -360,7 +361,7 @@ def warm_kernels() -> bool:
     small crowded floor in both action models: a process that plans against a clock (an agent
     in a negotiation) calls this before it joins, and a launcher before it starts a fleet, so
     that its agents load the cache instead of each compiling it. Whether kernels are in use."""
-    kernels = _kernels if _kernels is not None else _compiled()
+    kernels = _compiled()
     if not kernels:
         return False
     with kernels.compile_lock():
@@ -752,7 +753,7 @@ def _distance_entry(grid: Grid, goal: int) -> tuple[list[int], np.ndarray | None
     key = (grid.key, goal)
     entry = _DIST_CACHE.get(key)
     if entry is None:
-        kernels = _kernels if _kernels is not None else _compiled()
+        kernels = _compiled()
         if kernels:
             ga = _arrays(grid)
             arr = kernels.distances(ga.back_start, ga.back, goal, grid.cells * 4)
@@ -792,7 +793,7 @@ def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
     entry = _DIST_CACHE.get((grid.key, goal))
     if entry is not None:
         return entry[0][start * 4 + heading]
-    kernels = _kernels if _kernels is not None else _compiled()
+    kernels = _compiled()
     if kernels and grid.cells * 4 < 1 << 21:
         ga = _arrays(grid)
         return int(kernels.point_distance(ga.fwd, ga.xs, ga.ys, start, heading, goal, grid.four))

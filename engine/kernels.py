@@ -541,6 +541,7 @@ def _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells
     state of layer ``t`` back to the start, into ``out_*``."""
     sets = 1 if four else 4
     lo, hi = spans[t, 0], spans[t, 1]
+    top = rows.shape[2] - 1  # a swap row is read only at a bit its layer's set holds
     tmp = np.zeros(rest.shape[1], np.uint64)
     h = 0
     for hh in range(sets):
@@ -569,7 +570,7 @@ def _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells
                 else:
                     for d in range(4):
                         back = fwd[c * 4 + ((d + 2) & 3)]
-                        if back >= 0 and _bit(prev[0], back, lo, hi) and _bit(rows[t - 1, d], back, 0, rows.shape[2]):
+                        if back >= 0 and _bit(prev[0], back, lo, hi) and _bit(rows[t - 1, d], back, 0, top):
                             found, ng, nh, ncell = True, pg, 0, back
                             break
             else:
@@ -580,7 +581,7 @@ def _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells
                         break
                 if not found:
                     back = fwd[c * 4 + ((h + 2) & 3)]
-                    if back >= 0 and _bit(prev[h], back, lo, hi) and _bit(rows[t - 1, h], back, 0, rows.shape[2]):
+                    if back >= 0 and _bit(prev[h], back, lo, hi) and _bit(rows[t - 1, h], back, 0, top):
                         found, ng, nh, ncell = True, pg, h, back
             if found:
                 break
