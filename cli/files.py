@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import stat
+import tempfile
 
 #: The largest input file read (a map of 1000 x 1000 cells is about 1 MB).
 MAX_BYTES = 4 * 1024 * 1024
@@ -38,16 +39,21 @@ def read_text(path: str | os.PathLike, what: str, limit: int = MAX_BYTES) -> str
 def check_writable(path: str | os.PathLike, what: str) -> None:
     """Raise InputFileError unless ``path`` can be written (checked before a run, so that a long
     run never fails at its end for want of a place to put its result)."""
-    existed = os.path.exists(path)
-    if existed and not os.path.isfile(path):  # a pipe or device could block the run forever
-        raise InputFileError(f"cannot write {what} {path}: it is not a regular file")
     try:
-        with open(path, "a", encoding="utf-8"):
-            pass
+        if os.path.exists(path):
+            if not os.path.isfile(path):  # a pipe or device could block the run forever
+                raise InputFileError(f"cannot write {what} {path}: it is not a regular file")
+            with open(path, "a", encoding="utf-8"):  # appends nothing
+                pass
+        else:
+            # a scratch file beside it, never the path itself: a file that appeared and vanished
+            # again would mislead whoever watches for it (a supervisor, a test waiting for a journal)
+            fd, scratch = tempfile.mkstemp(dir=os.path.dirname(os.fspath(path)) or ".",
+                                           prefix=".karma-write-check-")
+            os.close(fd)
+            os.unlink(scratch)
     except OSError as exc:
         raise InputFileError(f"cannot write {what} {path}: {exc.strerror or exc}") from None
-    if not existed:
-        os.unlink(path)
 
 
 def map_spec(value: str, base: str | os.PathLike | None = None) -> str:

@@ -88,3 +88,25 @@ def test_bad_scenario_files(tmp_path, text, message):
     f.write_text(text)
     proc = cli("--scenario", str(f))
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_checking_an_output_path_never_creates_it(tmp_path, monkeypatch):
+    """The check that a result can be written leaves nothing at the path, not even for a moment
+    (a watcher of a journal saw it appear, vanish and come back)."""
+    import os
+
+    from cli import files
+    from cli.files import InputFileError, check_writable
+
+    made, real_os_open, real_open = [], os.open, open
+    monkeypatch.setattr(files.os, "open", lambda p, *a, **k: made.append(os.fspath(p)) or real_os_open(p, *a, **k))
+    monkeypatch.setattr(files, "open", lambda p, *a, **k: made.append(os.fspath(p)) or real_open(p, *a, **k),
+                        raising=False)
+    target = tmp_path / "journal.jsonl"
+    check_writable(target, "the journal")
+    assert str(target) not in made and list(tmp_path.iterdir()) == []
+    target.write_text("kept\n")
+    check_writable(target, "the journal")
+    assert target.read_text() == "kept\n"
+    with pytest.raises(InputFileError, match="cannot write the journal /no/such/dir/j.jsonl"):
+        check_writable("/no/such/dir/j.jsonl", "the journal")
