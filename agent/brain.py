@@ -65,7 +65,8 @@ class AgentBrain:
         # In reference mode the simulator hands every brain the one shared generator.
         self.streams = streams if streams is not None else make_streams(config.streams, config.seed)
         self.planner = Planner(self.grid, config.planning_horizon, config.max_iterations,
-                               exact=config.exact_planner, wide_parking=config.make_way)
+                               exact=config.exact_planner, wide_parking=config.make_way,
+                               strict_swaps=config.strict_swaps)
         self.rules = Rules.of(config)
         self.order = STEP_ORDERS[config.step_order]
         self.status = Status.IDLE

@@ -75,6 +75,7 @@ def search_exact(
                   start, heading, 0, start == goal, None)]
     visited = set()
     last_busy: dict[int, int] = {}
+    bans = table.bans or ()
     steps = 0
     while open_list:
         steps += 1
@@ -113,7 +114,7 @@ def search_exact(
         nc = fwd[c * 4 + hd]
         if nc >= 0 and occ[nbase + nc] == -1:
             a = occ[base + nc]
-            if a == -1 or a != occ[nbase + c]:
+            if (a == -1 or a != occ[nbase + c]) and not (bans and ((base + c) << 2 | hd) in bans):
                 hn = 0 if gr else abs(xs[nc] - gx) + abs(ys[nc] - gy)
                 push(open_list, ((nt + hn) * 4096 + nt, _NAN + 0.0, nc, hd, nt,
                                  gr or nc == goal, entry))
@@ -181,6 +182,7 @@ def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations
     # state needs neither a closed set nor a second occupancy check.
     parent = {sid0: -1}
     last_busy: dict[int, int] = {}
+    bans = table.bans or ()
     push, pop = heapq.heappush, heapq.heappop
     steps = 0
     while open_list:
@@ -234,7 +236,7 @@ def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations
             ni = nq - c + nc
             if occ[ni] == -1:
                 a = occ[q - c + nc]
-                if a == -1 or a != occ[nq]:
+                if (a == -1 or a != occ[nq]) and not (bans and (q << 2 | hd) in bans):
                     if gr or nc == goal:
                         s = (ni << 3) | (hd << 1) | 1
                         f = nt
@@ -322,6 +324,7 @@ class _Scratch:
         self.vals = np.empty(self.keys.size, np.int64)
         self.cells = np.empty(depth + 1, np.int32)
         self.heads = np.empty(depth + 1, np.int32)
+        self.no_bans = np.empty(0, np.int64)  # what a table without bans hands the kernels
 
 
 _SCRATCH: list[_Scratch] = []
@@ -341,12 +344,13 @@ def _search_compiled(kernels, grid: Grid, start: int, heading: int, goal: int, t
     # No proof of hopelessness at PROOF_AFTER pops: it only ever answers "no route", which the
     # layered search, exact, answers as well; compiled, the layered search costs less than the
     # proof it would spare (the same answers, 10 % more ticks/s on the warehouse maps).
+    bans = kernels.np.array(sorted(table.bans), kernels.np.int64) if table.bans else sc.no_bans
     k = kernels.astar_phase(occ, n_cells, eff, ga.fwd, dist, sid0, h0, goal, four, max_iterations, LAYERED_AFTER,
-                            sbits, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
+                            sbits, bans, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
     if k == kernels.GO_LAYERED:
         masks = _words(table.masks[: eff + 1], ga.words)
         k = kernels.layered(masks, occ, ga.fwd, n_cells, ga.full, ga.not_ymax, ga.not_ymin, grid.height,
-                            start, heading, goal, eff, four, sc.cells, sc.heads)
+                            start, heading, goal, eff, four, bans, sc.cells, sc.heads)
     if k < 0:
         return None
     return grid.route(sc.cells[:k].tolist(), sc.heads[:k].tolist())
@@ -402,6 +406,7 @@ def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: 
     open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
     parent = {sid0: -1}
     last_busy: dict[int, int] = {}
+    bans = table.bans or ()
     push, pop = heapq.heappush, heapq.heappop
     steps = 0
     while open_list:
@@ -447,6 +452,8 @@ def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: 
             a = occ[q - c + nc]
             if a != -1 and a == here_next:
                 continue  # a swap with the robot coming the other way
+            if bans and (q << 2 | m) in bans:
+                continue
             if gr or nc == goal:
                 s, f = (ni << 3) | hbits | 1, nt
             else:
@@ -549,11 +556,15 @@ def _swap_rows(grid: Grid, table: Table, t: int, frontier: int) -> tuple[int, in
     full, not_ymax, not_ymin = _consts(grid)
     masks, occ, n = table.masks, table.occ, grid.cells
     m = masks[t + 1] & ~masks[t] & frontier
-    if not m:
+    blk = [0, 0, 0, 0]
+    if table.bans:
+        for code in table.bans:
+            if code // (4 * n) == t:
+                blk[code & 3] |= 1 << ((code >> 2) - t * n)
+    if not m and not table.bans:
         return not_ymax, full, not_ymin, full
     nbrs = _neighbours(grid)
     base0, base1 = t * n, (t + 1) * n
-    blk = [0, 0, 0, 0]
     while m:
         low = m & -m
         c = low.bit_length() - 1

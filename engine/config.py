@@ -49,12 +49,15 @@ FIELD_HELP = {
                "down, left or right, or wait, no rotation: MovingAI's and POGEMA's)",
     "make_way": "true: idle robots make way for everyone (token passing too) and look for a parking cell "
                 "beyond ±2 when none is free nearer (a fix of starvation at high density; not the paper's)",
+    "strict_swaps": "true: an alternative bid against a planner's path never swaps with it, also where that path "
+                    "shares a cell with a third robot (the paper's swap test misses those, and a bidder can then "
+                    "offer the same conflicting route until the negotiation's round cap; not the paper's)",
 }
 
 #: Settings added after the paper's; each appears in :meth:`SimConfig.to_dict` only when it is
 #: not its default, so that the paper's configurations, their digests and caches stay as they were.
 _LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery", "actions": "rotate",
-          "delay_credit": 0.0}
+          "delay_credit": 0.0, "strict_swaps": False}
 
 
 @dataclass(frozen=True)
@@ -120,6 +123,7 @@ class SimConfig:
     alpha: float = 0.2
     stuck_after: int = 100
     make_way: bool = False
+    strict_swaps: bool = False
     tasks: TaskModel = "delivery"
     actions: ActionModel = "rotate"
     delay_credit: float = 0.0
@@ -176,6 +180,7 @@ class SimConfig:
              "4-connected moves need the fast planner (the exact planner and reference streams reproduce the "
              "paper's rotating robots)")
         need(isinstance(self.make_way, bool), f"make_way must be true or false, got {self.make_way!r}")
+        need(isinstance(self.strict_swaps, bool), f"strict_swaps must be true or false, got {self.strict_swaps!r}")
         need(1 <= self.stuck_after <= 1_000_000, f"stuck_after must be between 1 and 1000000, got {self.stuck_after}")
 
     @property

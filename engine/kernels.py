@@ -215,8 +215,19 @@ def _offer(heap, n, keys, vals, mask, s, parent, key):
 
 
 @_jit
+def _banned(bans, code):
+    """Whether a forward move's code is among the table's bans (a handful at most, sorted)."""
+    for b in bans:
+        if b == code:
+            return True
+        if b > code:
+            return False
+    return False
+
+
+@_jit
 def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iterations, layered_after, sbits,
-                heap, keys, vals, out_cells, out_heads):
+                bans, heap, keys, vals, out_cells, out_heads):
     """:func:`engine.astar.search_fast` from its first pop until it would hand over: a route's
     length in states (written to ``out_*``), NO_ROUTE, or GO_LAYERED (at ``layered_after`` pops).
     It skips the Python's proof of hopelessness (see :func:`engine.astar._search_compiled`)."""
@@ -267,6 +278,8 @@ def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iteratio
                 a = occ[q - c + nc]
                 if a != -1 and a == here_next:
                     continue
+                if bans.size and _banned(bans, (q << 2) | m):
+                    continue
                 if gr or nc == goal:
                     s, f = (ni << 3) | hbits | 1, nt
                 else:
@@ -292,7 +305,7 @@ def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iteratio
             ni = nq - c + nc
             if occ[ni] == -1:
                 a = occ[q - c + nc]
-                if a == -1 or a != occ[nq]:
+                if (a == -1 or a != occ[nq]) and not (bans.size and _banned(bans, (q << 2) | hd)):
                     if gr or nc == goal:
                         s = (ni << 3) | (hd << 1) | 1
                         f = nt
@@ -411,13 +424,17 @@ def _shifted(x, h, size, full, out, lo, hi):
 
 
 @_jit
-def _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows, lo, hi):
+def _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, bans, rows, lo, hi):
     """:func:`engine.astar._swap_rows` into ``rows[0..3]``, over words lo..hi."""
     for i in range(lo, hi + 1):
         rows[0, i] = not_ymax[i]
         rows[1, i] = full[i]
         rows[2, i] = not_ymin[i]
         rows[3, i] = full[i]
+    for b in bans:
+        if b // (4 * n_cells) == t:
+            c = (b >> 2) - t * n_cells
+            rows[b & 3, c >> 6] &= ~(_U1 << np.uint64(c & 63))
     base0, base1 = t * n_cells, (t + 1) * n_cells
     for i in range(lo, hi + 1):
         m = masks[t + 1, i] & ~masks[t, i] & frontier[i]
@@ -465,7 +482,7 @@ def _advance_four(x, k, f, full, size, tmp, tmp2, out, lo, hi):
 
 
 @_jit
-def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, heading, goal, eff, four,
+def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, heading, goal, eff, four, bans,
             out_cells, out_heads):
     """:func:`engine.astar.layered` (and its 4-connected form) with its walk back: the route's
     length in states (written to ``out_*``) or NO_ROUTE."""
@@ -504,7 +521,7 @@ def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, hea
                 v |= cur[j, i]
             frontier[i] = v
         lo, hi = max(0, lo - d), min(w - 1, hi + d)
-        _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, rows[t], lo, hi)
+        _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, bans, rows[t], lo, hi)
         f = free[t + 1]
         reached = False
         for h in range(sets):

@@ -41,8 +41,11 @@ class Planner:
     """A robot's own A* with its call counter (the paper's "A* calls")."""
 
     def __init__(self, grid: Grid, horizon: int, max_iterations: int, exact: bool,
-                 wide_parking: bool = False) -> None:
+                 wide_parking: bool = False, strict_swaps: bool = False) -> None:
         self.grid = grid
+        # a path avoided in a table written into free cells only also bans the swaps with it
+        # that the swap rule misses there (see Table.forbid_swaps; the paper's leaves them open)
+        self.strict_swaps = strict_swaps
         # parking ranges tried in turn: the paper's ±2, and with make_way wider rings after it
         self.reaches = (2, 4, 8) if wide_parking else (2,)
         # with make_way, a robot that finds no route to a goal beyond half the horizon tries the
@@ -167,11 +170,17 @@ class Planner:
         if current == 0 and goal is not None:
             current = min_time(self.grid, cell, heading, goal)
         with view.excluding((me, *without)) as table:
-            table.write_path(avoid_cells, me, only_free=True)
+            self._avoid(table, avoid_cells, me)
             alt = self.astar(cell, heading, goal, table) if goal is not None else self.parking(table, cell, heading)
         if alt is None:
             return INF, None
         return len(alt) - current, alt
+
+    def _avoid(self, table: Table, cells, me: int) -> None:
+        """Write a path to avoid into the free cells of ``table`` under ``me``'s id (§10.2)."""
+        table.write_path(cells, me, only_free=True)
+        if self.strict_swaps:
+            table.forbid_swaps(self.grid, cells)
 
     def own_cost(self, view: TrajectoryView, me: int, goal: int, other: int, route_len: int) -> int:
         """Δ_i: what avoiding ``other``'s current path (around everyone) costs the planner."""
@@ -181,6 +190,6 @@ class Planner:
             alt = self.around_everyone(view, me, goal)
         else:
             with view.excluding((me,)) as table:
-                table.write_path(view.cells_now(other), me, only_free=True)
+                self._avoid(table, view.cells_now(other), me)
                 alt = self.astar(*view.pose(me), goal, table)
         return INF if alt is None else len(alt) - route_len

@@ -74,7 +74,7 @@ class Table:
     a bitmask of the occupied cells (bit ``cell``), which lets A* prove a search hopeless in a
     few big-int ops."""
 
-    __slots__ = ("occ", "masks", "n_cells", "depth", "log")
+    __slots__ = ("occ", "masks", "n_cells", "depth", "log", "bans")
 
     def __init__(self, occ: array, masks: list[int], n_cells: int) -> None:
         self.occ = occ
@@ -83,6 +83,9 @@ class Table:
         self.depth = len(masks) - 1
         #: the paths written into a borrowed table (see :meth:`TrajectoryView.excluding`), to undo
         self.log: list[tuple] | None = None
+        #: forward moves forbidden beyond the swap rule (:meth:`forbid_swaps`), each coded
+        #: ``(t * n_cells + cell) * 4 + direction``; None for none (every table but a few)
+        self.bans: set[int] | None = None
 
     @staticmethod
     def empty(n_cells: int, depth: int) -> Table:
@@ -124,6 +127,27 @@ class Table:
                 bit = 1 << c
                 for t in range(last, depth + 1):
                     masks[t] |= bit
+
+
+    def forbid_swaps(self, grid: Grid, cells) -> None:
+        """Forbid every swap with a path written into free cells only (call it after writing).
+
+        The swap rule (MODEL.md §7) sees a swap with a path only where both of its states hold
+        the same id; where the path shares a (t, cell) with a third robot, that state shows the
+        third robot's id and the swap slips through. A robot bidding an alternative that avoids
+        the planner's path could then bid one that swaps with it, which conflict detection (exact
+        about overlaps) rejects, round after round, until the negotiation's cap (the reference
+        code's behaviour; on large crowded maps most negotiation rounds). Those moves are banned
+        here explicitly."""
+        occ, n, fwd = self.occ, self.n_cells, grid.fwd
+        for t in range(1, min(len(cells) - 1, self.depth) + 1):
+            p0, p1 = cells[t - 1], cells[t]
+            if p0 == p1 or occ[(t - 1) * n + p0] == occ[t * n + p1]:
+                continue  # no move, or one the swap rule already sees
+            d = next(d for d in range(4) if fwd[p1 * 4 + d] == p0)
+            if self.bans is None:
+                self.bans = set()
+            self.bans.add(((t - 1) * n + p1) * 4 + d)
 
 
 def _clear_path(occ: array, masks: list[int], n: int, depth: int, cells, aid: int) -> None:
@@ -415,7 +439,7 @@ class TrajectoryView:
             for cells, aid in table.log:
                 _unwrite(occ, n, depth, cells, aid)
             table.masks[:] = [0] * len(table.masks)
-            table.log = None
+            table.log = table.bans = None
             self._scratch = table
 
     def table_of(self, agents: list[int]) -> Table:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import heapq
+import random
 
 from engine.grid import Grid
 from engine.reservations import Table
@@ -21,6 +22,20 @@ def table_from(grid: Grid, layers: list[dict[tuple[int, int], int]]) -> Table:
     return table
 
 
+def banned(grid: Grid, table: Table, t: int, cell: int, to: int) -> bool:
+    """Whether the table bans the move from ``cell`` at t to ``to`` at t + 1 (Table.forbid_swaps)."""
+    d = next(d for d in range(4) if grid.fwd[cell * 4 + d] == to)
+    return bool(table.bans) and ((t * grid.cells + cell) * 4 + d) in table.bans
+
+
+def swaps_with(grid: Grid, start: int, heading: int, route, path) -> bool:
+    """Whether a route swaps cells with ``path`` (both from t = 0, the path held at its end)."""
+    cells = grid.replay(start, heading, route)[0]
+    at = lambda t: path[min(t, len(path) - 1)]  # noqa: E731
+    return any(cells[t] != cells[t - 1] and cells[t - 1] == at(t) and cells[t] == at(t - 1)
+               for t in range(1, len(cells)))
+
+
 def assert_valid_route(grid: Grid, table: Table, start: int, heading: int, goal: int, route, horizon: int):
     """A search's answer obeys the model: its action codes, free cells, no swap, a safe rest, the goal on the
     way; a 4-connected robot never turns."""
@@ -34,6 +49,8 @@ def assert_valid_route(grid: Grid, table: Table, start: int, heading: int, goal:
         assert grid.manhattan(cells[t], cells[t - 1]) <= 1
         a, b = table.occ[(t - 1) * n + cells[t]], table.occ[t * n + cells[t - 1]]
         assert not (cells[t] != cells[t - 1] and a != -1 and a == b), "swap"
+        if cells[t] != cells[t - 1]:
+            assert not banned(grid, table, t - 1, cells[t - 1], cells[t]), "a banned move"
     eff = min(horizon, table.depth)
     assert all(table.occ[t * n + cells[-1]] == -1 for t in range(len(cells) - 1, eff + 1)), "unsafe rest"
     assert goal in cells
@@ -68,7 +85,7 @@ def exhaustive_length(grid: Grid, start: int, heading: int, goal: int, table: Ta
                 nc = grid.fwd[c * 4 + d]
                 if nc >= 0 and free(t + 1, nc):
                     a, b = occ[t * n + nc], occ[(t + 1) * n + c]
-                    if not (a != -1 and a == b):
+                    if not (a != -1 and a == b) and not banned(grid, table, t, c, nc):
                         nxt.add((nc, h, gr or nc == goal))
         layer = nxt
     return None
@@ -132,3 +149,34 @@ def literal_reference_astar(grid: Grid, start: int, heading: int, goal: int, tab
                 heapq.heappush(open_list, (nt + hn, _State(nx, ny, s.th, nt, s.gr or (nx, ny) == (gx, gy)),
                                            new_path))
     return None
+
+
+def random_table(rng: random.Random, grid: Grid, depth: int, walkers: int):
+    """A table of random walkers (diagonal steps too; the first walker at a (t, cell) keeps it)."""
+    layers = [dict() for _ in range(depth + 1)]
+    for aid in range(1, walkers + 1):
+        x, y = rng.randrange(grid.size), rng.randrange(grid.size)
+        for t in range(depth + 1):
+            if rng.random() < 0.4:
+                nx, ny = x + rng.choice((-1, 0, 1)), y + rng.choice((-1, 0, 1))
+                if grid.in_bounds(nx, ny):
+                    x, y = nx, ny
+            layers[t].setdefault((x, y), aid)
+    return table_from(grid, layers)
+
+
+def avoiding_case(seed: int, size: int, depth: int, walkers: int, actions: str, strict: bool):
+    """A crowded case with one more path written into the free cells only, as a bidder writes the
+    planner's path it must avoid (MODEL.md §10.2), its missed swaps banned if ``strict``."""
+    rng = random.Random(seed)
+    grid = Grid(size, actions)
+    table = random_table(rng, grid, depth, walkers)
+    path = [rng.randrange(grid.cells)]
+    for _ in range(depth):
+        c = path[-1]
+        path.append(rng.choice([c, *(n for n in grid.fwd[c * 4:c * 4 + 4] if n >= 0)]))
+    table.write_path(path, 99, only_free=True)
+    if strict:
+        table.forbid_swaps(grid, path)
+    start, goal = rng.randrange(grid.cells), rng.randrange(grid.cells)
+    return grid, table, path, start, rng.randrange(4), goal, depth

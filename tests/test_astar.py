@@ -5,26 +5,20 @@ from __future__ import annotations
 import random
 
 import pytest
-from helpers import assert_valid_route, exhaustive_length, literal_reference_astar, table_from
+from helpers import (
+    assert_valid_route,
+    avoiding_case,
+    exhaustive_length,
+    literal_reference_astar,
+    random_table,
+    swaps_with,
+    table_from,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from engine.astar import hopeless, min_time, search_exact, search_fast
 from engine.grid import Grid
-
-
-def random_table(rng: random.Random, grid: Grid, depth: int, walkers: int):
-    layers = [dict() for _ in range(depth + 1)]
-    for aid in range(1, walkers + 1):
-        x, y = rng.randrange(grid.size), rng.randrange(grid.size)
-        for t in range(depth + 1):
-            if rng.random() < 0.4:
-                nx, ny = x + rng.choice((-1, 0, 1)), y + rng.choice((-1, 0, 1))
-                if grid.in_bounds(nx, ny):
-                    x, y = nx, ny
-            layers[t].setdefault((x, y), aid)
-    return table_from(grid, layers)
-
 
 instances = st.builds(
     lambda seed, size, depth, walkers: (seed, size, depth, walkers),
@@ -147,3 +141,31 @@ def test_min_time_without_a_table_is_the_tables_number(floor, model):
         without = min_time(grid, a, h, b)
         assert (grid.key, b) not in astar._DIST_CACHE  # the question built no table
         assert without == astar.distances_to_goal(grid, b)[a * 4 + h] == min_time(grid, a, h, b)
+
+
+@pytest.mark.parametrize("actions", ["rotate", "4-connected"])
+def test_strict_swaps_bar_the_swaps_the_papers_table_lets_through(actions):
+    """Where the avoided path shares a cell with a third robot, the swap rule misses swaps with it:
+    searches on such tables do swap with it. With the bans, the same searches never do, and stay
+    optimal (against the exhaustive search, which honours the bans) and valid."""
+    rng = random.Random(5)
+    holes = cases = 0
+    while holes < 8 and cases < 20000:
+        cases += 1
+        args = (rng.randrange(10**9), rng.choice([4, 5, 6]), rng.randrange(6, 16), rng.randrange(3, 9), actions)
+        grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=False)
+        route = search_fast(grid, start, heading, goal, table, horizon)
+        hole = route is not None and swaps_with(grid, start, heading, route, path)
+        if not hole and cases % 20:
+            continue  # every hole, and every 20th case besides, is checked strictly
+        holes += hole
+        grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=True)
+        want = exhaustive_length(grid, start, heading, goal, table, horizon)
+        for search in [search_fast] + ([] if grid.four else [search_exact]):
+            got = search(grid, start, heading, goal, table, horizon)
+            assert (got is None) == (want is None)
+            if got is not None:
+                assert len(got) == want
+                assert_valid_route(grid, table, start, heading, goal, got, horizon)
+                assert not swaps_with(grid, start, heading, got, path)
+    assert holes >= 8, f"{holes} holes in {cases} cases"

@@ -40,7 +40,8 @@ FLOORS = {
 
 
 def crowded(grid: Grid, depth: int, rng: random.Random, robots: int) -> Table:
-    """A table of random walks (some written over others, as the negotiation does)."""
+    """A table of random walks (some written over others, as the negotiation does; some into
+    free cells only, their missed swaps banned or not, as a bidder writes the planner's path)."""
     table = Table.empty(grid.cells, depth)
     free = [c for c in range(grid.cells) if c not in grid.blocked]
     for aid in range(robots):
@@ -48,7 +49,10 @@ def crowded(grid: Grid, depth: int, rng: random.Random, robots: int) -> Table:
         for _ in range(rng.randrange(depth + 2)):
             c = path[-1]
             path.append(rng.choice([c, *(n for n in grid.fwd[c * 4:c * 4 + 4] if n >= 0)]))
-        table.write_path(path, aid, only_free=rng.random() < 0.5)
+        only_free = rng.random() < 0.5
+        table.write_path(path, aid, only_free=only_free)
+        if only_free and rng.random() < 0.3:
+            table.forbid_swaps(grid, path)
     return table
 
 
@@ -103,6 +107,37 @@ def test_compiled_searches_return_the_python_routes(floor, actions, monkeypatch)
         outcomes["none" if python is None else "route"] += 1
     assert min(outcomes.values()) >= 10, outcomes
     assert phases.seen.get("layered", 0) >= 5 and proofs[0] >= 5, (phases.seen, proofs)
+
+
+@pytest.mark.parametrize("layered_after", [astar.LAYERED_AFTER, 1])
+@pytest.mark.parametrize("actions", ["rotate", "4-connected"])
+def test_compiled_searches_honour_the_bans_of_strict_swaps(actions, layered_after, monkeypatch):
+    """On the tables where the swap rule misses a swap with the avoided path (found by searching
+    without bans), both compiled phases (the layered search alone at layered_after 1) give the
+    Python's route with the bans, and it never swaps with that path."""
+    from helpers import avoiding_case, swaps_with
+
+    monkeypatch.setattr(astar, "_kernels", kernels)
+    monkeypatch.setattr(astar, "LAYERED_AFTER", layered_after)
+    rng = random.Random(11)
+    holes = 0
+    for _ in range(20000):
+        args = (rng.randrange(10**9), rng.choice([5, 6, 8]), rng.randrange(8, 16), rng.randrange(3, 9), actions)
+        grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=False)
+        route = astar.search_fast(grid, start, heading, goal, table, horizon)
+        if route is None or not swaps_with(grid, start, heading, route, path):
+            continue
+        holes += 1
+        grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=True)
+        compiled = astar.search_fast(grid, start, heading, goal, table, horizon)
+        astar.use_compiled(False)
+        python = astar.search_fast(grid, start, heading, goal, table, horizon)
+        astar.use_compiled(True)
+        assert compiled == python
+        assert compiled is None or not swaps_with(grid, start, heading, compiled, path)
+        if holes == 8:
+            break
+    assert holes == 8
 
 
 @pytest.mark.parametrize("actions", ["rotate", "4-connected"])

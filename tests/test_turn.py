@@ -135,3 +135,29 @@ def test_with_make_way_a_robot_that_cannot_reach_a_far_goal_drives_half_the_hori
     assert turn(far, make_way=False) in near_start  # the paper's robot parks within ±2
     assert turn(far, make_way=True) == grid.cell(10, 1)  # half the horizon (20) of its 13 moves
     assert turn(near, make_way=True) in near_start  # a goal within half the horizon: it steps aside
+
+
+@pytest.mark.parametrize("strict", [False, True])
+def test_with_strict_swaps_a_bid_never_swaps_with_the_planners_path_where_a_third_robot_shares_it(strict):
+    """Planner 1 drives east along y = 1 through (3, 1) at t = 2, where robot 3 arrives from the
+    north at t = 2 too; partner 2 comes west along the same row. In the partner's table the
+    planner's state at (3, 1) shows robot 3's id, so the paper's swap rule misses the swap of
+    t = 1 -> 2 and the partner bids its own head-on route again (Δ_j = 0), which conflict
+    detection rejects. With strict swaps the bid goes round it."""
+    from helpers import swaps_with
+
+    from engine.turn import bid_for
+
+    grid = Grid(7)
+    view = TrajectoryView(grid, 20)
+    view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(1, 1), 1, ()))
+    view.update(Trajectory.build(grid, 2, 1, 0, grid.cell(4, 1), 3, (F, F, F, F)))
+    view.update(Trajectory.build(grid, 3, 1, 0, grid.cell(3, 2), 2, (W, F)))
+    pi = (F, F, F, F)
+    planner = Planner(grid, 20, 100_000, exact=False, strict_swaps=strict)
+    bid = bid_for(view, planner, 2, grid.cell(0, 1), 1, pi, False, 20.0)
+    path = grid.replay(grid.cell(1, 1), 1, pi)[0]
+    assert bid.alternative is not None
+    assert swaps_with(grid, grid.cell(4, 1), 3, bid.alternative, path) is not strict
+    assert (bid.delta_j > 0) is strict
+    assert view.conflicting_agents(1, path) == [2, 3]
