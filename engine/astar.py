@@ -149,8 +149,8 @@ def search_fast(
     if depth < 0:
         return None
     eff = min(horizon, depth)
-    dist = _distance_table(grid, goal)
-    h0 = dist[start * 4 + heading]
+    dist = _distance_entry(grid, goal)
+    h0 = int(dist[start * 4 + heading])
     if h0 > eff:
         return None
     tt_span = eff + 2
@@ -164,7 +164,7 @@ def search_fast(
     kernels = _compiled()
     if kernels and sbits + ((eff + 1) * tt_span).bit_length() < 63:
         return _search_compiled(kernels, grid, start, heading, goal, table, eff, max_iterations, sid0, h0, sbits)
-    return _search_python(grid, goal, table, eff, max_iterations, dist, tt_span, sbits, sid0, h0)
+    return _search_python(grid, goal, table, eff, max_iterations, _distance_list(grid, goal), tt_span, sbits, sid0, h0)
 
 
 def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
@@ -750,48 +750,55 @@ def _neighbours(grid: Grid) -> list[tuple[tuple[int, int], ...]]:
     return nb
 
 
-#: Distance tables by (floor, goal cell), least recently used first; bounded in entries so
-#: that a map with thousands of stations does not hold a table for each one.
-_DIST_CACHE: OrderedDict[tuple[str, int], tuple[list[int], np.ndarray | None]] = OrderedDict()
-_DIST_BUDGET = 20_000_000
-_dist_entries = 0
+#: Distance tables by (floor, goal cell), least recently used first, bounded in bytes so that a
+#: map with thousands of stations does not hold a table for each one. With the kernels a table
+#: is an int32 array only (4 bytes a state: 160 KB on the MovingAI warehouse, which a thousand
+#: robots' goals fill 1 000 of); the Python searches index a list faster (and a large distance is
+#: an object of its own there, ~36 bytes a state).
+_DIST_CACHE: OrderedDict[tuple[str, int], list[int] | np.ndarray] = OrderedDict()
+_DIST_BUDGET = 512 * 2**20
+_dist_bytes = 0
 _BACK: dict[str, list[list[int]]] = {}
 
 
-def _distance_entry(grid: Grid, goal: int) -> tuple[list[int], np.ndarray | None]:
-    """A goal's distance table, as a list for Python and (with the kernels) as an array."""
-    global _dist_entries
+def _table_bytes(dist: list[int] | np.ndarray) -> int:
+    return dist.nbytes if hasattr(dist, "nbytes") else 36 * len(dist)
+
+
+def _distance_entry(grid: Grid, goal: int) -> list[int] | np.ndarray:
+    """A goal's distance table: an array with the kernels, else a list (both index alike)."""
+    global _dist_bytes
     key = (grid.key, goal)
-    entry = _DIST_CACHE.get(key)
-    if entry is None:
+    dist = _DIST_CACHE.get(key)
+    if dist is None:
         kernels = _compiled()
         if kernels:
             ga = _arrays(grid)
-            arr = kernels.distances(ga.back_start, ga.back, goal, grid.cells * 4)
-            entry = (arr.tolist(), arr)
+            dist = kernels.distances(ga.back_start, ga.back, goal, grid.cells * 4)
         else:
-            entry = (_distances_to(grid, goal), None)
-        _DIST_CACHE[key] = entry
-        _dist_entries += len(entry[0])
-        while _dist_entries > _DIST_BUDGET and len(_DIST_CACHE) > 1:
-            _dist_entries -= len(_DIST_CACHE.popitem(last=False)[1][0])
+            dist = _distances_to(grid, goal)
+        _DIST_CACHE[key] = dist
+        _dist_bytes += _table_bytes(dist)
+        while _dist_bytes > _DIST_BUDGET and len(_DIST_CACHE) > 1:
+            _dist_bytes -= _table_bytes(_DIST_CACHE.popitem(last=False)[1])
     else:
         _DIST_CACHE.move_to_end(key)
-    return entry
+    return dist
 
 
-def _distance_table(grid: Grid, goal: int) -> list[int]:
-    return _distance_entry(grid, goal)[0]
+def _distance_list(grid: Grid, goal: int) -> list[int]:
+    dist = _distance_entry(grid, goal)
+    return dist.tolist() if hasattr(dist, "tolist") else dist
 
 
 def _distance_array(kernels, grid: Grid, goal: int) -> np.ndarray:
-    arr = _distance_entry(grid, goal)[1]
-    return kernels.np.array(_distance_table(grid, goal), kernels.np.int32) if arr is None else arr
+    dist = _distance_entry(grid, goal)
+    return kernels.np.array(dist, kernels.np.int32) if isinstance(dist, list) else dist
 
 
-def distances_to_goal(grid: Grid, goal: int) -> list[int]:
+def distances_to_goal(grid: Grid, goal: int) -> list[int] | np.ndarray:
     """Actions from every state (cell * 4 + heading) to ``goal`` unobstructed (-1: never); shared, read only."""
-    return _distance_table(grid, goal)
+    return _distance_entry(grid, goal)
 
 
 def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
@@ -801,9 +808,9 @@ def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
     coordinator and the agents ask this of every robot's goal and of every new task, and on a
     large map with hundreds of robots building (and caching) a whole table for each such
     question evicted the tables the searches need, at 15 ms a table on the MovingAI warehouse."""
-    entry = _DIST_CACHE.get((grid.key, goal))
-    if entry is not None:
-        return entry[0][start * 4 + heading]
+    dist = _DIST_CACHE.get((grid.key, goal))
+    if dist is not None:
+        return int(dist[start * 4 + heading])
     kernels = _compiled()
     if kernels and grid.cells * 4 < 1 << 21:
         ga = _arrays(grid)

@@ -17,10 +17,21 @@ WIDE_TRIES = 4
 
 def waypoint(grid: Grid, cell: int, heading: int, goal: int, horizon: int) -> int:
     """Where to plan to: the goal, or, when even an unobstructed route needs more than the
-    horizon (a far goal on a large map: no search could reach it), the cell that route is at
-    after half the horizon. Robots then drive the far goal leg by leg; on the paper's grids
-    every goal is within the horizon, so nothing changes there."""
-    return partway(grid, cell, heading, goal, horizon, horizon // 2)
+    horizon (a far goal on a large map: no search could reach it), a cell about half the horizon
+    along that route. Robots then drive the far goal leg by leg; on the paper's grids every goal
+    is within the horizon, so nothing changes there.
+
+    The waypoint is the cell of that route whose distance to the goal is the nearest multiple of
+    ``horizon // 8`` at or beyond the half-way point, so that it stays put while its robot drives
+    towards it (and is shared by robots on the same road): planning to a cell needs that cell's
+    table of distances, and a waypoint that moved with its robot needed a new one at every turn
+    and every bid (8 000 tables in 20 ticks with 1 000 robots on a warehouse)."""
+    d = distances_to_goal(grid, goal)[cell * 4 + heading]
+    if d <= horizon:
+        return goal
+    stride = max(1, horizon // 8)
+    keep = -(-(d - horizon // 2) // stride) * stride  # the distance left at the waypoint
+    return partway(grid, cell, heading, goal, horizon, d - keep)
 
 
 def partway(grid: Grid, cell: int, heading: int, goal: int, within: int, steps: int) -> int:

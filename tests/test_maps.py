@@ -166,6 +166,42 @@ def test_a_hundred_agent_processes_on_the_kiva_map_equal_the_simulator(tmp_path)
     assert_same(run, records, cfg)
 
 
+@pytest.mark.parametrize("actions", ["rotate", "4-connected"])
+def test_a_far_goal_is_driven_to_leg_by_leg_through_waypoints_that_stay_put(actions):
+    """A goal beyond the horizon is planned to through a cell about half the horizon along the
+    unobstructed route, the same cell while its robot drives that route (one distance table per
+    leg, not one per tick), never beyond the horizon; a goal within the horizon is its own."""
+    from engine.astar import distances_to_goal
+    from engine.grid import STRIDE
+    from engine.planning import waypoint
+
+    grid = Grid(resolve("warehouse-10-20-10-2-1"), actions)
+    horizon, free = 50, [c for c in range(grid.cells) if c not in grid.blocked]
+    rng = np.random.default_rng(4)
+    legs = 0
+    for _ in range(20):
+        start, goal = (int(c) for c in rng.choice(free, 2, replace=False))
+        dist = distances_to_goal(grid, goal)
+        s = start * 4 + int(rng.integers(4))
+        seen = []
+        while dist[s] > 0:
+            wp = waypoint(grid, s >> 2, s & 3, goal, horizon)
+            if dist[s] <= horizon:
+                assert wp == goal
+            else:
+                ahead = min_time(grid, s >> 2, s & 3, wp)
+                # half the horizon along the route, give or take a stride (and the turns it takes on the cell)
+                assert horizon // 2 - horizon // 8 - 2 < ahead <= horizon // 2
+                seen.append(wp)
+            s = next(n for n in (grid.succ[s * STRIDE + a] for a in grid.actions) if dist[n] == dist[s] - 1)
+        # each waypoint holds for horizon // 8 steps of its robot (the first and the last, before the goal
+        # itself is within reach, maybe fewer)
+        runs = [len(list(g)) for _, g in __import__("itertools").groupby(seen)]
+        assert all(r == horizon // 8 for r in runs[1:-1]), runs
+        legs += len(runs)
+    assert legs >= 20
+
+
 def test_a_robot_stuck_behind_an_idle_one_is_reported_and_make_way_frees_it():
     # 8x8 with 25 robots (39 % of the cells): under token passing an idle robot sits on agent 7's
     # pickup for good, since token passing never asks idle robots to move
