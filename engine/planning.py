@@ -163,9 +163,14 @@ class Planner:
         if rng is not None:
             rng.shuffle(order)
         best, best_cost = order[0], None
-        for k in order:
+        for n, k in enumerate(order):
             hypo = self.plan_around(view, me, goal, considered + [k])
-            cost = float("inf") if hypo is None else len(hypo) - route_len
+            if hypo is None:
+                # nothing outranks an infinite cost (ties keep the earlier): the searches for the
+                # rest could not change the choice, so they are counted, not run
+                self.calls += len(order) - n - 1
+                return k
+            cost = len(hypo) - route_len
             if best_cost is None or cost > best_cost:
                 best, best_cost = k, cost
         return best
