@@ -39,7 +39,7 @@ sys.path.insert(0, sys.argv[1])
 from engine.config import SimConfig
 from sim.run import simulate
 cfg = SimConfig(policy=sys.argv[2], map=sys.argv[3], agents=int(sys.argv[4]), ticks=int(sys.argv[5]),
-                seed=int(sys.argv[6]), make_way=sys.argv[7] == "on", tasks=sys.argv[8], actions=sys.argv[9])
+                seed=int(sys.argv[6]), **json.loads(sys.argv[7]))
 t0 = time.perf_counter()
 r = simulate(cfg)
 wall = time.perf_counter() - t0
@@ -58,7 +58,7 @@ sys.path.insert(0, sys.argv[1])
 from sim.pogema_host import run_in_pogema
 t0 = time.perf_counter()
 r = run_in_pogema("kiva", int(sys.argv[3]), int(sys.argv[4]), policy=sys.argv[2], seed=int(sys.argv[5]),
-                  make_way=sys.argv[6] == "on", actions=sys.argv[7])
+                  **json.loads(sys.argv[6]))
 r["wall"] = time.perf_counter() - t0
 r["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(json.dumps(r))
@@ -74,10 +74,19 @@ def run_child(code: str, args: list[str]) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def run_one(policy: str, floor: str, agents: int, ticks: int, seed: int, make_way: str,
-            tasks: str = "delivery", actions: str = "rotate") -> dict:
-    """One run in a fresh interpreter; its figures and its peak resident memory (MiB)."""
-    return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), make_way, tasks, actions])
+def run_one(policy: str, floor: str, agents: int, ticks: int, seed: int, settings: dict) -> dict:
+    """One run in a fresh interpreter (``settings``: further SimConfig fields); its figures and
+    its peak resident memory (MiB)."""
+    return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), json.dumps(settings)])
+
+
+def fixes(args) -> dict:
+    """The settings of the fixes that are not the paper's, as the command line chose them."""
+    return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on"}
+
+
+def fixes_text(args) -> str:
+    return f"make_way {args.make_way}, strict_swaps {args.strict_swaps}"
 
 
 def main() -> int:
@@ -92,6 +101,9 @@ def main() -> int:
                     help="also POGEMA's lifelong setting on Kiva, with POGEMA's own metric (needs pogema)")
     ap.add_argument("--make-way", choices=("on", "off"), default="on",
                     help="idle robots make way and park farther when they must (default on: the fix of starvation)")
+    ap.add_argument("--strict-swaps", choices=("on", "off"), default="on",
+                    help="a bid's alternative never swaps with the planner's path (default on: without it a "
+                         "bidder can offer the same conflicting route until the round cap)")
     ap.add_argument("--lifelong-actions", choices=("4-connected", "rotate"), default="4-connected",
                     help="the robots of the lifelong section (default: POGEMA's 4-connected moves)")
     args = ap.parse_args()
@@ -101,11 +113,11 @@ def main() -> int:
             ap.error(f"unknown map {floor!r} (choose {', '.join(MATRIX)})")
         counts = [int(a) for a in args.agents.split(",")] if args.agents else MATRIX[floor]
         cases += [(p, floor, n) for n in counts for p in args.policies.split(",")]
-    print(f"pickup-and-delivery, T = {args.ticks}, seed {args.seed}, make_way {args.make_way}, one core per run")
+    print(f"pickup-and-delivery, T = {args.ticks}, seed {args.seed}, {fixes_text(args)}, one core per run")
     print(f"{'map':24} {'robots':>6} {'policy':13} {'tasks/tick':>10} {'ticks/s':>8} {'A*/tick':>8} "
           f"{'stuck':>5} {'at end':>6} {'viol.':>5} {'peak MiB':>8}")
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, args.make_way)) for case in cases]
+        futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, fixes(args))) for case in cases]
         for (policy, floor, n), fut in futures:
             r = fut.result()
             if "error" in r:
@@ -127,14 +139,15 @@ def lifelong(args) -> None:
     draws itself) beside POGEMA's own metric for our planner in POGEMA's world (POGEMA's goals)."""
     ticks = 256
     acts = args.lifelong_actions
-    print(f"\nlifelong MAPF on kiva, T = {ticks}, seed {args.seed}, make_way {args.make_way}, {acts} moves"
+    print(f"\nlifelong MAPF on kiva, T = {ticks}, seed {args.seed}, {fixes_text(args)}, {acts} moves"
           + (" (our robots turn before they move; POGEMA's move in 4 directions)" if acts == "rotate" else ""))
     print(f"{'robots':>6} {'policy':13} {'ours goals/tick':>15} {'POGEMA goals/step':>17} {'ticks/s':>8} "
           f"{'stuck':>5} {'viol.':>5}")
     for n in LIFELONG:
         for policy in args.policies.split(","):
-            ours = run_one(policy, "kiva", n, ticks, args.seed, args.make_way, "lifelong", acts)
-            pog = run_child(POGEMA_CHILD, [policy, str(n), str(ticks), str(args.seed), args.make_way, acts])
+            settings = {**fixes(args), "actions": acts}
+            ours = run_one(policy, "kiva", n, ticks, args.seed, {**settings, "tasks": "lifelong"})
+            pog = run_child(POGEMA_CHILD, [policy, str(n), str(ticks), str(args.seed), json.dumps(settings)])
             if "error" in ours or "error" in pog:
                 print(f"{n:6d} {policy:13} failed: {ours.get('error') or pog.get('error')}", flush=True)
                 continue

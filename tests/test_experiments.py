@@ -101,6 +101,8 @@ def test_the_shipped_analyses_are_valid():
     tau = load(ROOT / "analyses" / "tau.toml")
     # policies without Karma are run once, not once per τ
     assert len(tau.runs) == 2 * 20 * (3 + 11)
+    wh = load(ROOT / "analyses" / "warehouse.toml")
+    assert wh.runs and all(r.config.make_way and r.config.strict_swaps for r in wh.runs)
 
 
 @pytest.mark.parametrize("data, message", [
