@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -228,6 +229,17 @@ def test_make_way_over_zenoh_equals_the_simulator(policy, tmp_path):
     if policy == "token_passing":  # token passing now asks idle robots to make way, and they do
         idle, yields = 6, 8  # fields of a negotiation record
         assert any(n[idle] and n[yields] for r in records for n in r["negotiations"])
+
+
+def test_strict_swaps_over_zenoh_equal_the_simulator(tmp_path):
+    """The setting travels in the Start message: the agents' runs are the simulator's with it,
+    which differ from the runs without it."""
+    from tests.test_processes import assert_same, processes
+
+    cfg = SimConfig(policy="karma", grid=6, agents=20, ticks=60, seed=4, make_way=True, strict_swaps=True)
+    assert simulate(cfg).records != simulate(replace(cfg, strict_swaps=False)).records
+    run, records = processes(cfg, tmp_path, world="strict-swaps")
+    assert_same(run, records, cfg)
 
 
 def test_lifelong_mapf_gives_every_robot_a_new_goal_as_it_reaches_one():
