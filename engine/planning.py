@@ -66,7 +66,6 @@ class Planner:
         self.max_iterations = max_iterations
         self.search = search_exact if exact else search_fast
         self.calls = 0
-        self.cache_hits = 0
         # A search is a pure function of its pose, goal and table; a table is a pure function
         # of the trajectories in it. Within a tick the negotiation asks the same question
         # often (a hypothetical plan becomes the next round's plan when the planner yields),
@@ -85,7 +84,6 @@ class Planner:
             self._memo_tick = view.tick
         self.calls += 1
         if key in self._memo:
-            self.cache_hits += 1
             return self._memo[key]
         with build() as table:
             route = self.search(self.grid, start, heading, goal, table, self.horizon, self.max_iterations)
