@@ -163,8 +163,9 @@ def search_fast(
         return _descend(grid, start, heading, goal, dist)
     kernels = _compiled()
     if kernels and sbits + ((eff + 1) * tt_span).bit_length() < 63:
-        return _search_compiled(kernels, grid, start, heading, goal, table, eff, max_iterations, sid0, h0, sbits)
-    return _search_python(grid, goal, table, eff, max_iterations, _distance_list(grid, goal), tt_span, sbits, sid0, h0)
+        return _search_compiled(kernels, grid, start, heading, goal, table, eff, max_iterations, sid0, h0, sbits,
+                                _as_array(kernels, dist))
+    return _search_python(grid, goal, table, eff, max_iterations, _as_list(dist), tt_span, sbits, sid0, h0)
 
 
 def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
@@ -332,14 +333,13 @@ assert array("i").itemsize == 4, "reservation tables are read by the kernels as 
 
 
 def _search_compiled(kernels, grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int,
-                     max_iterations: int, sid0: int, h0: int, sbits: int) -> list[int] | None:
+                     max_iterations: int, sid0: int, h0: int, sbits: int, dist: np.ndarray) -> list[int] | None:
     """:func:`_search_python` in :mod:`engine.kernels` (the same route)."""
     ga = _arrays(grid)
     if not _SCRATCH or _SCRATCH[0].cells.size <= eff:
         _SCRATCH[:] = [_Scratch(eff)]
     sc = _SCRATCH[0]
     occ = kernels.np.frombuffer(table.occ, kernels.np.int32)
-    dist = _distance_array(kernels, grid, goal)
     n_cells, four = grid.cells, grid.four
     # No proof of hopelessness at PROOF_AFTER pops: it only ever answers "no route", which the
     # layered search, exact, answers as well; compiled, the layered search costs less than the
@@ -762,7 +762,7 @@ _BACK: dict[str, list[list[int]]] = {}
 
 
 def _table_bytes(dist: list[int] | np.ndarray) -> int:
-    return dist.nbytes if hasattr(dist, "nbytes") else 36 * len(dist)
+    return 36 * len(dist) if isinstance(dist, list) else dist.nbytes
 
 
 def _distance_entry(grid: Grid, goal: int) -> list[int] | np.ndarray:
@@ -786,13 +786,12 @@ def _distance_entry(grid: Grid, goal: int) -> list[int] | np.ndarray:
     return dist
 
 
-def _distance_list(grid: Grid, goal: int) -> list[int]:
-    dist = _distance_entry(grid, goal)
-    return dist.tolist() if hasattr(dist, "tolist") else dist
+def _as_list(dist: list[int] | np.ndarray) -> list[int]:
+    # an array the kernels built, read by a Python search (too large for the kernels, or after use_compiled(False))
+    return dist if isinstance(dist, list) else dist.tolist()
 
 
-def _distance_array(kernels, grid: Grid, goal: int) -> np.ndarray:
-    dist = _distance_entry(grid, goal)
+def _as_array(kernels, dist: list[int] | np.ndarray) -> np.ndarray:
     return kernels.np.array(dist, kernels.np.int32) if isinstance(dist, list) else dist
 
 

@@ -13,8 +13,8 @@ are decided by :mod:`heapq`'s layout, which the reference rows depend on digit f
 
 numba installs from a wheel (no compiler); without it, or with ``KARMA_DMAPF_JIT=0`` in the
 environment, :data:`AVAILABLE` is False and the Python implementation runs instead. The
-kernels compile on first use and are cached on disk (``cache=True``); :func:`warm` compiles
-them up front, so that a fleet of agent processes started after it loads them instead.
+kernels compile on first use and are cached on disk (``cache=True``); :func:`engine.astar.warm_kernels`
+compiles them up front, so that a fleet of agent processes started after it loads them instead.
 """
 
 from __future__ import annotations
