@@ -180,3 +180,17 @@ def avoiding_case(seed: int, size: int, depth: int, walkers: int, actions: str, 
         table.forbid_swaps(grid, path)
     start, goal = rng.randrange(grid.cells), rng.randrange(grid.cells)
     return grid, table, path, start, rng.randrange(4), goal, depth
+
+
+def avoiding_cases(seed: int, actions: str, sizes: list[int], depths: range, tries: int = 20000):
+    """Up to ``tries`` random :func:`avoiding_case` arguments, each with whether the search on the
+    paper's table (no bans) swaps with the avoided path: a swap its swap rule let through."""
+    from engine.astar import search_fast
+
+    rng = random.Random(seed)
+    for _ in range(tries):
+        args = (rng.randrange(10**9), rng.choice(sizes), rng.randrange(depths.start, depths.stop),
+                rng.randrange(3, 9), actions)
+        grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=False)
+        route = search_fast(grid, start, heading, goal, table, horizon)
+        yield args, route is not None and swaps_with(grid, start, heading, route, path)

@@ -8,6 +8,7 @@ import pytest
 from helpers import (
     assert_valid_route,
     avoiding_case,
+    avoiding_cases,
     exhaustive_length,
     literal_reference_astar,
     random_table,
@@ -148,14 +149,8 @@ def test_strict_swaps_bar_the_swaps_the_papers_table_lets_through(actions):
     """Where the avoided path shares a cell with a third robot, the swap rule misses swaps with it:
     searches on such tables do swap with it. With the bans, the same searches never do, and stay
     optimal (against the exhaustive search, which honours the bans) and valid."""
-    rng = random.Random(5)
     holes = cases = 0
-    while holes < 8 and cases < 20000:
-        cases += 1
-        args = (rng.randrange(10**9), rng.choice([4, 5, 6]), rng.randrange(6, 16), rng.randrange(3, 9), actions)
-        grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=False)
-        route = search_fast(grid, start, heading, goal, table, horizon)
-        hole = route is not None and swaps_with(grid, start, heading, route, path)
+    for cases, (args, hole) in enumerate(avoiding_cases(5, actions, [4, 5, 6], range(6, 16)), 1):
         if not hole and cases % 20:
             continue  # every hole, and every 20th case besides, is checked strictly
         holes += hole
@@ -168,4 +163,6 @@ def test_strict_swaps_bar_the_swaps_the_papers_table_lets_through(actions):
                 assert len(got) == want
                 assert_valid_route(grid, table, start, heading, goal, got, horizon)
                 assert not swaps_with(grid, start, heading, got, path)
+        if holes == 8:
+            break
     assert holes >= 8, f"{holes} holes in {cases} cases"

@@ -115,17 +115,13 @@ def test_compiled_searches_honour_the_bans_of_strict_swaps(actions, layered_afte
     """On the tables where the swap rule misses a swap with the avoided path (found by searching
     without bans), both compiled phases (the layered search alone at layered_after 1) give the
     Python's route with the bans, and it never swaps with that path."""
-    from helpers import avoiding_case, swaps_with
+    from helpers import avoiding_case, avoiding_cases, swaps_with
 
     monkeypatch.setattr(astar, "_kernels", kernels)
     monkeypatch.setattr(astar, "LAYERED_AFTER", layered_after)
-    rng = random.Random(11)
     holes = 0
-    for _ in range(20000):
-        args = (rng.randrange(10**9), rng.choice([5, 6, 8]), rng.randrange(8, 16), rng.randrange(3, 9), actions)
-        grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=False)
-        route = astar.search_fast(grid, start, heading, goal, table, horizon)
-        if route is None or not swaps_with(grid, start, heading, route, path):
+    for args, hole in avoiding_cases(11, actions, [5, 6, 8], range(8, 16)):
+        if not hole:
             continue
         holes += 1
         grid, table, path, start, heading, goal, horizon = avoiding_case(*args, strict=True)
