@@ -86,6 +86,7 @@ def fixes(args) -> dict:
 
 
 def fixes_text(args) -> str:
+    """The same settings as the tables' headers print them."""
     return f"make_way {args.make_way}, strict_swaps {args.strict_swaps}"
 
 
