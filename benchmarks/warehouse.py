@@ -28,6 +28,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 MATRIX = {"kiva": (50, 100, 200, 300), "warehouse-10-20-10-2-1": (100, 300, 600, 1000)}
 POLICIES = ("token_passing", "egoistic", "utilitarian", "karma", "trip_karma")
+#: The lane rule each map runs with by default: one-way where corridors one cell wide are where
+#: robots meet head-on and stall (the MovingAI warehouse's aisles); Kiva's aisles are wider.
+LANES = {"kiva": "two-way", "warehouse-10-20-10-2-1": "one-way"}
 TARGETS = {("kiva", 200): 10.0, ("warehouse-10-20-10-2-1", 1000): 2.0}  # Karma ticks/s
 PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.49 at 128, 1.57 at 192; "
              "Follower 3.94 at 192")
@@ -80,14 +83,21 @@ def run_one(policy: str, floor: str, agents: int, ticks: int, seed: int, setting
     return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), json.dumps(settings)])
 
 
-def fixes(args) -> dict:
+def lanes_of(args, floor: str) -> str:
+    """The lane rule of a map's runs: the command line's, or the map's own (:data:`LANES`)."""
+    return LANES[floor] if args.lanes == "map" else args.lanes
+
+
+def fixes(args, floor: str) -> dict:
     """The settings of the fixes that are not the paper's, as the command line chose them."""
-    return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on"}
+    return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on",
+            "lanes": lanes_of(args, floor)}
 
 
 def fixes_text(args) -> str:
     """The same settings as the tables' headers print them."""
-    return f"make_way {args.make_way}, strict_swaps {args.strict_swaps}"
+    lanes = ", ".join(f"{f} {r}" for f, r in LANES.items()) if args.lanes == "map" else args.lanes
+    return f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {lanes}"
 
 
 def main() -> int:
@@ -105,6 +115,9 @@ def main() -> int:
     ap.add_argument("--strict-swaps", choices=("on", "off"), default="on",
                     help="a bid's alternative never swaps with the planner's path (default on: without it a "
                          "bidder can offer the same conflicting route until the round cap)")
+    ap.add_argument("--lanes", choices=("map", "one-way", "two-way"), default="map",
+                    help="corridors one cell wide driven one way or not (default: each map's own, one-way on "
+                         "the MovingAI warehouse, whose aisles are such corridors, two-way on Kiva)")
     ap.add_argument("--lifelong-actions", choices=("4-connected", "rotate"), default="4-connected",
                     help="the robots of the lifelong section (default: POGEMA's 4-connected moves)")
     args = ap.parse_args()
@@ -118,7 +131,7 @@ def main() -> int:
     print(f"{'map':24} {'robots':>6} {'policy':13} {'tasks/tick':>10} {'ticks/s':>8} {'A*/tick':>8} "
           f"{'stuck':>5} {'at end':>6} {'viol.':>5} {'peak MiB':>8}")
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, fixes(args))) for case in cases]
+        futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, fixes(args, case[1]))) for case in cases]
         for (policy, floor, n), fut in futures:
             r = fut.result()
             if "error" in r:
@@ -146,7 +159,7 @@ def lifelong(args) -> None:
           f"{'stuck':>5} {'viol.':>5}")
     for n in LIFELONG:
         for policy in args.policies.split(","):
-            settings = {**fixes(args), "actions": acts}
+            settings = {**fixes(args, "kiva"), "actions": acts}
             ours = run_one(policy, "kiva", n, ticks, args.seed, {**settings, "tasks": "lifelong"})
             pog = run_child(POGEMA_CHILD, [policy, str(n), str(ticks), str(args.seed), json.dumps(settings)])
             if "error" in ours or "error" in pog:

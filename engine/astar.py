@@ -277,21 +277,24 @@ def _compiled():
 
 
 class _GridArrays:
-    """A floor's tables as the kernels take them: forward moves, the reverse-move lists (CSR)
-    of the distance tables, and the bitset constants of :func:`_consts` in 64-bit words."""
+    """A floor's tables as the kernels take them: forward and backward moves, the reverse-move
+    lists (CSR) of the distance tables, and the bitsets of :func:`_consts` in 64-bit words."""
 
-    __slots__ = ("fwd", "xs", "ys", "back_start", "back", "words", "full", "not_ymax", "not_ymin")
+    __slots__ = ("fwd", "bwd", "xs", "ys", "back_start", "back", "words", "full", "moves")
 
     def __init__(self, grid: Grid) -> None:
         import numpy as np
 
         self.fwd = np.array(grid.fwd, np.int32)
+        self.bwd = np.array(grid.bwd, np.int32)
         self.xs, self.ys = np.array(grid.xs, np.int64), np.array(grid.ys, np.int64)
         back = _back(grid)
         self.back_start = np.cumsum([0] + [len(b) for b in back], dtype=np.int64)
         self.back = np.array([p for b in back for p in b], np.int32)
         self.words = (grid.cells + 63) // 64
-        self.full, self.not_ymax, self.not_ymin = (_words([x], self.words)[0] for x in _consts(grid))
+        full, moves = _consts(grid)
+        self.full = _words([full], self.words)[0]
+        self.moves = _words(list(moves), self.words)
 
 
 _ARRAYS: dict[str, _GridArrays] = {}
@@ -349,7 +352,7 @@ def _search_compiled(kernels, grid: Grid, start: int, heading: int, goal: int, t
                             sbits, bans, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
     if k == kernels.GO_LAYERED:
         masks = _words(table.masks[: eff + 1], ga.words)
-        k = kernels.layered(masks, occ, ga.fwd, n_cells, ga.full, ga.not_ymax, ga.not_ymin, grid.height,
+        k = kernels.layered(masks, occ, ga.fwd, ga.bwd, n_cells, ga.full, ga.moves, grid.height,
                             start, heading, goal, eff, four, bans, sc.cells, sc.heads)
     if k < 0:
         return None
@@ -503,16 +506,16 @@ def _unwind_fast(grid: Grid, sid: int, parent: dict[int, int]) -> list[int]:
     return grid.route(cells, heads)
 
 
-_MASKS: dict[int, tuple[int, int, int]] = {}
+_MASKS: dict[str, tuple[int, tuple[int, int, int, int]]] = {}
 
 
 def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
-    """Whether no route can exist: reachability in a relaxation of the search (any direction,
-    no turning, no swap rule) over the table's bitmasks, a few big-int ops per layer. Only a
+    """Whether no route can exist: reachability in a relaxation of the search (any allowed
+    direction, no turning, no swap rule) over the table's bitmasks, a few big-int ops per layer. Only a
     proof of failure is acted on, so exact searches stay exact."""
     masks = table.masks
     n = grid.height
-    full, not_ymax, not_ymin = _consts(grid)
+    full, (m0, m1, m2, m3) = _consts(grid)
     free, rest = _free_layers(full, masks, eff)
     sbit, gbit = 1 << start, 1 << goal
     if not free[0] & sbit:
@@ -527,8 +530,8 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
         if t == eff:
             break
         f = free[t + 1]
-        e_ng = (ng | ((ng << n) & full) | (ng >> n) | ((ng & not_ymax) << 1) | ((ng & not_ymin) >> 1)) & f
-        e_gr = (gr | ((gr << n) & full) | (gr >> n) | ((gr & not_ymax) << 1) | ((gr & not_ymin) >> 1)) & f
+        e_ng = (ng | ((ng & m1) << n) | ((ng & m3) >> n) | ((ng & m0) << 1) | ((ng & m2) >> 1)) & f
+        e_gr = (gr | ((gr & m1) << n) | ((gr & m3) >> n) | ((gr & m0) << 1) | ((gr & m2) >> 1)) & f
         gr = e_gr | (e_ng & gbit)
         ng = e_ng & ~gbit
         if not (ng or gr):
@@ -548,12 +551,12 @@ def _free_layers(full: int, masks: list[int], eff: int) -> tuple[list[int], list
 
 
 def _swap_rows(grid: Grid, table: Table, t: int, frontier: int) -> tuple[int, int, int, int]:
-    """Per heading, the cells from which a forward move from t to t + 1 neither leaves the grid
-    sideways nor swaps with someone. A search state stands on a cell free at t, so only the
+    """Per heading, the cells from which a forward move from t to t + 1 is allowed on the floor
+    (:func:`_consts`) and swaps with no one. A search state stands on a cell free at t, so only the
     cells taken at t + 1 and free at t (the arrivals) can be swap-blocked: the one whose
     arriving agent came from the cell ahead. Only bits at the search's states of layer t
     (``frontier``) are ever read, so only arrivals there need their mover looked up."""
-    full, not_ymax, not_ymin = _consts(grid)
+    moves = _consts(grid)[1]
     masks, occ, n = table.masks, table.occ, grid.cells
     m = masks[t + 1] & ~masks[t] & frontier
     blk = [0, 0, 0, 0]
@@ -562,7 +565,7 @@ def _swap_rows(grid: Grid, table: Table, t: int, frontier: int) -> tuple[int, in
             if code // (4 * n) == t:
                 blk[code & 3] |= 1 << ((code >> 2) - t * n)
     if not m and not table.bans:
-        return not_ymax, full, not_ymin, full
+        return moves
     nbrs = _neighbours(grid)
     base0, base1 = t * n, (t + 1) * n
     while m:
@@ -574,7 +577,7 @@ def _swap_rows(grid: Grid, table: Table, t: int, frontier: int) -> tuple[int, in
             if occ[base0 + nc] == aid:
                 blk[h] |= low
                 break
-    return not_ymax & ~blk[0], full & ~blk[1], not_ymin & ~blk[2], full & ~blk[3]
+    return moves[0] & ~blk[0], moves[1] & ~blk[1], moves[2] & ~blk[2], moves[3] & ~blk[3]
 
 
 def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: int) -> list[int] | None:
@@ -722,18 +725,19 @@ def _walk_back_four(grid: Grid, heading: int, goal: int, layers: list[tuple], re
 
 def _behind(grid: Grid, cell: int, heading: int) -> int:
     """The cell from which a forward move along ``heading`` ends on ``cell`` (-1: none)."""
-    return grid.fwd[cell * 4 + ((heading + 2) & 3)]
+    return grid.bwd[cell * 4 + heading]
 
 
-def _consts(grid: Grid) -> tuple[int, int, int]:
-    # ``full`` is the floor's free cells, so that every layer's free set leaves out obstacles.
+def _consts(grid: Grid) -> tuple[int, tuple[int, int, int, int]]:
+    # ``full`` is the floor's free cells, so that every layer's free set leaves out obstacles;
+    # ``moves[h]`` the cells from which a move along h is allowed (stays on the floor, enters no
+    # obstacle, follows the lanes), so that a shifted set never wraps round a column's end.
     consts = _MASKS.get(grid.key)
     if consts is None:
-        h, blocked = grid.height, grid.blocked
+        blocked, fwd = grid.blocked, grid.fwd
         full = sum(1 << c for c in range(grid.cells) if c not in blocked)
-        not_ymax = sum(1 << c for c in range(grid.cells) if grid.ys[c] != h - 1) & full
-        not_ymin = sum(1 << c for c in range(grid.cells) if grid.ys[c] != 0) & full
-        consts = _MASKS[grid.key] = (full, not_ymax, not_ymin)
+        moves = tuple(sum(1 << c for c in range(grid.cells) if fwd[c * 4 + h] >= 0) for h in range(4))
+        consts = _MASKS[grid.key] = (full, moves)
     return consts
 
 

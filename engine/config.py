@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, get_args
 
 from engine.karma import PAYMENTS, PaymentName
+from engine.lanes import LaneRule
 from engine.maps import BUILTIN, Map, resolve, square
 from engine.policies import POLICIES, PolicyName
 from engine.steps import STEP_ORDERS, StepOrderName
@@ -49,6 +50,8 @@ FIELD_HELP = {
                "down, left or right, or wait, no rotation: MovingAI's and POGEMA's)",
     "make_way": "true: idle robots make way for everyone (token passing too) and look for a parking cell "
                 "beyond ±2 when none is free nearer (a fix of starvation at high density; not the paper's)",
+    "lanes": "two-way (every move between free neighbours: the paper's) or one-way (every corridor one cell wide "
+             "is driven in one direction, neighbouring corridors alternating; not the paper's)",
     "strict_swaps": "true: an alternative bid against a planner's path never swaps with it, also where that path "
                     "shares a cell with a third robot (the paper's swap test misses those, and a bidder can then "
                     "offer the same conflicting route until the negotiation's round cap; not the paper's)",
@@ -57,7 +60,7 @@ FIELD_HELP = {
 #: Settings added after the paper's; each appears in :meth:`SimConfig.to_dict` only when it is
 #: not its default, so that the paper's configurations, their digests and caches stay as they were.
 _LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery", "actions": "rotate",
-          "delay_credit": 0.0, "strict_swaps": False}
+          "delay_credit": 0.0, "strict_swaps": False, "lanes": "two-way"}
 
 
 @dataclass(frozen=True)
@@ -126,6 +129,7 @@ class SimConfig:
     strict_swaps: bool = False
     tasks: TaskModel = "delivery"
     actions: ActionModel = "rotate"
+    lanes: LaneRule = "two-way"
     delay_credit: float = 0.0
 
     def __post_init__(self) -> None:
@@ -163,6 +167,7 @@ class SimConfig:
              (self.max_balance is None or self.initial_karma <= self.max_balance),
              "initial_karma must lie within [min_balance, max_balance]")
         for name, kind, what in (("loop", Loop, "loop"), ("tasks", TaskModel, "task model"),
+                                 ("lanes", LaneRule, "lane rule"),
                                  ("step_order", StepOrderName, "step order"),
                                  ("streams", StreamMode, "stream mode"), ("planner", PlannerMode, "planner")):
             choices = get_args(kind)

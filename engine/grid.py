@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+from engine.lanes import LANES, forbidden_moves
 from engine.maps import Map, square
 from engine.types import ACTION_CODES, ACTION_MODELS, DIRS, Action, turned
 
@@ -18,27 +19,33 @@ STRIDE = len(Action)
 
 
 class Grid:
-    """A W×H floor and how robots move on it (an action model of :data:`ACTION_MODELS`); cells
-    are ``x * H + y``, states ``cell * 4 + heading``; obstacles are never entered."""
+    """A W×H floor and how robots move on it (an action model of :data:`ACTION_MODELS`, a lane
+    rule of :mod:`engine.lanes`); cells are ``x * H + y``, states ``cell * 4 + heading``;
+    obstacles are never entered."""
 
     __slots__ = ("map", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
-                 "ys", "blocked", "fwd", "succ", "_action_of", "task_cells", "pickup_cells", "delivery_cells",
-                 "spawn_cells", "parking_ok", "parking_offsets", "_travel")
+                 "ys", "blocked", "lanes", "fwd", "bwd", "succ", "_action_of", "task_cells", "pickup_cells",
+                 "delivery_cells", "spawn_cells", "parking_ok", "parking_offsets", "_travel")
 
-    def __init__(self, floor: int | Map, actions: str = "rotate") -> None:
+    def __init__(self, floor: int | Map, actions: str = "rotate", lanes: str = "two-way") -> None:
         if isinstance(floor, int):
             if floor < 3:
                 raise ValueError(f"grid side must be at least 3 (base size 1 plus the border), got {floor}")
             floor = square(floor)
         if actions not in ACTION_MODELS:
             raise ValueError(f"unknown action model {actions!r} (choose {' or '.join(ACTION_MODELS)})")
+        if lanes not in LANES:
+            raise ValueError(f"unknown lane rule {lanes!r} (choose {' or '.join(LANES)})")
         self.map = floor
+        self.lanes = lanes
         self.actions = ACTION_MODELS[actions]
         self.codes = ACTION_CODES[actions]
         #: 4-connected moves: the searches use their kernels without turns.
         self.four = actions == "4-connected"
-        # What every per-floor table and cache is keyed by (distances differ between the models).
-        self.key = floor.digest if actions == "rotate" else f"{floor.digest}+{actions}"
+        # What every per-floor table and cache is keyed by (distances differ between the models
+        # and the lane rules).
+        self.key = (floor.digest + ("" if actions == "rotate" else f"+{actions}")
+                    + ("" if lanes == "two-way" else f"+{lanes}"))
         w, h = self.width, self.height = floor.width, floor.height
         #: The side of the paper's square (None on other maps); only the paper's reports use it.
         self.size = w if w == h and not floor.blocked and floor.digest.startswith("square-") else None
@@ -47,17 +54,26 @@ class Grid:
         self.ys = [c % h for c in range(self.cells)]
         self.blocked = floor.blocked
         self._travel: list | None = None
-        # fwd[c*4 + h]: the cell one step ahead, or -1 off the floor or into an obstacle (the
-        # search kernels' copy of the forward part of :meth:`move`).
+        # fwd[c*4 + h]: the cell one step ahead, or -1 off the floor, into an obstacle or against
+        # the lanes (the search kernels' copy of the forward part of :meth:`move`); bwd[c*4 + h]:
+        # the cell a move along h comes from to end on c (-1: none), which on one-way lanes is
+        # not the cell a move back would reach.
         blocked = floor.blocked
+        against = forbidden_moves(floor, lanes)
         fwd = []
         for c in range(self.cells):
             x, y = self.xs[c], self.ys[c]
-            for dx, dy in DIRS:
+            for d, (dx, dy) in enumerate(DIRS):
                 nx, ny = x + dx, y + dy
                 n = nx * h + ny
-                fwd.append(n if 0 <= nx < w and 0 <= ny < h and n not in blocked and c not in blocked else -1)
+                ok = 0 <= nx < w and 0 <= ny < h and n not in blocked and c not in blocked and c * 4 + d not in against
+                fwd.append(n if ok else -1)
         self.fwd = fwd
+        bwd = [-1] * len(fwd)
+        for i, n in enumerate(fwd):
+            if n >= 0:
+                bwd[n * 4 + (i & 3)] = i >> 2
+        self.bwd = bwd
         # succ[state*STRIDE + action]: the state after the action, tabulated from :meth:`move`
         # (an action of the other model stays put; the protocol never lets one in);
         # _action_of[(state, next state)]: the action of the model that leads there (a wait where
@@ -85,7 +101,8 @@ class Grid:
     def move(self, cell: int, heading: int, action: int) -> tuple[int, int]:
         """(cell, heading) after one action: turns turn, a forward move goes one cell along the
         heading, a 4-connected move one cell in its direction, and a move that would leave the
-        floor or enter an obstacle leaves the robot where it is (MODEL.md §2)."""
+        floor, enter an obstacle or go against a one-way lane leaves the robot where it is
+        (MODEL.md §2)."""
         if action == Action.FORWARD:
             ahead = self.fwd[cell * 4 + heading]
             return (cell if ahead < 0 else ahead), heading
@@ -190,14 +207,15 @@ def _offsets(reach: int) -> tuple[tuple[int, int], ...]:
 
 
 @lru_cache(maxsize=32)
-def grid_of(floor: int | Map, actions: str = "rotate") -> Grid:
-    """Shared, immutable grid for a side length (the paper's square) or a map, and an action model."""
-    return Grid(floor, actions)
+def grid_of(floor: int | Map, actions: str = "rotate", lanes: str = "two-way") -> Grid:
+    """Shared, immutable grid for a side length (the paper's square) or a map, an action model
+    and a lane rule."""
+    return Grid(floor, actions, lanes)
 
 
 def grid_for(config) -> Grid:
-    """The grid of a run's configuration (its map, or the paper's square, and its action model)."""
-    return grid_of(config.floor, config.actions)
+    """The grid of a run's configuration (its map or the paper's square, action model and lanes)."""
+    return grid_of(config.floor, config.actions, config.lanes)
 
 
 def travel_estimate(dx: int, dy: int, heading: int) -> int:

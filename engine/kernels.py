@@ -424,13 +424,11 @@ def _shifted(x, h, size, full, out, lo, hi):
 
 
 @_jit
-def _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, bans, rows, lo, hi):
+def _swap_rows(masks, occ, fwd, n_cells, moves, t, frontier, bans, rows, lo, hi):
     """:func:`engine.astar._swap_rows` into ``rows[0..3]``, over words lo..hi."""
-    for i in range(lo, hi + 1):
-        rows[0, i] = not_ymax[i]
-        rows[1, i] = full[i]
-        rows[2, i] = not_ymin[i]
-        rows[3, i] = full[i]
+    for h in range(4):
+        for i in range(lo, hi + 1):
+            rows[h, i] = moves[h, i]
     for b in bans:
         if b // (4 * n_cells) == t:
             c = (b >> 2) - t * n_cells
@@ -482,7 +480,7 @@ def _advance_four(x, k, f, full, size, tmp, tmp2, out, lo, hi):
 
 
 @_jit
-def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, heading, goal, eff, four, bans,
+def layered(masks, occ, fwd, bwd, n_cells, full, moves, size, start, heading, goal, eff, four, bans,
             out_cells, out_heads):
     """:func:`engine.astar.layered` (and its 4-connected form) with its walk back: the route's
     length in states (written to ``out_*``) or NO_ROUTE."""
@@ -512,7 +510,7 @@ def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, hea
         spans[t, 0], spans[t, 1] = lo, hi
         for h in range(sets):
             if _meets(cur[sets + h], rest[t], lo, hi):
-                return _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads)
+                return _walk_back(layers, spans, rest, rows, bwd, goal, heading, t, four, out_cells, out_heads)
         if t == eff:
             break
         for i in range(lo, hi + 1):
@@ -521,7 +519,7 @@ def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, hea
                 v |= cur[j, i]
             frontier[i] = v
         lo, hi = max(0, lo - d), min(w - 1, hi + d)
-        _swap_rows(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, t, frontier, bans, rows[t], lo, hi)
+        _swap_rows(masks, occ, fwd, n_cells, moves, t, frontier, bans, rows[t], lo, hi)
         f = free[t + 1]
         reached = False
         for h in range(sets):
@@ -553,7 +551,7 @@ def layered(masks, occ, fwd, n_cells, full, not_ymax, not_ymin, size, start, hea
 
 
 @_jit
-def _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells, out_heads):
+def _walk_back(layers, spans, rest, rows, bwd, goal, heading, t, four, out_cells, out_heads):
     """:func:`engine.astar._walk_back` (and ``_walk_back_four``): from a resting goal-reached
     state of layer ``t`` back to the start, into ``out_*``."""
     sets = 1 if four else 4
@@ -586,7 +584,7 @@ def _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells
                     found, ng, nh, ncell = True, pg, 0, c
                 else:
                     for d in range(4):
-                        back = fwd[c * 4 + ((d + 2) & 3)]
+                        back = bwd[c * 4 + d]
                         if back >= 0 and _bit(prev[0], back, lo, hi) and _bit(rows[t - 1, d], back, 0, top):
                             found, ng, nh, ncell = True, pg, 0, back
                             break
@@ -597,7 +595,7 @@ def _walk_back(layers, spans, rest, rows, fwd, goal, heading, t, four, out_cells
                         found, ng, nh, ncell = True, pg, ph, c
                         break
                 if not found:
-                    back = fwd[c * 4 + ((h + 2) & 3)]
+                    back = bwd[c * 4 + h]
                     if back >= 0 and _bit(prev[h], back, lo, hi) and _bit(rows[t - 1, h], back, 0, top):
                         found, ng, nh, ncell = True, pg, h, back
             if found:

@@ -25,13 +25,19 @@ def waypoint(grid: Grid, cell: int, heading: int, goal: int, horizon: int) -> in
     ``horizon // 8`` at or beyond the half-way point, so that it stays put while its robot drives
     towards it (and is shared by robots on the same road): planning to a cell needs that cell's
     table of distances, and a waypoint that moved with its robot needed a new one at every turn
-    and every bid (8 000 tables in 20 ticks with 1 000 robots on a warehouse)."""
+    and every bid (8 000 tables in 20 ticks with 1 000 robots on a warehouse).
+
+    On one-way lanes a goal is planned to this way from half the horizon on: a robot held up in
+    a corridor cannot make up the wait by a detour there, and a goal near the horizon left its
+    search too little slack to find any route at all (most negotiations on a crowded MovingAI
+    warehouse were then between two robots that both had none)."""
     d = distances_to_goal(grid, goal)[cell * 4 + heading]
-    if d <= horizon:
+    reach = horizon // 2 if grid.lanes == "one-way" else horizon
+    if d <= reach:
         return goal
     stride = max(1, horizon // 8)
     keep = -(-(d - horizon // 2) // stride) * stride  # the distance left at the waypoint
-    return partway(grid, cell, heading, goal, horizon, d - keep)
+    return partway(grid, cell, heading, goal, reach, d - keep)
 
 
 def partway(grid: Grid, cell: int, heading: int, goal: int, within: int, steps: int) -> int:
@@ -136,14 +142,23 @@ class Planner:
         never asks a busy robot to give way, the stream of others' committed routes otherwise
         starves such a robot for good (lifelong runs on the Kiva map). The partial route is
         progress; the next turn plans on from there. (Nearer goals step aside as before: driving
-        part-way into a dense little world blocks it.)"""
+        part-way into a dense little world blocks it.) On one-way lanes a quarter and an eighth
+        of the horizon are tried next: in a queue along a corridor the cell half the horizon
+        ahead is crossed by others' routes, the next few cells only by those ahead."""
         route = self.around_everyone(view, me, goal)
         if route is None and self.partway:
             cell, heading = view.pose(me)
-            half = self.horizon // 2
-            near = partway(self.grid, cell, heading, goal, half, half)
-            if near != goal:
+            leg = self.horizon // 2
+            # on one-way lanes ever shorter legs: nobody comes the other way along a corridor,
+            # so a robot that drives a short way into one blocks only those behind it, who
+            # were going there too (on two-way floors that is how head-on jams start)
+            shortest = max(1, self.horizon // 8) if self.grid.lanes == "one-way" else leg
+            while route is None and leg >= shortest:
+                near = partway(self.grid, cell, heading, goal, leg, leg)
+                if near == goal:
+                    break
                 route = self.around_everyone(view, me, near)
+                leg //= 2
         if route is None and step_aside:
             with view.excluding((me,)) as table:
                 route = self.parking(table, *view.pose(me))

@@ -144,7 +144,9 @@ class Table:
             p0, p1 = cells[t - 1], cells[t]
             if p0 == p1 or occ[(t - 1) * n + p0] == occ[t * n + p1]:
                 continue  # no move, or one the swap rule already sees
-            d = next(d for d in range(4) if fwd[p1 * 4 + d] == p0)
+            d = next((d for d in range(4) if fwd[p1 * 4 + d] == p0), -1)
+            if d < 0:
+                continue  # the move back runs against a one-way lane: no search takes it
             if self.bans is None:
                 self.bans = set()
             self.bans.add(((t - 1) * n + p1) * 4 + d)

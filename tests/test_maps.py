@@ -167,17 +167,20 @@ def test_a_hundred_agent_processes_on_the_kiva_map_equal_the_simulator(tmp_path)
     assert_same(run, records, cfg)
 
 
+@pytest.mark.parametrize("lanes", ["two-way", "one-way"])
 @pytest.mark.parametrize("actions", ["rotate", "4-connected"])
-def test_a_far_goal_is_driven_to_leg_by_leg_through_waypoints_that_stay_put(actions):
+def test_a_far_goal_is_driven_to_leg_by_leg_through_waypoints_that_stay_put(actions, lanes):
     """A goal beyond the horizon is planned to through a cell about half the horizon along the
     unobstructed route, the same cell while its robot drives that route (one distance table per
-    leg, not one per tick), never beyond the horizon; a goal within the horizon is its own."""
+    leg, not one per tick), never beyond the horizon; a goal within the horizon is its own. On
+    one-way lanes the same from half the horizon on."""
     from engine.astar import distances_to_goal
     from engine.grid import STRIDE
     from engine.planning import waypoint
 
-    grid = Grid(resolve("warehouse-10-20-10-2-1"), actions)
+    grid = Grid(resolve("warehouse-10-20-10-2-1"), actions, lanes)
     horizon, free = 50, [c for c in range(grid.cells) if c not in grid.blocked]
+    reach = horizon // 2 if lanes == "one-way" else horizon
     rng = np.random.default_rng(4)
     legs = 0
     for _ in range(20):
@@ -187,7 +190,7 @@ def test_a_far_goal_is_driven_to_leg_by_leg_through_waypoints_that_stay_put(acti
         seen = []
         while dist[s] > 0:
             wp = waypoint(grid, s >> 2, s & 3, goal, horizon)
-            if dist[s] <= horizon:
+            if dist[s] <= reach:
                 assert wp == goal
             else:
                 ahead = min_time(grid, s >> 2, s & 3, wp)

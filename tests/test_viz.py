@@ -9,6 +9,8 @@ from rerun.chunk import RrdReader  # noqa: E402
 
 from cli.options import config_to_args  # noqa: E402
 from engine.config import SimConfig  # noqa: E402
+from engine.grid import grid_of  # noqa: E402
+from engine.maps import resolve  # noqa: E402
 from sim.cli import main as sim_main  # noqa: E402
 from sim.run import simulate  # noqa: E402
 from viz.sink import RerunSink, open_recording  # noqa: E402
@@ -141,3 +143,18 @@ def test_a_map_is_drawn_once_and_every_robot_of_a_large_fleet_is_one_instance(tm
     assert len(got) == cfg.ticks and all(len(p) == 300 for p in got.values())
     last = {(a.x, a.y) for a in result.records[-1].agents}
     assert set(got[cfg.ticks]) == last
+
+
+def test_one_way_lanes_are_drawn_once_as_arrows_along_them(tmp_path):
+    path = tmp_path / "lanes.rrd"
+    cfg = SimConfig(policy="karma", map="warehouse-10-20-10-2-1", agents=20, ticks=2, seed=2, lanes="one-way")
+    simulate(cfg, sink=RerunSink(open_recording("test", record=str(path))))
+    grid, two_way = grid_of(resolve(cfg.map), "rotate", "one-way"), grid_of(resolve(cfg.map))
+    one_way = sum(1 for c in range(grid.cells) for d in range(4)
+                  if grid.fwd[c * 4 + d] < 0 <= two_way.fwd[c * 4 + d])  # each forbidden move: one arrow back
+    drawn = rows(path, "/world/lanes", "Arrows2D:vectors")
+    assert list(drawn) == [None] and len(drawn[None][0]) == one_way > 2000
+    plain = tmp_path / "plain.rrd"
+    simulate(SimConfig(policy="karma", map=cfg.map, agents=20, ticks=2, seed=2),
+             sink=RerunSink(open_recording("test", record=str(plain))))
+    assert "/world/lanes" not in entities(plain)

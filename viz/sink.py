@@ -13,7 +13,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from engine.config import SimConfig
-from engine.grid import grid_for
+from engine.grid import grid_for, grid_of
 from engine.reservations import Trajectory
 from engine.results import TickRecord
 from engine.types import DIRS, Status
@@ -22,6 +22,7 @@ from protocol import messages as m
 STATUS_COLOURS = {Status.IDLE: (120, 120, 120), Status.PICKUP: (0, 114, 178), Status.CARRY: (213, 94, 0)}
 BORDER, FLOOR, OBSTACLE = (95, 95, 105), (235, 235, 228), (40, 40, 48)
 PICKUP_COLOUR, DELIVERY_COLOUR = (230, 159, 0), (0, 158, 115)
+LANE_COLOUR = (86, 180, 233, 160)
 
 
 def blueprint() -> rrb.Blueprint:
@@ -75,7 +76,7 @@ class RerunSink:
 
     def start(self, config: SimConfig) -> None:
         """The static world, logged once: the floor (border ring, shelves and other obstacles
-        distinct from the task area), the cell lines and the stations."""
+        distinct from the task area), the cell lines, the stations and the one-way lanes."""
         self.grid = grid_for(config)
         g, w, h = self.grid, self.grid.width, self.grid.height
         # one pixel per cell
@@ -95,6 +96,15 @@ class RerunSink:
                 self.rec.log(f"world/stations/{name}", rr.Boxes2D(
                     centers=[self._p(g.xs[c], g.ys[c]) for c in cells], sizes=[(0.9, 0.9)],
                     colors=[(*colour, 40)], radii=0.02, draw_order=-8.0), static=True)
+        if g.lanes != "two-way":  # one arrow per move a one-way lane allows along it
+            two_way = grid_of(g.map, config.actions)
+            ways = [(c, d) for c in range(g.cells) for d in range(4)
+                    if g.fwd[c * 4 + d] >= 0 and two_way.fwd[g.fwd[c * 4 + d] * 4 + (d + 2) % 4] == c
+                    and g.fwd[g.fwd[c * 4 + d] * 4 + (d + 2) % 4] < 0]
+            self.rec.log("world/lanes", rr.Arrows2D(
+                origins=[self._p(g.xs[c] - 0.25 * DIRS[d][0], g.ys[c] - 0.25 * DIRS[d][1]) for c, d in ways],
+                vectors=[(0.5 * DIRS[d][0], -0.5 * DIRS[d][1]) for _, d in ways],
+                colors=[LANE_COLOUR], radii=0.03, draw_order=-7.0), static=True)
         # Styles that are the same for every instance and tick are logged once, statically (one
         # value serves all instances); each tick then carries only what changes, and the
         # component that fixes the instance count (positions, centres and sizes, strips).
