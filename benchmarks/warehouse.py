@@ -4,7 +4,8 @@ policy, one core per run (each run in its own process, so that its peak memory i
 The issue's matrix (pickup-and-delivery, T = 500): the Kiva map at 50/100/200/300 robots and
 warehouse-10-20-10-2-1 at 100/300/600/1000. Targets: Karma at >= 10 ticks/s with 200 robots
 on Kiva and >= 2 ticks/s with 1000 robots on the MovingAI warehouse; 0 violations, 0 robots
-stuck for good.
+stuck for good. make_way and strict_swaps are on, and each map has its lane rule (:data:`LANES`:
+one-way on the MovingAI warehouse); the options below turn each off.
 
     python benchmarks/warehouse.py                                  # the whole matrix (hours)
     python benchmarks/warehouse.py --maps kiva --agents 50,100 --ticks 100 --policies karma

@@ -20,7 +20,8 @@ ends strongly connected.
 
 The planner drives one-way floors in shorter legs (:mod:`engine.planning`): a goal beyond half
 the horizon is planned to through a waypoint, and with make_way a robot that finds no route
-tries a quarter and an eighth of the horizon along its way before it steps aside.
+tries a quarter and an eighth of the horizon along its way before it steps aside, to the
+parking cell it can drive to soonest.
 """
 
 from __future__ import annotations

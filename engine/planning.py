@@ -115,14 +115,14 @@ class Planner:
         """Route to the nearest cell within ±2 that stays free for the whole table (§12); with
         wide parking, then within ±4 and ±8 (at most WIDE_TRIES searches per wider ring)."""
         n, occ = self.grid.cells, table.occ
-        for c in self.grid.parking_candidates(cell):
+        for c in self._by_travel(cell, heading, self.grid.parking_candidates(cell)):
             if max(occ[c::n]) == -1:
                 route = self.astar(cell, heading, c, table)
                 if route is not None:
                     return route
         for inner, reach in zip(self.reaches, self.reaches[1:]):
             tries = 0
-            for c in self.grid.parking_candidates(cell, reach):
+            for c in self._by_travel(cell, heading, self.grid.parking_candidates(cell, reach)):
                 if self.grid.chebyshev(cell, c) <= inner or max(occ[c::n]) != -1:
                     continue
                 route = self.astar(cell, heading, c, table)
@@ -132,6 +132,19 @@ class Planner:
                 if tries == WIDE_TRIES:
                     break
         return None
+
+    def _by_travel(self, cell: int, heading: int, candidates: list[int]) -> list[int]:
+        """Parking candidates nearest first by unobstructed travel on one-way lanes (the paper's
+        ranking order breaks ties); as ranked elsewhere. On one-way lanes the cell one behind a
+        robot is a whole loop round a shelf block away: ranked by distance on the floor, a
+        robot stepping aside drove that loop, and came back to step aside again."""
+        if self.grid.lanes != "one-way":
+            return candidates
+        def travel(c: int) -> int:
+            d = min_time(self.grid, cell, heading, c)
+            return d if d >= 0 else INF
+
+        return sorted(candidates, key=travel)
 
     def token_passing(self, view: TrajectoryView, me: int, goal: int, step_aside: bool) -> list[int] | None:
         """Route around everybody's committed trajectory; a busy agent may step aside (§9).

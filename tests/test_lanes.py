@@ -288,3 +288,26 @@ def test_a_robot_without_a_route_tries_ever_shorter_legs_on_one_way_lanes(lanes)
     assert planner.token_passing(View(), 0, goal, step_aside=False) is None
     along = [min_time(grid, start, 1, c) for c in asked]
     assert asked[0] == goal and along == [40] + ([25, 12, 6] if lanes == "one-way" else [25])
+
+
+def test_a_robot_steps_aside_to_the_nearest_cell_it_can_drive_to_not_a_loop_away():
+    """Parking candidates rank by unobstructed travel on one-way lanes: in an aisle driven east
+    the cells behind a robot are a loop round a shelf block away. On two-way floors the paper's
+    ranking order stands (its first free candidate is taken)."""
+    from engine.planning import Planner
+    from engine.reservations import Table
+
+    floor = resolve("warehouse-10-20-10-2-1")
+    for lanes in ("one-way", "two-way"):
+        grid = grid_of(floor, "rotate", lanes)
+        planner = Planner(grid, 50, 1000, exact=False, wide_parking=True)
+        table = Table.empty(grid.cells, 70)
+        start = grid.cell(40, floor.height - 2)  # the top aisle, driven east, heading east
+        route = planner.parking(table, start, 1)
+        cells = grid.replay(start, 1, route)[0]
+        if lanes == "one-way":
+            assert len(route) <= 3 and grid.xs[cells[-1]] > 40, route
+            assert min_time(grid, start, 1, grid.cell(39, floor.height - 2)) > 20  # what it used to drive
+        else:
+            first = next(c for c in grid.parking_candidates(start))
+            assert cells[-1] == first
