@@ -191,7 +191,6 @@ def test_compiled_searches_on_one_way_lanes_return_the_python_routes(actions, mo
         # a crowded patch of aisles, so that the layered phase is reached too
         table = walk_table(rng, grid, 30, rng.randrange(50, 600))
         start = rng.choice(grid.spawn_cells)
-        x, y = grid.xy(start)
         near = [c for c in grid.spawn_cells if grid.manhattan(c, start) < 25]
         goal = rng.choice(near)
         for after in (astar.LAYERED_AFTER, 1):
