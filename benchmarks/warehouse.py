@@ -5,7 +5,8 @@ The issue's matrix (pickup-and-delivery, T = 500): the Kiva map at 50/100/200/30
 warehouse-10-20-10-2-1 at 100/300/600/1000. Targets: Karma at >= 10 ticks/s with 200 robots
 on Kiva and >= 2 ticks/s with 1000 robots on the MovingAI warehouse; 0 violations, 0 robots
 stuck for good. make_way and strict_swaps are on, and each map has its lane rule (:data:`LANES`:
-one-way on the MovingAI warehouse); the options below turn each off.
+one-way on the MovingAI warehouse) and planning horizon (:data:`HORIZONS`: 10 there); the
+options below change each.
 
     python benchmarks/warehouse.py                                  # the whole matrix (hours)
     python benchmarks/warehouse.py --maps kiva --agents 50,100 --ticks 100 --policies karma
@@ -32,6 +33,10 @@ POLICIES = ("token_passing", "egoistic", "utilitarian", "karma", "trip_karma")
 #: The lane rule each map runs with by default: one-way where corridors one cell wide are where
 #: robots meet head-on and stall (the MovingAI warehouse's aisles); Kiva's aisles are wider.
 LANES = {"kiva": "two-way", "warehouse-10-20-10-2-1": "one-way"}
+#: The planning horizon each map runs with by default: the paper's 50 on Kiva; 10 on the MovingAI
+#: warehouse, whose one-cell corridors a 50-step route holds for far longer than it needs them
+#: (every route must end on a cell nobody crosses for the rest of the horizon).
+HORIZONS = {"kiva": 50, "warehouse-10-20-10-2-1": 10}
 TARGETS = {("kiva", 200): 10.0, ("warehouse-10-20-10-2-1", 1000): 2.0}  # Karma ticks/s
 PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.49 at 128, 1.57 at 192; "
              "Follower 3.94 at 192")
@@ -89,16 +94,22 @@ def lanes_of(args, floor: str) -> str:
     return LANES[floor] if args.lanes == "map" else args.lanes
 
 
+def horizon_of(args, floor: str) -> int:
+    """The planning horizon of a map's runs: the command line's, or the map's own (:data:`HORIZONS`)."""
+    return HORIZONS[floor] if args.horizon == "map" else int(args.horizon)
+
+
 def fixes(args, floor: str) -> dict:
-    """The settings of the fixes that are not the paper's, as the command line chose them."""
+    """The settings that are not the paper's, as the command line chose them."""
     return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on",
-            "lanes": lanes_of(args, floor)}
+            "lanes": lanes_of(args, floor), "planning_horizon": horizon_of(args, floor)}
 
 
 def fixes_text(args) -> str:
     """The same settings as the tables' headers print them."""
     lanes = ", ".join(f"{f} {r}" for f, r in LANES.items()) if args.lanes == "map" else args.lanes
-    return f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {lanes}"
+    horizon = ", ".join(f"{f} {h}" for f, h in HORIZONS.items()) if args.horizon == "map" else args.horizon
+    return f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {lanes}, horizon: {horizon}"
 
 
 def main() -> int:
@@ -119,9 +130,13 @@ def main() -> int:
     ap.add_argument("--lanes", choices=("map", "one-way", "two-way"), default="map",
                     help="corridors one cell wide driven one way or not (default: each map's own, one-way on "
                          "the MovingAI warehouse, whose aisles are such corridors, two-way on Kiva)")
+    ap.add_argument("--horizon", default="map",
+                    help="planning horizon (default: each map's own, 50 on Kiva, 10 on the MovingAI warehouse)")
     ap.add_argument("--lifelong-actions", choices=("4-connected", "rotate"), default="4-connected",
                     help="the robots of the lifelong section (default: POGEMA's 4-connected moves)")
     args = ap.parse_args()
+    if args.horizon != "map" and not (args.horizon.isdigit() and 1 <= int(args.horizon) <= 1000):
+        ap.error(f"--horizon must be 'map' or a number of actions from 1 to 1000, got {args.horizon!r}")
     cases = []
     for floor in args.maps.split(","):
         if floor not in MATRIX:

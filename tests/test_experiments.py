@@ -103,7 +103,9 @@ def test_the_shipped_analyses_are_valid():
     assert len(tau.runs) == 2 * 20 * (3 + 11)
     wh = load(ROOT / "analyses" / "warehouse.toml")
     assert wh.runs and all(r.config.make_way and r.config.strict_swaps for r in wh.runs)
-    assert {r.config.lanes for r in wh.runs if r.config.map == "warehouse-10-20-10-2-1"} == {"one-way"}
+    moving_ai = {(r.config.lanes, r.config.planning_horizon) for r in wh.runs
+                 if r.config.map == "warehouse-10-20-10-2-1"}
+    assert moving_ai == {("one-way", 10)}
 
 
 @pytest.mark.parametrize("data, message", [
