@@ -115,16 +115,17 @@ class Planner:
         """Route to the nearest cell within ±2 that stays free for the whole table (§12); with
         wide parking, then within ±4 and ±8 (at most WIDE_TRIES searches per wider ring)."""
         n, occ = self.grid.cells, table.occ
-        for c in self._by_travel(cell, heading, self.grid.parking_candidates(cell)):
-            if max(occ[c::n]) == -1:
-                route = self.astar(cell, heading, c, table)
-                if route is not None:
-                    return route
+        # ranked after filtering: only the candidates that may be searched need their travel
+        free = [c for c in self.grid.parking_candidates(cell) if max(occ[c::n]) == -1]
+        for c in self._by_travel(cell, heading, free):
+            route = self.astar(cell, heading, c, table)
+            if route is not None:
+                return route
         for inner, reach in zip(self.reaches, self.reaches[1:]):
             tries = 0
-            for c in self._by_travel(cell, heading, self.grid.parking_candidates(cell, reach)):
-                if self.grid.chebyshev(cell, c) <= inner or max(occ[c::n]) != -1:
-                    continue
+            ring = [c for c in self.grid.parking_candidates(cell, reach)
+                    if self.grid.chebyshev(cell, c) > inner and max(occ[c::n]) == -1]
+            for c in self._by_travel(cell, heading, ring):
                 route = self.astar(cell, heading, c, table)
                 if route is not None:
                     return route
