@@ -24,7 +24,7 @@ class Grid:
     obstacles are never entered."""
 
     __slots__ = ("map", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
-                 "ys", "blocked", "lanes", "fwd", "bwd", "succ", "_action_of", "task_cells", "pickup_cells",
+                 "ys", "blocked", "lanes", "against", "fwd", "bwd", "succ", "_action_of", "task_cells", "pickup_cells",
                  "delivery_cells", "spawn_cells", "parking_ok", "parking_offsets", "_travel")
 
     def __init__(self, floor: int | Map, actions: str = "rotate", lanes: str = "two-way") -> None:
@@ -59,7 +59,8 @@ class Grid:
         # the cell a move along h comes from to end on c (-1: none), which on one-way lanes is
         # not the cell a move back would reach.
         blocked = floor.blocked
-        against = forbidden_moves(floor, lanes)
+        #: the moves the lane rule forbids (codes cell * 4 + direction; :mod:`engine.lanes`)
+        self.against = against = forbidden_moves(floor, lanes)
         fwd = []
         for c in range(self.cells):
             x, y = self.xs[c], self.ys[c]

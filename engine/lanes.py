@@ -43,21 +43,23 @@ def forbidden_moves(floor: Map, rule: str) -> frozenset[int]:
         return frozenset()
     w, h, blocked = floor.width, floor.height, floor.blocked
 
-    def free(x: int, y: int) -> bool:
-        return 0 <= x < w and 0 <= y < h and x * h + y not in blocked
+    def ahead(c: int, d: int) -> int:
+        """The free cell next to c along d, or -1."""
+        nx, ny = c // h + DIRS[d][0], c % h + DIRS[d][1]
+        return nx * h + ny if 0 <= nx < w and 0 <= ny < h and nx * h + ny not in blocked else -1
 
-    cells = [x * h + y for x in range(w) for y in range(h) if x * h + y not in blocked]
-    across_x = {c for c in cells if not free(c // h, c % h + 1) and not free(c // h, c % h - 1)}  # E-W corridor
-    across_y = {c for c in cells if not free(c // h - 1, c % h) and not free(c // h + 1, c % h)}  # N-S corridor
+    cells = [c for c in range(w * h) if c not in blocked]
+    across_x = {c for c in cells if ahead(c, 0) < 0 and ahead(c, 2) < 0}  # a corridor running E-W
+    across_y = {c for c in cells if ahead(c, 1) < 0 and ahead(c, 3) < 0}  # a corridor running N-S
     row_rank = {y: k for k, y in enumerate(sorted({c % h for c in across_x}))}
     col_rank = {x: k for k, x in enumerate(sorted({c // h for c in across_y}))}
     banned = set()
     for c in cells:
         x, y = divmod(c, h)
         for d, (dx, dy) in enumerate(DIRS):
-            if not free(x + dx, y + dy):
+            n = ahead(c, d)
+            if n < 0:
                 continue
-            n = (x + dx) * h + y + dy
             if dy == 0 and (c in across_x or n in across_x):
                 along = 1 if row_rank[y] % 2 == 0 else 3  # east on even rows, west on odd ones
             elif dx == 0 and (c in across_y or n in across_y):
@@ -66,21 +68,12 @@ def forbidden_moves(floor: Map, rule: str) -> frozenset[int]:
                 continue
             if d != along:
                 banned.add(c * 4 + d)
-    _repair(cells, banned, w, h)
+    _repair(cells, banned, ahead)
     return frozenset(banned)
 
 
-def _repair(cells: list[int], banned: set[int], w: int, h: int) -> None:
+def _repair(cells: list[int], banned: set[int], ahead) -> None:
     """Allow forbidden moves between strongly connected parts until the floor is one part."""
-    free = set(cells)
-
-    def ahead(c: int, d: int) -> int:
-        x, y = divmod(c, h)
-        dx, dy = DIRS[d]
-        nx, ny = x + dx, y + dy
-        n = nx * h + ny
-        return n if 0 <= nx < w and 0 <= ny < h and n in free else -1
-
     while True:
         part = _parts(cells, lambda c: [n for d in range(4) if c * 4 + d not in banned and (n := ahead(c, d)) >= 0])
         joins = [code for code in banned if part[code >> 2] != part[ahead(code >> 2, code & 3)]]

@@ -13,7 +13,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from engine.config import SimConfig
-from engine.grid import grid_for, grid_of
+from engine.grid import grid_for
 from engine.reservations import Trajectory
 from engine.results import TickRecord
 from engine.types import DIRS, Status
@@ -96,11 +96,8 @@ class RerunSink:
                 self.rec.log(f"world/stations/{name}", rr.Boxes2D(
                     centers=[self._p(g.xs[c], g.ys[c]) for c in cells], sizes=[(0.9, 0.9)],
                     colors=[(*colour, 40)], radii=0.02, draw_order=-8.0), static=True)
-        if g.lanes != "two-way":  # one arrow per move a one-way lane allows along it
-            two_way = grid_of(g.map, config.actions)
-            ways = [(c, d) for c in range(g.cells) for d in range(4)
-                    if g.fwd[c * 4 + d] >= 0 and two_way.fwd[g.fwd[c * 4 + d] * 4 + (d + 2) % 4] == c
-                    and g.fwd[g.fwd[c * 4 + d] * 4 + (d + 2) % 4] < 0]
+        if g.against:  # one arrow per one-way move: the way back into each forbidden move's cell
+            ways = [(g.bwd[(code >> 2) * 4 + ((code & 3) ^ 2)], (code & 3) ^ 2) for code in sorted(g.against)]
             self.rec.log("world/lanes", rr.Arrows2D(
                 origins=[self._p(g.xs[c] - 0.25 * DIRS[d][0], g.ys[c] - 0.25 * DIRS[d][1]) for c, d in ways],
                 vectors=[(0.5 * DIRS[d][0], -0.5 * DIRS[d][1]) for _, d in ways],
