@@ -89,27 +89,25 @@ def run_one(policy: str, floor: str, agents: int, ticks: int, seed: int, setting
     return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), json.dumps(settings)])
 
 
-def lanes_of(args, floor: str) -> str:
-    """The lane rule of a map's runs: the command line's, or the map's own (:data:`LANES`)."""
-    return LANES[floor] if args.lanes == "map" else args.lanes
-
-
-def horizon_of(args, floor: str) -> int:
-    """The planning horizon of a map's runs: the command line's, or the map's own (:data:`HORIZONS`)."""
-    return HORIZONS[floor] if args.horizon == "map" else int(args.horizon)
+def per_map(chosen: str, defaults: dict, floor: str) -> str:
+    """A setting of a map's runs: the command line's, or (``map``) the map's own from ``defaults``."""
+    return str(defaults[floor]) if chosen == "map" else chosen
 
 
 def fixes(args, floor: str) -> dict:
     """The settings that are not the paper's, as the command line chose them."""
     return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on",
-            "lanes": lanes_of(args, floor), "planning_horizon": horizon_of(args, floor)}
+            "lanes": per_map(args.lanes, LANES, floor),
+            "planning_horizon": int(per_map(args.horizon, HORIZONS, floor))}
 
 
 def fixes_text(args) -> str:
     """The same settings as the tables' headers print them."""
-    lanes = ", ".join(f"{f} {r}" for f, r in LANES.items()) if args.lanes == "map" else args.lanes
-    horizon = ", ".join(f"{f} {h}" for f, h in HORIZONS.items()) if args.horizon == "map" else args.horizon
-    return f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {lanes}, horizon: {horizon}"
+    def shown(chosen: str, defaults: dict) -> str:
+        return ", ".join(f"{f} {v}" for f, v in defaults.items()) if chosen == "map" else chosen
+
+    return (f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {shown(args.lanes, LANES)}, "
+            f"horizon: {shown(args.horizon, HORIZONS)}")
 
 
 def main() -> int:
