@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from engine.lanes import LANES, forbidden_moves
+from engine.lanes import LANES, forbidden_moves, lane_cells
 from engine.maps import Map, square
 from engine.types import ACTION_CODES, ACTION_MODELS, DIRS, Action, turned
 
@@ -24,8 +24,8 @@ class Grid:
     obstacles are never entered."""
 
     __slots__ = ("map", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
-                 "ys", "blocked", "lanes", "against", "fwd", "bwd", "succ", "_action_of", "task_cells", "pickup_cells",
-                 "delivery_cells", "spawn_cells", "parking_ok", "parking_offsets", "_travel")
+                 "ys", "blocked", "lanes", "against", "lane_cells", "fwd", "bwd", "succ", "_action_of", "task_cells",
+                 "pickup_cells", "delivery_cells", "spawn_cells", "parking_ok", "parking_offsets", "_travel")
 
     def __init__(self, floor: int | Map, actions: str = "rotate", lanes: str = "two-way") -> None:
         if isinstance(floor, int):
@@ -61,6 +61,8 @@ class Grid:
         blocked = floor.blocked
         #: the moves the lane rule forbids (codes cell * 4 + direction; :mod:`engine.lanes`)
         self.against = against = forbidden_moves(floor, lanes)
+        #: the corridor cells driven one way (robots queue there; see engine.planning)
+        self.lane_cells = lane_cells(floor, against)
         fwd = []
         for c in range(self.cells):
             x, y = self.xs[c], self.ys[c]

@@ -19,9 +19,10 @@ Each round joins every part to a neighbour, so the repair ends, and on a connect
 ends strongly connected.
 
 The planner drives one-way floors in shorter legs (:mod:`engine.planning`): a goal beyond half
-the horizon is planned to through a waypoint, and with make_way a robot that finds no route
-tries a quarter and an eighth of the horizon along its way before it steps aside, to the
-parking cell it can drive to soonest.
+the horizon is planned to through a waypoint; with make_way a robot that finds no route tries
+a quarter and an eighth of the horizon along its way when it stands in a corridor (its
+:func:`lane_cells`), then waits where it is while nobody needs its cell (a horizon of turns at
+most), and only then steps aside, to the parking cell it can drive to soonest.
 """
 
 from __future__ import annotations
@@ -42,15 +43,9 @@ def forbidden_moves(floor: Map, rule: str) -> frozenset[int]:
     if rule == "two-way":
         return frozenset()
     w, h, blocked = floor.width, floor.height, floor.blocked
-
-    def ahead(c: int, d: int) -> int:
-        """The free cell next to c along d, or -1."""
-        nx, ny = c // h + DIRS[d][0], c % h + DIRS[d][1]
-        return nx * h + ny if 0 <= nx < w and 0 <= ny < h and nx * h + ny not in blocked else -1
-
+    ahead = _ahead(floor)
     cells = [c for c in range(w * h) if c not in blocked]
-    across_x = {c for c in cells if ahead(c, 0) < 0 and ahead(c, 2) < 0}  # a corridor running E-W
-    across_y = {c for c in cells if ahead(c, 1) < 0 and ahead(c, 3) < 0}  # a corridor running N-S
+    across_x, across_y = _corridors(cells, ahead)
     row_rank = {y: k for k, y in enumerate(sorted({c % h for c in across_x}))}
     col_rank = {x: k for k, x in enumerate(sorted({c // h for c in across_y}))}
     banned = set()
@@ -70,6 +65,34 @@ def forbidden_moves(floor: Map, rule: str) -> frozenset[int]:
                 banned.add(c * 4 + d)
     _repair(cells, banned, ahead)
     return frozenset(banned)
+
+
+def lane_cells(floor: Map, banned: frozenset[int]) -> frozenset[int]:
+    """The corridor cells a lane rule drives one way (those with a move out of them banned)."""
+    if not banned:
+        return frozenset()
+    w, h, blocked = floor.width, floor.height, floor.blocked
+    cells = [c for c in range(w * h) if c not in blocked]
+    across_x, across_y = _corridors(cells, _ahead(floor))
+    return frozenset(c for c in across_x | across_y if any(c * 4 + d in banned for d in range(4)))
+
+
+def _ahead(floor: Map):
+    w, h, blocked = floor.width, floor.height, floor.blocked
+
+    def ahead(c: int, d: int) -> int:
+        """The free cell next to c along d, or -1."""
+        nx, ny = c // h + DIRS[d][0], c % h + DIRS[d][1]
+        return nx * h + ny if 0 <= nx < w and 0 <= ny < h and nx * h + ny not in blocked else -1
+
+    return ahead
+
+
+def _corridors(cells: list[int], ahead) -> tuple[set[int], set[int]]:
+    """Corridor cells one cell wide: those running east-west, those running north-south."""
+    across_x = {c for c in cells if ahead(c, 0) < 0 and ahead(c, 2) < 0}
+    across_y = {c for c in cells if ahead(c, 1) < 0 and ahead(c, 3) < 0}
+    return across_x, across_y
 
 
 def _repair(cells: list[int], banned: set[int], ahead) -> None:

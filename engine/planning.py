@@ -9,10 +9,12 @@ from __future__ import annotations
 from engine.astar import distances_to_goal, min_time, search_exact, search_fast
 from engine.grid import STRIDE, Grid
 from engine.reservations import Table, TrajectoryView
-from engine.types import INF
+from engine.types import INF, Action
 
 #: Searches a wider parking ring may cost before the next one is tried.
 WIDE_TRIES = 4
+#: The route of a robot that waits a tick in its cell for the way ahead to clear.
+WAITING = (Action.WAIT,)
 
 
 def waypoint(grid: Grid, cell: int, heading: int, goal: int, horizon: int) -> int:
@@ -72,6 +74,7 @@ class Planner:
         self.max_iterations = max_iterations
         self.search = search_exact if exact else search_fast
         self.calls = 0
+        self.waited = 0  # turns in a row that ended in a wait (one-way lanes, see may_wait)
         # A search is a pure function of its pose, goal and table; a table is a pure function
         # of the trajectories in it. Within a tick the negotiation asks the same question
         # often (a hypothetical plan becomes the next round's plan when the planner yields),
@@ -156,27 +159,48 @@ class Planner:
         never asks a busy robot to give way, the stream of others' committed routes otherwise
         starves such a robot for good (lifelong runs on the Kiva map). The partial route is
         progress; the next turn plans on from there. (Nearer goals step aside as before: driving
-        part-way into a dense little world blocks it.) On one-way lanes a quarter and an eighth
-        of the horizon are tried next: in a queue along a corridor the cell half the horizon
-        ahead is crossed by others' routes, the next few cells only by those ahead."""
+        part-way into a dense little world blocks it.)
+
+        On one-way lanes, a robot in a corridor also tries a quarter and an eighth of the
+        horizon, whatever its goal: the robot ahead in the queue rests at the end of its route
+        until its next turn, so the cell half the horizon ahead is taken, the next few are not.
+        And a robot without a route waits where it is rather than step aside (see
+        :meth:`may_wait`)."""
         route = self.around_everyone(view, me, goal)
         if route is None and self.partway:
             cell, heading = view.pose(me)
             leg = self.horizon // 2
-            # on one-way lanes ever shorter legs: nobody comes the other way along a corridor,
-            # so a robot that drives a short way into one blocks only those behind it, who
-            # were going there too (on two-way floors that is how head-on jams start)
-            shortest = max(1, self.horizon // 8) if self.grid.lanes == "one-way" else leg
+            # nobody comes the other way along a corridor, so a robot that drives a short way
+            # into one blocks only those behind it, who were going there too (on two-way floors
+            # and on the open floor between corridors that is how head-on jams start)
+            queue = cell in self.grid.lane_cells
+            shortest = max(1, self.horizon // 8) if queue else leg
             while route is None and leg >= shortest:
                 near = partway(self.grid, cell, heading, goal, leg, leg)
-                if near == goal:
+                if near != goal:
+                    route = self.around_everyone(view, me, near)
+                elif not queue:
                     break
-                route = self.around_everyone(view, me, near)
                 leg //= 2
         if route is None and step_aside:
+            cell, heading = view.pose(me)
             with view.excluding((me,)) as table:
-                route = self.parking(table, *view.pose(me))
+                route = list(WAITING) if self.may_wait(table, cell) else self.parking(table, cell, heading)
         return route
+
+    def may_wait(self, table: Table, cell: int) -> bool:
+        """Whether a busy robot without a route waits in its cell instead of stepping aside: on
+        one-way lanes with make_way, while nobody's committed route needs the cell, for at most
+        a horizon of turns in a row. Every parking cell there is ahead along a one-way lane, and
+        a robot whose way turns off at a crossing was carried past the turn and round a block of
+        shelves again and again (robots drove 100 cells and more without coming closer). The
+        bound breaks a cycle of robots that each wait for the other's cell."""
+        return (self.partway and self.grid.lanes == "one-way" and self.waited < self.horizon
+                and max(table.occ[cell::self.grid.cells]) == -1)
+
+    def turn_ended(self, route) -> None:
+        """Count the turns in a row that ended in a wait (:meth:`may_wait`)."""
+        self.waited = self.waited + 1 if tuple(route) == WAITING else 0
 
     def prioritise(self, view: TrajectoryView, me: int, goal: int, considered: list[int],
                    conflicts: list[int], route_len: int, rng) -> int:

@@ -153,6 +153,7 @@ def plan_turn(view: TrajectoryView, planner: Planner, streams, rules: Rules, me:
                 considered.append(j)
     if route is None:
         route = planner.token_passing(view, me, goal, step_aside=True)
+    planner.turn_ended(route or ())
     if route:
         outcome.route = tuple(route)
     else:

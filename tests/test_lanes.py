@@ -287,6 +287,14 @@ def test_a_robot_without_a_route_tries_ever_shorter_legs_on_one_way_lanes(lanes)
     assert planner.token_passing(View(), 0, goal, step_aside=False) is None
     along = [min_time(grid, start, 1, c) for c in asked]
     assert asked[0] == goal and along == [40] + ([25, 12, 6] if lanes == "one-way" else [25])
+    # a goal within half the horizon: in a corridor, the shorter legs still (the robot ahead
+    # rests at the end of its route); elsewhere it would step aside at once
+    assert start in grid.lane_cells or lanes == "two-way"
+    asked.clear()
+    near_goal = grid.cell(50, 61)
+    assert planner.token_passing(View(), 0, near_goal, step_aside=False) is None
+    along = [min_time(grid, start, 1, c) for c in asked]
+    assert along == [20] + ([12, 6] if lanes == "one-way" else [])
 
 
 def test_a_robot_steps_aside_to_the_nearest_cell_it_can_drive_to_not_a_loop_away():
@@ -310,3 +318,36 @@ def test_a_robot_steps_aside_to_the_nearest_cell_it_can_drive_to_not_a_loop_away
         else:
             first = next(c for c in grid.parking_candidates(start))
             assert cells[-1] == first
+
+
+@pytest.mark.parametrize("lanes", ["one-way", "two-way"])
+def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_lanes(lanes):
+    """On one-way lanes a busy robot without a route waits in its cell while nobody's committed
+    route needs it, at most a horizon of turns in a row, and then steps aside as the paper says;
+    it steps aside at once where another route crosses its cell. At a crossing every parking
+    cell is ahead along a one-way lane: robots were carried past their turn, round a shelf block,
+    again and again. Two-way floors step aside as before."""
+    from engine.planning import WAITING, Planner
+    from engine.reservations import Trajectory, TrajectoryView
+
+    grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", lanes)
+    horizon = 10
+    planner = Planner(grid, horizon, 1000, exact=False, wide_parking=True)
+    planner.around_everyone = lambda view, me, target: None  # no route, whatever the goal
+    view = TrajectoryView(grid, 20)
+    crossing, goal = grid.cell(113, 37), grid.cell(113, 30)  # its way turns north up a gap
+    view.update(Trajectory.build(grid, 0, 1, 0, crossing, 1, ()))
+
+    def turn():
+        route = planner.token_passing(view, 0, goal, step_aside=True)
+        planner.turn_ended(route)
+        return tuple(route)
+
+    routes = [turn() for _ in range(horizon + 1)]
+    if lanes == "one-way":
+        assert routes[:horizon] == [WAITING] * horizon
+    assert routes[-1] != WAITING and grid.replay(crossing, 1, routes[-1])[0][-1] != crossing
+    # another robot's committed route through the cell: step aside at once
+    planner.turn_ended(())
+    view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(111, 37), 1, (Action.FORWARD,) * 3))
+    assert turn() != WAITING
