@@ -21,8 +21,8 @@ ends strongly connected.
 The planner drives one-way floors in shorter legs (:mod:`engine.planning`): a goal beyond half
 the horizon is planned to through a waypoint; with make_way a robot that finds no route tries
 a quarter and an eighth of the horizon along its way when it stands in a corridor (its
-:func:`lane_cells`), then waits where it is while nobody needs its cell (a horizon of turns at
-most), and only then steps aside, to the parking cell it can drive to soonest.
+:func:`lane_cells`), then waits where it is while nobody needs its cell (half a horizon of turns
+at most), and only then steps aside, to the parking cell it can drive to soonest.
 """
 
 from __future__ import annotations

@@ -191,11 +191,13 @@ class Planner:
     def may_wait(self, table: Table, cell: int) -> bool:
         """Whether a busy robot without a route waits in its cell instead of stepping aside: on
         one-way lanes with make_way, while nobody's committed route needs the cell, for at most
-        a horizon of turns in a row. Every parking cell there is ahead along a one-way lane, and
-        a robot whose way turns off at a crossing was carried past the turn and round a block of
-        shelves again and again (robots drove 100 cells and more without coming closer). The
-        bound breaks a cycle of robots that each wait for the other's cell."""
-        return (self.partway and self.grid.lanes == "one-way" and self.waited < self.horizon
+        half a horizon of turns in a row. Every parking cell there is ahead along a one-way lane,
+        and a robot whose way turns off at a crossing was carried past the turn and round a
+        block of shelves again and again (robots drove 100 cells and more without coming
+        closer). The bound breaks a cycle of robots that each wait for the other's cell; a whole
+        horizon kept crossings blocked for long enough that a crowded floor delivered less
+        (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half)."""
+        return (self.partway and self.grid.lanes == "one-way" and self.waited < self.horizon // 2
                 and max(table.occ[cell::self.grid.cells]) == -1)
 
     def turn_ended(self, route) -> None:

@@ -323,7 +323,7 @@ def test_a_robot_steps_aside_to_the_nearest_cell_it_can_drive_to_not_a_loop_away
 @pytest.mark.parametrize("lanes", ["one-way", "two-way"])
 def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_lanes(lanes):
     """On one-way lanes a busy robot without a route waits in its cell while nobody's committed
-    route needs it, at most a horizon of turns in a row, and then steps aside as the paper says;
+    route needs it, at most half a horizon of turns in a row, and then steps aside as the paper says;
     it steps aside at once where another route crosses its cell. At a crossing every parking
     cell is ahead along a one-way lane: robots were carried past their turn, round a shelf block,
     again and again. Two-way floors step aside as before."""
@@ -343,9 +343,9 @@ def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_la
         planner.turn_ended(route)
         return tuple(route)
 
-    routes = [turn() for _ in range(horizon + 1)]
+    routes = [turn() for _ in range(horizon // 2 + 1)]
     if lanes == "one-way":
-        assert routes[:horizon] == [WAITING] * horizon
+        assert routes[:-1] == [WAITING] * (horizon // 2)
     assert routes[-1] != WAITING and grid.replay(crossing, 1, routes[-1])[0][-1] != crossing
     # another robot's committed route through the cell: step aside at once
     planner.turn_ended(())
