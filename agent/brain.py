@@ -18,7 +18,7 @@ from engine import karma
 from engine.astar import min_time
 from engine.config import SimConfig
 from engine.grid import grid_for
-from engine.planning import Planner, waypoint
+from engine.planning import Planner
 from engine.reservations import Trajectory as Traj
 from engine.reservations import TrajectoryView
 from engine.steps import STEP_ORDERS
@@ -126,15 +126,10 @@ class AgentBrain:
             return self.delivery
         return None
 
-    @property
     def planning_goal(self) -> int | None:
         """What this agent plans to now: its target, or a waypoint on the way to a target
-        beyond the planning horizon (:func:`engine.planning.waypoint`)."""
-        goal = self.target
-        if goal is None:
-            return None
-        cell, heading = self.view.pose(self.id)
-        return waypoint(self.grid, cell, heading, goal, self.config.planning_horizon)
+        beyond the planning horizon (:meth:`engine.planning.Planner.aim`)."""
+        return self.planner.aim(*self.view.pose(self.id), self.target)
 
     def cell(self) -> int:
         """Current cell."""
@@ -397,7 +392,7 @@ class AgentBrain:
             return self._refuse(msg, "busy", "an offer while this agent plans its own turn")
         if key in self._offers or key in self._settled:
             return self._refuse(msg, "repeat", f"a second offer for round {msg.round}")
-        bid = bid_for(self.view, self.planner, self.id, self.planning_goal, msg.sender, msg.actions,
+        bid = bid_for(self.view, self.planner, self.id, self.planning_goal(), msg.sender, msg.actions,
                       self.status == Status.IDLE, self.balance)
         # the route this agent would give up (the simulator's shared view has changed by the decision)
         self._offers[key] = (msg, bid, self.view.remaining(self.id))
@@ -472,7 +467,7 @@ class AgentBrain:
         self._turn_key = ("turn", msg.index)
         self._turn_expect = dict(msg.expect)
         self._sent = Counter()
-        goal = self.planning_goal
+        goal = self.planning_goal()
         if goal is None or self.view.remaining(self.id):
             return self._finish_turn(TurnOutcome(()))  # nothing to plan: a kept or leftover route
         self._turn = plan_turn(self.view, self.planner, self.streams, self.rules, self.id, goal, msg.tick,

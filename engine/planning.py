@@ -74,6 +74,7 @@ class Planner:
         self.max_iterations = max_iterations
         self.search = search_exact if exact else search_fast
         self.calls = 0
+        self.target: int | None = None  # what the goals planned to lead to (see aim)
         self.waited = 0  # turns in a row that ended in a wait (one-way lanes, see may_wait)
         # A search is a pure function of its pose, goal and table; a table is a pure function
         # of the trajectories in it. Within a tick the negotiation asks the same question
@@ -82,10 +83,39 @@ class Planner:
         self._memo: dict[tuple, list[int] | None] = {}
         self._memo_tick = -1
 
+    def aim(self, cell: int, heading: int, target: int | None) -> int | None:
+        """The cell to plan to from a pose for a target (its :func:`waypoint`), and the target
+        remembered for the routes to it (see :meth:`on_the_way`)."""
+        self.target = target
+        return None if target is None else waypoint(self.grid, cell, heading, target, self.horizon)
+
     def astar(self, start: int, heading: int, goal: int, table: Table) -> list[int] | None:
-        """One counted A* call."""
+        """One counted A* call towards a goal on the way to the target (:meth:`on_the_way`)."""
+        return self.on_the_way(start, heading, goal, self.parking_search(start, heading, goal, table))
+
+    def parking_search(self, start: int, heading: int, goal: int, table: Table) -> list[int] | None:
+        """One counted A* call, its route as the search gives it."""
         self.calls += 1
         return self.search(self.grid, start, heading, goal, table, self.horizon, self.max_iterations)
+
+    def on_the_way(self, start: int, heading: int, goal: int, route: list[int] | None) -> list[int] | None:
+        """A route to a cell on the way to the target (a waypoint, a shorter leg), or None where
+        it rests past that cell farther from the target than it was there (one-way lanes).
+
+        The search lets a route pass its goal and rest further on (the goal is reached, the
+        route ends where nobody needs the cell). Past a waypoint where the way turns off and the
+        turn was taken, that drove robots straight on along a one-way lane, a loop round a
+        shelf block the wrong way; no route lets them queue or wait instead."""
+        target = self.target
+        if route is None or target is None or goal == target or self.grid.lanes != "one-way":
+            return route
+        dist, succ = distances_to_goal(self.grid, target), self.grid.succ
+        s, there = start * 4 + heading, None
+        for a in route:
+            s = succ[s * STRIDE + a]
+            if there is None and s >> 2 == goal:
+                there = dist[s]
+        return route if there is None or dist[s] <= there else None
 
     def _cached(self, view: TrajectoryView, key: tuple, build, start: int, heading: int, goal: int):
         if view.tick != self._memo_tick:
@@ -96,7 +126,7 @@ class Planner:
             return self._memo[key]
         with build() as table:
             route = self.search(self.grid, start, heading, goal, table, self.horizon, self.max_iterations)
-        self._memo[key] = route
+        route = self._memo[key] = self.on_the_way(start, heading, goal, route)
         return route
 
     # ------------------------------------------------------------------ building blocks
@@ -105,13 +135,14 @@ class Planner:
         cell, heading = view.pose(me)
         trajs = view.trajectories
         # stopped robots are obstacles in every such table, and only ever join: their count keys them
-        key = ("around", cell, heading, goal, len(view.ghosts), tuple((a, trajs[a].version) for a in considered))
+        key = ("around", cell, heading, goal, self.target, len(view.ghosts),
+               tuple((a, trajs[a].version) for a in considered))
         return self._cached(view, key, lambda: view.of_agents(considered), cell, heading, goal)
 
     def around_everyone(self, view: TrajectoryView, me: int, goal: int) -> list[int] | None:
         """Shortest route to ``goal`` around every other agent's committed trajectory."""
         cell, heading = view.pose(me)
-        key = ("all", view.stamp, me, cell, heading, goal)
+        key = ("all", view.stamp, me, cell, heading, goal, self.target)
         return self._cached(view, key, lambda: view.excluding((me,)), cell, heading, goal)
 
     def parking(self, table: Table, cell: int, heading: int) -> list[int] | None:
@@ -121,7 +152,7 @@ class Planner:
         # ranked after filtering: only the candidates that may be searched need their travel
         free = [c for c in self.grid.parking_candidates(cell) if max(occ[c::n]) == -1]
         for c in self._by_travel(cell, heading, free):
-            route = self.astar(cell, heading, c, table)
+            route = self.parking_search(cell, heading, c, table)
             if route is not None:
                 return route
         for inner, reach in zip(self.reaches, self.reaches[1:]):
@@ -129,7 +160,7 @@ class Planner:
             ring = [c for c in self.grid.parking_candidates(cell, reach)
                     if self.grid.chebyshev(cell, c) > inner and max(occ[c::n]) == -1]
             for c in self._by_travel(cell, heading, ring):
-                route = self.astar(cell, heading, c, table)
+                route = self.parking_search(cell, heading, c, table)
                 if route is not None:
                     return route
                 tries += 1

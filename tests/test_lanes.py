@@ -23,7 +23,7 @@ from engine.grid import Grid, grid_of
 from engine.lanes import forbidden_moves
 from engine.maps import MapError, parse, resolve, square
 from engine.safety import check_tick
-from engine.types import DIRS, Action
+from engine.types import DIRS, Action, turned
 from sim.run import simulate
 
 
@@ -351,3 +351,29 @@ def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_la
     planner.turn_ended(())
     view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(111, 37), 1, (Action.FORWARD,) * 3))
     assert turn() != WAITING
+
+
+def test_a_route_to_a_waypoint_may_not_rest_past_it_the_wrong_way_on_one_way_lanes():
+    """The search lets a route pass its goal and rest further on. Past a waypoint at a crossing
+    where the way turns off, that drove robots straight on along a one-way lane, a loop round a
+    shelf block the wrong way: on one-way lanes such a route counts as none. Resting on the
+    waypoint, or past it on the way, stays; so does every route to the target itself, and every
+    route on two-way floors."""
+    from engine.astar import distances_to_goal
+    from engine.planning import Planner
+
+    floor = resolve("warehouse-10-20-10-2-1")
+    start, crossing, target = (110, 37), (113, 37), (113, 30)  # heading east; the way turns at x = 113
+    for lanes in ("one-way", "two-way"):
+        grid = grid_of(floor, "rotate", lanes)
+        planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)
+        s0, goal = grid.cell(*start), grid.cell(*crossing)
+        assert planner.aim(s0, 1, grid.cell(*target)) != grid.cell(*target)  # planned to by waypoints
+        dist = distances_to_goal(grid, grid.cell(*target))
+        turn = min((Action.LEFT, Action.RIGHT), key=lambda a: dist[goal * 4 + turned(1, a)])  # towards the target
+        there = [Action.FORWARD] * 3
+        straight_on = there + [Action.FORWARD]
+        for route, kept in ((there, True), (there + [turn], True), (straight_on, lanes == "two-way")):
+            assert (planner.on_the_way(s0, 1, goal, route) is not None) == kept, (lanes, route)
+        planner.target = goal  # planning to the target itself: as the search gives it
+        assert planner.on_the_way(s0, 1, goal, straight_on) == straight_on
