@@ -377,3 +377,23 @@ def test_a_route_to_a_waypoint_may_not_rest_past_it_the_wrong_way_on_one_way_lan
             assert (planner.on_the_way(s0, 1, goal, route) is not None) == kept, (lanes, route)
         planner.target = goal  # planning to the target itself: as the search gives it
         assert planner.on_the_way(s0, 1, goal, straight_on) == straight_on
+
+
+def test_a_busy_robot_steps_aside_towards_its_target_not_past_its_turn():
+    """On one-way lanes a busy robot ranks parking cells by travel there and on to its target:
+    at a crossing whose way turns off, the nearest cell is straight on, past the turn."""
+    from engine.planning import Planner
+    from engine.reservations import Table
+
+    grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", "one-way")
+    planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)
+    crossing, target = grid.cell(113, 37), grid.cell(113, 30)
+    table = Table.empty(grid.cells, 20)
+    ends = {}
+    for aim in (None, target):
+        planner.aim(crossing, 1, aim)
+        route = planner.parking(table, crossing, 1)
+        ends[aim] = grid.replay(crossing, 1, route)[0][-1]
+    assert grid.xy(ends[None]) == (114, 37)  # idle: the nearest, straight on
+    x, y = grid.xy(ends[target])
+    assert x == 113 and 30 <= y < 37  # busy: up the gap, on its way
