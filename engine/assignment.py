@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -41,20 +42,26 @@ def assign(grid: Grid, candidates: list[Candidate], tasks: list[OpenTask], now: 
     cands = list(candidates)
     if rng is not None:
         rng.shuffle(cands)
-    travel, xs, ys = grid.travel_table(), grid.xs, grid.ys
-    xoff, yoff = grid.width - 1, grid.height - 1
-    targets = [(xs[task.pickup] + xoff, ys[task.pickup] + yoff, task.spawned) for task in tasks]
-    cost = []
-    for a in cands:
-        # where and when a candidate is free: a carrier at its delivery, after its remaining route
-        cell, free_at = (a.delivery, now + a.remaining) if a.status == Status.CARRY else (a.cell, now)
-        x, y, est = xs[cell], ys[cell], travel[a.heading]
-        row = []
-        for px, py, spawned in targets:
-            arrival = free_at + est[px - x][py - y]
-            # exactly this expression: the algebraic equivalent rounds differently (§6)
-            row.append(arrival - alpha * (arrival - spawned))
-        cost.append(row)
-    rows, cols = linear_sum_assignment(np.array(cost))
+    xs, ys = grid.xs, grid.ys
+    # where and when a candidate is free: a carrier at its delivery, after its remaining route
+    free = [(a.delivery, now + a.remaining) if a.status == Status.CARRY else (a.cell, now) for a in cands]
+    x = np.array([xs[cell] for cell, _ in free], np.int64)[:, None]
+    y = np.array([ys[cell] for cell, _ in free], np.int64)[:, None]
+    heading = np.array([a.heading for a in cands], np.int64)[:, None]
+    free_at = np.array([t for _, t in free], np.int64)[:, None]
+    px = np.array([xs[task.pickup] for task in tasks], np.int64)[None, :] + (grid.width - 1)
+    py = np.array([ys[task.pickup] for task in tasks], np.int64)[None, :] + (grid.height - 1)
+    spawned = np.array([task.spawned for task in tasks], np.int64)[None, :]
+    arrival = free_at + _travel_array(grid)[heading, px - x, py - y]
+    # exactly this expression, element by element as in Python floats: the algebraic
+    # equivalent rounds differently (§6)
+    cost = arrival - alpha * (arrival - spawned)
+    rows, cols = linear_sum_assignment(cost)
     return [(cands[r].agent, tasks[c].task) for r, c in zip(rows, cols)
             if cands[r].status == Status.IDLE]
+
+
+@lru_cache(maxsize=8)
+def _travel_array(grid: Grid) -> np.ndarray:
+    """The grid's travel estimates (:meth:`Grid.travel_table`) as one array [heading, dx, dy]."""
+    return np.array(grid.travel_table(), np.int64)

@@ -84,17 +84,22 @@ class Bus:
                 self.bytes += len(data)
                 msg = decode(data)
             if dest == ALL:
-                taken = False  # the shared view has this route: the others need it only to resume
-                for aid in order:
+                # once the shared view has this route the others need it only to resume (and
+                # with 1 000 robots a loop over all of them for every route was a tenth of a run)
+                rest = ()
+                for n, aid in enumerate(order):
                     if aid != sender and aid not in stopped:
-                        brain = agents[aid]
-                        if taken and not brain._waiting:
-                            continue
-                        for env in brain.handle(msg):
+                        for env in agents[aid].handle(msg):
                             queue.append((aid, env))
-                        if not taken and type(msg) is Trajectory and self.shared_view is not None:
+                        if type(msg) is Trajectory and self.shared_view is not None:
                             known = self.shared_view.trajectories.get(msg.agent)
-                            taken = known is not None and known.version >= msg.version
+                            if known is not None and known.version >= msg.version:
+                                rest = [a for a in order[n + 1:] if agents[a]._waiting]
+                                break
+                for aid in rest:
+                    if aid != sender and aid not in stopped:
+                        for env in agents[aid].handle(msg):
+                            queue.append((aid, env))
             elif dest != COORDINATOR:
                 if dest not in stopped and dest in agents:
                     for env in agents[dest].handle(msg):
