@@ -587,7 +587,7 @@ class CoordinatorBrain:
                     self._owe(dest, n, sender=msg.sender)
                 return self._fault(msg.sender, *wrong)
         # the entries that differ from the books (a set difference: most of a view's n entries
-        # agree, and a loop over them all at every turn was a tenth of a 1 000-robot run)
+        # agree; with the bus's shortcut for routes, 3 % of a 1 000-robot run)
         for a, v in set(map(tuple, msg.versions)).difference(s.versions.items()):
             if a in s.status and v > s.versions.get(a, 0):
                 s.versions[a] = v

@@ -204,9 +204,9 @@ class Planner:
         until its next turn, so the cell half the horizon ahead is taken, the next few are not.
         And a robot without a route waits where it is rather than step aside (see
         :meth:`may_wait`)."""
+        cell, heading = view.pose(me)
         route = self.around_everyone(view, me, goal)
         if route is None and self.partway:
-            cell, heading = view.pose(me)
             leg = self.horizon // 2
             # nobody comes the other way along a corridor, so a robot that drives a short way
             # into one blocks only those behind it, who were going there too (on two-way floors
@@ -221,7 +221,6 @@ class Planner:
                     break
                 leg //= 2
         if route is None and step_aside:
-            cell, heading = view.pose(me)
             with view.excluding((me,)) as table:
                 route = list(WAITING) if self.may_wait(table, cell) else self.parking(table, cell, heading)
         return route
