@@ -91,8 +91,9 @@ class AgentBrain:
         # the planner's side of a turn
         self._turn: Generator | None = None
         self._turn_key: tuple | None = None
-        self._turn_expect: dict[int, int] = {}  # what each agent has been sent this tick before the turn
+        self._turn_expect: list[int] = []  # what each agent has been sent this tick before the turn
         self._sent: Counter[int] = Counter()  # counted messages this turn sent, per destination
+        self._committed: dict[int, int] = {}  # agent -> the version of its route this turn committed
         self._asking: tuple[int, int] | None = None  # (agent, round) whose Bid the turn awaits
         # the other side: bids given, settled when their Decision comes
         self._offers: dict[tuple[int, int, int], tuple[m.Offer, Bid, tuple]] = {}  # (tick, planner, round)
@@ -155,8 +156,8 @@ class AgentBrain:
             return self._msg(m.Trajectory, **fields)
         return m.Trajectory(run=self.run, tick=self.tick, sender=self.id, seq=0, **fields)
 
-    def _versions(self) -> list[tuple[int, int]]:
-        return self.view.versions()
+    def _versions(self) -> list[int]:
+        return self.view.versions(self.config.agents)
 
     def _pick_up(self) -> int:
         """Switch to carrying at the pickup cell; returns the unobstructed delivery time."""
@@ -230,19 +231,18 @@ class AgentBrain:
         return True
 
     def _owed(self, msg: m.Tick | m.End | m.Turn) -> int:
-        for a, n in msg.expect:
-            if a == self.id:
-                return n
-        return 0
+        expect = msg.expect
+        return expect[self.id - 1] if len(expect) >= self.id else 0
 
-    def missing(self, versions) -> list[int]:
-        """Agents whose trajectory this agent holds in an older version than ``versions``."""
-        mine = self.view.versions()
+    def missing(self, versions: list[int]) -> list[int]:
+        """Agents whose trajectory this agent holds in an older version than the fleet vector
+        ``versions`` says."""
+        mine = self._versions()
         if versions is mine or versions == mine:  # the common case, a sender with the same view
             return []
         trajs, ghosts = self.view.trajectories, self.view.ghosts
-        return [a for a, v in versions
-                if a != self.id and a not in ghosts and (a not in trajs or trajs[a].version < v)]
+        return [a for a, v in enumerate(versions, 1)
+                if v and a != self.id and a not in ghosts and (a not in trajs or trajs[a].version < v)]
 
     def wanted(self) -> list[int]:
         """Agents whose newer trajectory a waiting Turn or Offer needs (for the runtime to fetch)."""
@@ -465,8 +465,9 @@ class AgentBrain:
     def _on_turn(self, msg: m.Turn) -> list[Envelope]:
         self.tick = msg.tick
         self._turn_key = ("turn", msg.index)
-        self._turn_expect = dict(msg.expect)
+        self._turn_expect = msg.expect
         self._sent = Counter()
+        self._committed = {}
         goal = self.planning_goal()
         if goal is None or self.view.remaining(self.id):
             return self._finish_turn(TurnOutcome(()))  # nothing to plan: a kept or leftover route
@@ -515,7 +516,8 @@ class AgentBrain:
 
     def _offer(self, ask: Ask) -> Envelope:
         j = ask.partner
-        expect = self._turn_expect.get(j, 0) + self._sent[j] + self._sent[ALL]
+        told = self._turn_expect
+        expect = (told[j - 1] if len(told) >= j else 0) + self._sent[j] + self._sent[ALL]
         return self._send(j, m.Offer, to=j, round=ask.round, actions=list(ask.route), delta_i=_wire(ask.delta_i),
                           balance=ask.balance, versions=self._versions(), expect=expect)
 
@@ -524,6 +526,8 @@ class AgentBrain:
         self.balance = settled.balance
         out = [self._send(n.other, m.Decision, to=n.other, round=n.round, other_yields=n.other_yields, coin=n.coin,
                           version=settled.version, payment=n.payment, heard=heard)]
+        if n.other_yields:
+            self._committed[n.other] = settled.version
         for t in settled.transfers:
             if isinstance(t, karma.Levy):  # everyone else learns of it from the broadcast
                 out.append(self._send(ALL, m.Levy, yielder=t.yielder, delta=t.delta, round=n.round))
@@ -533,12 +537,15 @@ class AgentBrain:
         out: list[Envelope] = []
         if outcome.route:
             out.append(self._commit(outcome.route))
+            self._committed[self.id] = self.version
         for j, version, actions in outcome.restored:
             out.append(self._send(j, m.Restore, to=j, version=version, actions=list(actions)))
+            self._committed[j] = version
         cases = Counter(n.case() for n in outcome.negotiations) if outcome.negotiations else {}
         if cases:
             self.cases.update(cases)
-        done = self._msg(m.PlanDone, agent=self.id, route_len=len(outcome.route), versions=self._versions(),
+        done = self._msg(m.PlanDone, agent=self.id, route_len=len(outcome.route),
+                         versions=sorted(self._committed.items()),
                          negotiations=outcome.negotiations, restores=[j for j, _, _ in outcome.restored],
                          cases=dict(cases), delivered=sorted(self._sent.items()))
         out.append((COORDINATOR, done))

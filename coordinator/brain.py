@@ -71,6 +71,33 @@ class TickScratch:
     done: m.PlanDone | None = None  # a turn's end, held until what it sent has been overheard
 
 
+class _Mirror:
+    """A fleet vector kept beside one of the state's per-agent books (agent -> n), so that a
+    Turn copies one list instead of sorting n pairs; built anew whenever the state holds a new
+    dict (a new tick's count, a resumed checkpoint)."""
+
+    def __init__(self, agents: int) -> None:
+        self.agents = agents
+        self.books: dict[int, int] | None = None
+        self.vector: list[int] = []
+
+    def of(self, books: dict[int, int]) -> list[int]:
+        """The vector of ``books`` (read only: copy it into a message)."""
+        if self.books is not books:
+            vector = [0] * self.agents
+            for a, n in books.items():
+                if 1 <= a <= self.agents:
+                    vector[a - 1] = n
+            self.books, self.vector = books, vector
+        return self.vector
+
+    def set(self, books: dict[int, int], a: int, n: int) -> None:
+        """``books[a] = n``, in the vector too."""
+        books[a] = n
+        if 1 <= a <= self.agents:
+            self.of(books)[a - 1] = n
+
+
 class CoordinatorBrain:
     """Lockstep clock and task service of one run."""
 
@@ -88,6 +115,7 @@ class CoordinatorBrain:
         self.ids = list(range(1, config.agents + 1))
         self.s = CoordinatorState(live=set(self.ids), ledger={a: float(config.initial_karma) for a in self.ids})
         self.live = self.s.live  # agents still in the run (the state's own set)
+        self._versions, self._owed = _Mirror(config.agents), _Mirror(config.agents)  # of s.versions, s.owed
         self.x = TickScratch()
         #: fault injection for the in-process simulator: {tick: [agent, ...]} stop for good
         #: just before that tick begins (as a process killed between two ticks)
@@ -154,13 +182,19 @@ class CoordinatorBrain:
     def _owe(self, dest: int, n: int, sender: int = COORDINATOR) -> None:
         owed = self.s.owed
         for a in (sorted(a for a in self.s.live if a != sender) if dest == ALL else (dest,)):
-            owed[a] = owed.get(a, 0) + n
+            self._owed.set(owed, a, owed.get(a, 0) + n)
 
-    def _take_owed(self) -> list[tuple[int, int]]:
-        """What each agent must have received before the next Tick or End; starts a new count."""
-        expect = sorted(self.s.owed.items())
+    def _take_owed(self) -> list[int]:
+        """What each agent must have received before the next Tick or End (a fleet vector);
+        starts a new count."""
+        expect = self._owed.of(self.s.owed).copy() if self.s.owed else []
         self.s.owed = {}
         return expect
+
+    def _book_version(self, agent: int, version: int) -> None:
+        """The newest trajectory version of ``agent`` known to exist (the next Turns require it)."""
+        if version > self.s.versions.get(agent, 0):
+            self._versions.set(self.s.versions, agent, version)
 
     def _reject(self, msg: m.Message, reason: str) -> list[Envelope]:
         """Turn a message away: counted in the result, logged once per sender and kind."""
@@ -249,7 +283,7 @@ class CoordinatorBrain:
                 if wrong is not None:
                     return self._fault(msg.agent, *wrong)
             s.trajectories[msg.agent] = msg
-            s.versions[msg.agent] = max(msg.version, s.versions.get(msg.agent, 0))
+            self._book_version(msg.agent, msg.version)
         if self._all_started():
             return self._begin_tick(1)
         if self.phase is Phase.ROUTES:
@@ -558,8 +592,8 @@ class CoordinatorBrain:
         a = x.order[x.turn]
         x.turn += 1
         self._owe(a, 1)  # the Turn itself: the planner counts it too
-        return [(a, self._msg(m.Turn, agent=a, index=x.turn - 1, versions=sorted(s.versions.items()),
-                              expect=sorted(s.owed.items())))], True
+        return [(a, self._msg(m.Turn, agent=a, index=x.turn - 1, versions=self._versions.of(s.versions).copy(),
+                              expect=self._owed.of(s.owed).copy()))], True
 
     def _turn_over(self) -> list[Envelope]:
         """The next planner's Turn, or the rest of the tick after the last one."""
@@ -586,11 +620,9 @@ class CoordinatorBrain:
                 for dest, n in delivered:  # the next Tick waits for what the agents really got
                     self._owe(dest, n, sender=msg.sender)
                 return self._fault(msg.sender, *wrong)
-        # the entries that differ from the books (a set difference: most of a view's n entries
-        # agree; with the bus's shortcut for routes, 3 % of a 1 000-robot run)
-        for a, v in set(map(tuple, msg.versions)).difference(s.versions.items()):
-            if a in s.status and v > s.versions.get(a, 0):
-                s.versions[a] = v
+        for a, v in msg.versions:  # the routes the turn committed
+            if a in s.status:
+                self._book_version(a, v)
         x.negotiations.extend(msg.negotiations)
         x.restores.extend((msg.sender, j) for j in msg.restores)
         for dest, n in delivered:  # the turn's orders and outcomes the next Tick must wait for
@@ -756,7 +788,7 @@ class CoordinatorBrain:
             known = s.trajectories.get(msg.agent)
             if type(msg) is m.Trajectory and msg.agent in s.live and (known is None or msg.version > known.version):
                 s.trajectories[msg.agent] = msg
-                s.versions[msg.agent] = max(msg.version, s.versions.get(msg.agent, 0))
+                self._book_version(msg.agent, msg.version)
 
     def resume_tick(self) -> list[Envelope]:
         """Start the run again where the journal ends: the Start if no tick was finished, else the

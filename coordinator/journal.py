@@ -27,7 +27,7 @@ from engine.results import TickRecord
 from engine.tasks import TaskRecord
 from protocol import messages as m
 
-JOURNAL_VERSION = 2
+JOURNAL_VERSION = 3  # 3: protocol 3 (fleet vectors) in the resent orders
 
 
 class JournalError(ValueError):

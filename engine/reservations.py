@@ -198,11 +198,9 @@ class TrajectoryView:
         # (index) -> every id that stands there, only where two or more do.
         self.overlap: dict[int, list[int]] = {}
         self.stamp = 0  # changes whenever the table changes (a cache key)
-        # versions(): the list handed out last, each id's place in it, and the ids whose version
-        # changed since (None: agents came or went, build it anew)
-        self._versions: list[tuple[int, int]] = []
-        self._version_at: dict[int, int] = {}
-        self._versions_stale: set[int] | None = None
+        # versions(): the fleet vector handed out last and the ids whose entry changed since
+        self._versions: list[int] = []
+        self._versions_stale: set[int] = set()
         # Agents that stopped for good (a crash, a lost link): cells they block forever.
         self.ghosts: dict[int, tuple[int, ...]] = {}
         self._scratch: Table | None = None  # an empty table to lend (:meth:`of_agents`)
@@ -253,12 +251,10 @@ class TrajectoryView:
             raise ValueError(f"trajectory of agent {traj.agent} is longer than the table depth {self.depth}")
         if old is not None:
             self._remove(old.agent, old.cells_from(self.tick))
-            if self._versions_stale is not None:
-                self._versions_stale.add(traj.agent)
         else:
             self.ids.append(traj.agent)
             self.ids.sort()
-            self._versions_stale = None
+        self._versions_stale.add(traj.agent)
         self.trajectories[traj.agent] = traj
         self._add(traj.agent, traj.cells_from(self.tick))
         self.stamp += 1
@@ -270,7 +266,7 @@ class TrajectoryView:
             return
         self._remove(aid, old.cells_from(self.tick))
         self.ids.remove(aid)
-        self._versions_stale = None
+        self._versions_stale.add(aid)
         self.stamp += 1
 
     def _indices(self, cells) -> list[int]:
@@ -336,22 +332,26 @@ class TrajectoryView:
                     overlap[i] = rest
 
     # ----------------------------------------------------------------- queries
-    def versions(self) -> list[tuple[int, int]]:
-        """(id, version) of every agent's trajectory by ascending id, built once per change of
-        the view: every Turn, Offer and PlanDone carries it (read only)."""
-        stale, trajs = self._versions_stale, self.trajectories
-        if stale is None:
-            self._versions = [(a, trajs[a].version) for a in self.ids]
-            self._version_at = {a: k for k, a in enumerate(self.ids)}
-            self._versions_stale = set()
+    def versions(self, agents: int) -> list[int]:
+        """The fleet vector of this view's trajectory versions for agents 1..``agents`` (0: no
+        trajectory), built once per change of the view: every Turn and Offer carries one (read only)."""
+        listed, stale, trajs = self._versions, self._versions_stale, self.trajectories
+        if len(listed) != agents:
+            listed = [0] * agents
+            for a in self.ids:
+                if a <= agents:
+                    listed[a - 1] = trajs[a].version
         elif stale:
-            # a copy: messages already sent hold the old list
-            listed, at = self._versions.copy(), self._version_at
+            listed = listed.copy()  # messages already sent hold the old list
             for a in stale:
-                listed[at[a]] = (a, trajs[a].version)
-            self._versions = listed
-            stale.clear()
-        return self._versions
+                if a <= agents:
+                    known = trajs.get(a)
+                    listed[a - 1] = 0 if known is None else known.version
+        else:
+            return listed
+        stale.clear()
+        self._versions = listed
+        return listed
 
     def pose(self, aid: int) -> tuple[int, int]:
         """Current (cell, heading) of an agent."""

@@ -151,12 +151,21 @@ def _pairs(w: World, pairs, top: int, what: str) -> str | None:
     return None
 
 
-def _expect(w: World, pairs) -> str | None:
-    return _pairs(w, pairs, 4 * w.agents * w.rounds + 16, "expect")
+def _vector(w: World, vector, top: int, what: str) -> str | None:
+    if not vector:
+        return None  # all zero
+    if len(vector) != w.agents:
+        return f"{len(vector)} {what} entries for {w.agents} agents"
+    low, high = min(vector), max(vector)  # in C: a Turn of 1 000 robots without a Python loop
+    return None if 0 <= low and high <= top else f"{what} {low if low < 0 else high}"
 
 
-def _versions(w: World, pairs) -> str | None:
-    return _pairs(w, pairs, _BIG, "version")
+def _expect(w: World, vector) -> str | None:
+    return _vector(w, vector, 4 * w.agents * w.rounds + 16, "expect")
+
+
+def _versions(w: World, vector) -> str | None:
+    return _vector(w, vector, _BIG, "version")
 
 
 def _first(*checks) -> str | None:
@@ -212,7 +221,7 @@ def _plan_done(msg: m.PlanDone, w: World) -> str | None:
     if len(msg.negotiations) > w.rounds or len(msg.restores) > w.agents or len(msg.cases) > 16:
         return "too many negotiations, restores or cases"
     return _first(None if msg.agent == msg.sender else f"the turn of agent {msg.agent}",
-                  _count(msg.route_len, w.depth, "route length"), _versions(w, msg.versions),
+                  _count(msg.route_len, w.depth, "route length"), _pairs(w, msg.versions, _BIG, "version"),
                   *(_negotiation(w, n, msg.sender) for n in msg.negotiations),
                   *(_agent(w, a) for a in msg.restores),
                   *(_count(v, w.rounds, "case count") for v in msg.cases.values()),

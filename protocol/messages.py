@@ -5,6 +5,11 @@ protocol version, the run id, the tick, the sender and the sender's sequence num
 receivers can drop duplicates, stale ticks and foreign runs. Infeasible costs travel as
 ``None`` (never a magic number). The event record's structs are the engine's
 (:mod:`engine.results`).
+
+A *fleet vector* (``versions`` of a Turn or an Offer, every ``expect`` but an Offer's) is a
+list with agent ``a``'s entry at index ``a - 1`` (an empty list: all zero). Dense, so that a
+message built each planning turn is a copy of one list, not n pairs to sort and compare: with
+1 000 robots the pairs were a third of a run's time.
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import msgspec
 
 from engine.results import NegotiationRecord
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3  # 3: fleet vectors instead of (agent, n) pairs; a turn's own versions
 #: Addresses: the coordinator, and everyone (a broadcast, never echoed to its sender).
 COORDINATOR = 0
 ALL = -1
@@ -49,9 +54,10 @@ class Start(Message, tag=True):
 class Tick(Message, tag=True):
     """Coordinator → all: execute one action and report your state, once you have received the
     ``expect`` messages owed to you from the previous tick (coordinator orders and negotiation
-    outcomes: over a network, messages of different keys or senders can overtake each other)."""
+    outcomes: over a network, messages of different keys or senders can overtake each other);
+    a fleet vector."""
 
-    expect: list[tuple[int, int]] = []
+    expect: list[int] = []
 
 
 class State(Message, tag=True):
@@ -118,16 +124,19 @@ class Turn(Message, tag=True):
     least these trajectory versions (what the previous planner ended with), and once you have
     the orders and outcomes of this tick counted in ``expect`` for you. ``expect`` holds every
     agent's count so far (a planner's Offer passes its partner's on): messages of different
-    senders may overtake each other, and an answer must not come from a stale state."""
+    senders may overtake each other, and an answer must not come from a stale state. Both
+    are fleet vectors."""
 
     agent: int
     index: int
-    versions: list[tuple[int, int]] = []
-    expect: list[tuple[int, int]] = []
+    versions: list[int] = []
+    expect: list[int] = []
 
 
 class PlanDone(Message, tag=True):
-    """Agent → coordinator: my turn is over; the versions I ended with."""
+    """Agent → coordinator: my turn is over; ``versions``: the (agent, version) pairs of the
+    routes my turn committed (mine, my partners' alternatives, the routes I restored), which
+    the next Turn must require."""
 
     agent: int
     route_len: int
@@ -141,14 +150,15 @@ class PlanDone(Message, tag=True):
 
 
 class Offer(Message, tag=True):
-    """Planner i → j: my candidate path conflicts with yours."""
+    """Planner i → j: my candidate path conflicts with yours; bid once you hold at least the
+    trajectory versions of my view (a fleet vector)."""
 
     to: int
     round: int
     actions: list[int]
     delta_i: int | None
     balance: float
-    versions: list[tuple[int, int]]
+    versions: list[int]
     expect: int = 0  # this tick's orders and outcomes you must have handled before you bid
 
 
@@ -207,7 +217,7 @@ class End(Message, tag=True):
     """Coordinator → all: the run is over; report your totals once the messages owed from the
     last tick are in (as for a Tick)."""
 
-    expect: list[tuple[int, int]] = []
+    expect: list[int] = []
 
 
 class Report(Message, tag=True):

@@ -34,7 +34,7 @@ def planner_in_its_turn():
     a.handle(msg(m.Trajectory, sender=2, tick=0, agent=2, version=1, t0=0, x=2, y=1, heading=0, actions=[]))
     a.handle(msg(m.Tick, tick=1))
     a.handle(msg(m.Assign, agent=1, task=7, pickup_x=3, pickup_y=1, delivery_x=3, delivery_y=3))
-    out = a.handle(msg(m.Turn, agent=1, index=0, versions=[(1, 1), (2, 1)], expect=[(1, 2)]))
+    out = a.handle(msg(m.Turn, agent=1, index=0, versions=[1, 1], expect=[2, 0]))
     return a, out
 
 
@@ -65,13 +65,28 @@ def test_a_partner_that_stops_mid_negotiation_is_an_obstacle_and_the_turn_goes_o
     assert done.delivered == [(2, 1)]  # the Decision it sent (counted for 2's next Tick)
 
 
+def test_the_plan_done_names_the_routes_the_turn_committed_and_no_others():
+    a, _ = planner_in_its_turn()
+    out = a.handle(msg(m.Bid, sender=2, to=1, round=1, delta_j=1, has_alternative=True, alternative=[F],
+                       idle=False, balance=20.0))
+    decision, mine, done = (x for _, x in out)
+    assert decision.other_yields and mine.agent == 1
+    # the partner's alternative (the version the Decision gave it) and the planner's own route:
+    # the next Turn must require both, and the coordinator learns of the first from nobody else
+    assert done.versions == [(1, mine.version), (2, decision.version)]
+    a, _ = planner_in_its_turn()
+    out = a.bid_timed_out()  # nobody gave way: the planner's own route round the partner only
+    assert kinds(out)[1:] == [(ALL, "Trajectory"), (COORDINATOR, "PlanDone")]
+    assert out[-1][1].versions == [(1, a.version)]
+
+
 def test_a_repeated_turn_is_answered_as_before_and_never_planned_twice():
     a, _ = planner_in_its_turn()
     out = a.handle(msg(m.Bid, sender=2, to=1, round=1, delta_j=1, has_alternative=True, alternative=[F],
                        idle=False, balance=20.0))
     done = out[-1][1]
     calls = a.planner.calls
-    again = a.handle(msg(m.Turn, agent=1, index=0, versions=[(1, 1), (2, 1)], expect=[(1, 2)]))
+    again = a.handle(msg(m.Turn, agent=1, index=0, versions=[1, 1], expect=[2, 0]))
     assert kinds(again) == [(COORDINATOR, "PlanDone")]
     assert again[0][1].seq != done.seq and again[0][1].negotiations == done.negotiations
     assert a.planner.calls == calls
@@ -84,7 +99,7 @@ def test_the_partner_settles_from_the_offer_its_bid_and_the_verdict():
     b.handle(msg(m.Tick, tick=1))
     b.handle(msg(m.Assign, agent=2, task=8, pickup_x=2, pickup_y=3, delivery_x=1, delivery_y=3))
     bid = b.handle(msg(m.Offer, sender=1, to=2, round=1, actions=[F, F], delta_i=4, balance=20.0,
-                       versions=[(1, 1), (2, 1)], expect=1))
+                       versions=[1, 1], expect=1))
     assert kinds(bid) == [(1, "Bid")] and bid[0][1].has_alternative
     dj = bid[0][1].delta_j
     out = b.handle(msg(m.Decision, sender=1, to=2, round=1, other_yields=True, coin=None, version=2,
@@ -137,7 +152,7 @@ def test_the_tick_runs_its_stages_and_waits_for_every_acknowledgement():
     assert c.handle(wrong) == [] and "AssignAck: task 1 was not handed to agent 2 in this tick" in c.rejected
     out = c.handle(ack)
     assert kinds(out) == [(1, "Turn")] and c.phase is Phase.PLANNING and c.current_planner == 1
-    assert out[0][1].expect == [(1, 2)]  # the Assign and the Turn itself
+    assert out[0][1].expect == [2, 0]  # the Assign and the Turn itself (a fleet vector)
     assert c.handle(ack) == []  # acknowledged twice: turned away, not booked again
     done = msg(m.PlanDone, sender=2, agent=2, route_len=1, versions=[], negotiations=[], restores=[], cases={})
     assert c.handle(done) == [] and "PlanDone: not the end of the current planning turn" in c.rejected
@@ -147,7 +162,7 @@ def test_the_tick_runs_its_stages_and_waits_for_every_acknowledgement():
     assert c.handle(done) == [] and c.phase is Phase.ROUTES
     out = c.handle(msg(m.Trajectory, sender=1, tick=1, agent=1, version=2, t0=1, x=1, y=1, heading=1, actions=[F]))
     assert kinds(out) == [(ALL, "Tick")] and c.tick == 2
-    assert out[0][1].expect == [(1, 2), (2, 3)]  # 1: the Assign and the Turn; 2: a Decision and two levies
+    assert out[0][1].expect == [2, 3]  # 1: the Assign and the Turn; 2: a Decision and two levies
 
 
 @pytest.mark.parametrize("order, after_ack", [("v2", "Turn"), ("v1", "Tick")])

@@ -19,7 +19,7 @@ SAMPLES = [
     m.State(tick=4, sender=3, x=1, y=2, heading=3, status=2, task=7, remaining=5, balance=20.0,
             version=4, at_delivery=True, picked=None, min_task=0, astar_calls=12),
     m.Trajectory(tick=4, sender=3, agent=3, version=5, t0=4, x=1, y=2, heading=0, actions=[3, 3, 1, 0]),
-    m.Offer(tick=4, sender=3, to=5, round=2, actions=[3], delta_i=None, balance=11.0, versions=[(3, 5), (5, 2)]),
+    m.Offer(tick=4, sender=3, to=5, round=2, actions=[3], delta_i=None, balance=11.0, versions=[0, 0, 5, 0, 2]),
     m.Bid(tick=4, sender=5, to=3, round=2, delta_j=-1, has_alternative=True, alternative=[0, 3], idle=False,
           balance=9.0),
     m.Decision(tick=4, sender=3, to=5, round=2, other_yields=True, coin=None, version=3, payment=2.0),

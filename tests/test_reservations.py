@@ -133,7 +133,7 @@ def test_a_lent_table_leaves_the_view_exactly_as_it_was():
     assert (view.occ, view.masks) == before  # put back even then
 
 
-def test_the_versions_list_follows_every_change_and_never_alters_one_handed_out():
+def test_the_version_vector_follows_every_change_and_never_alters_one_handed_out():
     grid = Grid(8)
     view = TrajectoryView(grid, 10)
     rng = random.Random(1)
@@ -148,7 +148,8 @@ def test_the_versions_list_follows_every_change_and_never_alters_one_handed_out(
             view.remove_agent(a)
         elif op < 0.85:
             view.make_ghost(a, (rng.choice(grid.spawn_cells),))
-        listed = view.versions()
-        assert listed == [(x, view.trajectories[x].version) for x in view.ids]
+        n = 11 if op < 0.95 else rng.choice([10, 11])  # a fleet of 11, or a vector of another size
+        listed = view.versions(n)
+        assert listed == [view.trajectories[x].version if x in view.trajectories else 0 for x in range(1, n + 1)]
         handed.append((listed, list(listed)))
     assert all(got == kept for got, kept in handed)  # a message holding an earlier list keeps it
