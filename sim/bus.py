@@ -62,6 +62,17 @@ class Bus:
         overhears = self.coordinator.auditor is not None
         self.post(COORDINATOR, first)
         seen, seen_n = None, -1
+        waiting = {a for a in order if agents[a]._waiting}  # agents holding messages back
+
+        def deliver(aid: int, msg) -> None:
+            brain = agents[aid]
+            for env in brain.handle(msg):
+                queue.append((aid, env))
+            if brain._waiting:
+                waiting.add(aid)
+            else:
+                waiting.discard(aid)
+
         while True:
             if hooked:
                 self.before_delivery()
@@ -85,26 +96,22 @@ class Bus:
                 msg = decode(data)
             if dest == ALL:
                 # once the shared view has this route the others need it only to resume (with
-                # 1 000 robots every route looped over all of them; this and the coordinator's
-                # set difference of versions took 3 % off such a run)
+                # 1 000 robots every route looped over all of them)
                 rest = ()
-                for n, aid in enumerate(order):
+                for aid in order:
                     if aid != sender and aid not in stopped:
-                        for env in agents[aid].handle(msg):
-                            queue.append((aid, env))
+                        deliver(aid, msg)
                         if type(msg) is Trajectory and self.shared_view is not None:
                             known = self.shared_view.trajectories.get(msg.agent)
                             if known is not None and known.version >= msg.version:
-                                rest = [a for a in order[n + 1:] if agents[a]._waiting]
+                                rest = sorted(a for a in waiting if a > aid)  # in id order, as the rest
                                 break
                 for aid in rest:
                     if aid != sender and aid not in stopped:
-                        for env in agents[aid].handle(msg):
-                            queue.append((aid, env))
+                        deliver(aid, msg)
             elif dest != COORDINATOR:
                 if dest not in stopped and dest in agents:
-                    for env in agents[dest].handle(msg):
-                        queue.append((dest, env))
+                    deliver(dest, msg)
                 if not (overhears and sender != COORDINATOR):
                     continue
             if dest == COORDINATOR or sender != COORDINATOR:  # (overheard, the agents' own messages)
