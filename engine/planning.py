@@ -76,6 +76,7 @@ class Planner:
         self.calls = 0
         self.target: int | None = None  # what the goals planned to lead to (see aim)
         self.waited = 0  # turns in a row that ended in a wait (one-way lanes, see may_wait)
+        self._aimed: tuple[tuple | None, int | None] = (None, None)  # (cell, heading, target), its waypoint
         # A search is a pure function of its pose, goal and table; a table is a pure function
         # of the trajectories in it. Within a tick the negotiation asks the same question
         # often (a hypothetical plan becomes the next round's plan when the planner yields),
@@ -87,7 +88,13 @@ class Planner:
         """The cell to plan to from a pose for a target (its :func:`waypoint`), and the target
         remembered for the routes to it (see :meth:`on_the_way`)."""
         self.target = target
-        return None if target is None else waypoint(self.grid, cell, heading, target, self.horizon)
+        if target is None:
+            return None
+        # asked for each Turn and each Offer from the same pose: walking the distance table
+        # there was 5 % of a crowded warehouse run
+        if self._aimed[0] != (cell, heading, target):
+            self._aimed = ((cell, heading, target), waypoint(self.grid, cell, heading, target, self.horizon))
+        return self._aimed[1]
 
     def astar(self, start: int, heading: int, goal: int, table: Table) -> list[int] | None:
         """One counted A* call towards a goal on the way to the target (:meth:`on_the_way`)."""

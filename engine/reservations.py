@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from array import array
 from contextlib import contextmanager
+from functools import lru_cache
 
 from engine.grid import Grid
 
@@ -19,6 +20,12 @@ def filled(value: int, k: int) -> array:
     """``k`` copies of ``value`` in the tables' storage: C ints, which the compiled search
     kernels (:mod:`engine.kernels`) read in place, and which Python indexes like a list."""
     return array("i", (value,)) * k
+
+
+@lru_cache(maxsize=64)
+def _free_run(k: int) -> array:
+    """``filled(-1, k)``, made once: the source of a slice assignment, never written to."""
+    return filled(-1, k)
 
 
 class Trajectory:
@@ -162,10 +169,19 @@ def _clear_path(occ: array, masks: list[int], n: int, depth: int, cells, aid: in
             occ[i] = -1
             masks[t] &= ~(1 << c)
     c = cells[-1]
-    occ[last * n + c::n] = filled(-1, depth + 1 - last)
+    occ[last * n + c::n] = _free_run(depth + 1 - last)
     keep = ~(1 << c)
     for t in range(last, depth + 1):
         masks[t] &= keep
+
+
+def _put_back(occ: array, n: int, depth: int, cells, aid: int) -> None:
+    """Write back into the occupancy a path :func:`_clear_path` took out (its caller restores
+    the masks whole: ten-thousand-bit ints, a fifth of a crowded warehouse run's table work)."""
+    last = len(cells) - 1
+    for t in range(last):
+        occ[t * n + cells[t]] = aid
+    occ[last * n + cells[-1]::n] = filled(aid, depth + 1 - last)
 
 
 def _unwrite(occ: array, n: int, depth: int, cells, aid: int) -> None:
@@ -423,8 +439,7 @@ class TrajectoryView:
                     raise RuntimeError(f"agent {aid} was written into a table lent without it")
                 _unwrite(occ, n, depth, cells, aid)
             for aid, cells in gone:
-                table.log = None
-                table.write_path(cells, aid, only_free=False)
+                _put_back(occ, n, depth, cells, aid)
             masks[:] = saved
 
     @contextmanager
