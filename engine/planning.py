@@ -77,6 +77,7 @@ class Planner:
         self.target: int | None = None  # what the goals planned to lead to (see aim)
         self.waited = 0  # turns in a row that ended in a wait (one-way lanes, see may_wait)
         self._aimed: tuple[tuple | None, int | None] = (None, None)  # (cell, heading, target), its waypoint
+        self._legs: dict[tuple[int, int, int, int], int] = {}  # (cell, heading, goal, leg) -> cell (_leg)
         # A search is a pure function of its pose, goal and table; a table is a pure function
         # of the trajectories in it. Within a tick the negotiation asks the same question
         # often (a hypothetical plan becomes the next round's plan when the planner yields),
@@ -221,7 +222,7 @@ class Planner:
             queue = cell in self.grid.lane_cells
             shortest = max(1, self.horizon // 8) if queue else leg
             while route is None and leg >= shortest:
-                near = partway(self.grid, cell, heading, goal, leg, leg)
+                near = self._leg(cell, heading, goal, leg)
                 if near != goal:
                     route = self.around_everyone(view, me, near)
                 elif not queue:
@@ -231,6 +232,17 @@ class Planner:
             with view.excluding((me,)) as table:
                 route = list(WAITING) if self.may_wait(table, cell) else self.parking(table, cell, heading)
         return route
+
+    def _leg(self, cell: int, heading: int, goal: int, leg: int) -> int:
+        """:func:`partway` ``leg`` actions along the way, kept: a robot that waits in a queue
+        asks for the same legs from the same pose turn after turn."""
+        key = (cell, heading, goal, leg)
+        near = self._legs.get(key)
+        if near is None:
+            if len(self._legs) >= 64:
+                self._legs.clear()
+            near = self._legs[key] = partway(self.grid, cell, heading, goal, leg, leg)
+        return near
 
     def may_wait(self, table: Table, cell: int) -> bool:
         """Whether a busy robot without a route waits in its cell instead of stepping aside: on
