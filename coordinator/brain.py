@@ -620,9 +620,14 @@ class CoordinatorBrain:
                 for dest, n in delivered:  # the next Tick waits for what the agents really got
                     self._owe(dest, n, sender=msg.sender)
                 return self._fault(msg.sender, *wrong)
-        for a, v in msg.versions:  # the routes the turn committed
-            if a in s.status:
+        # the routes the turn committed: the planner's own, its partners' who gave way, the ones it
+        # restored; a version of anyone else is a lie that would hold every later Turn up
+        could = {msg.sender, *msg.restores, *(n.other for n in msg.negotiations if n.other_yields)}
+        for a, v in msg.versions:
+            if a in could and a in s.status:
                 self._book_version(a, v)
+            else:
+                self._reject(msg, f"a version of agent {a}, whose route the turn did not commit")
         x.negotiations.extend(msg.negotiations)
         x.restores.extend((msg.sender, j) for j in msg.restores)
         for dest, n in delivered:  # the turn's orders and outcomes the next Tick must wait for

@@ -218,10 +218,12 @@ def _negotiation(w: World, n, planner: int) -> str | None:
 
 
 def _plan_done(msg: m.PlanDone, w: World) -> str | None:
-    if len(msg.negotiations) > w.rounds or len(msg.restores) > w.agents or len(msg.cases) > 16:
-        return "too many negotiations, restores or cases"
+    if (len(msg.negotiations) > w.rounds or len(msg.restores) > w.agents or len(msg.cases) > 16
+            or len(msg.versions) > w.agents):
+        return "too many negotiations, restores, cases or versions"
     return _first(None if msg.agent == msg.sender else f"the turn of agent {msg.agent}",
-                  _count(msg.route_len, w.depth, "route length"), _pairs(w, msg.versions, _BIG, "version"),
+                  _count(msg.route_len, w.depth, "route length"),
+                  *(_first(_agent(w, a), _count(v, _BIG, "version")) for a, v in msg.versions),
                   *(_negotiation(w, n, msg.sender) for n in msg.negotiations),
                   *(_agent(w, a) for a in msg.restores),
                   *(_count(v, w.rounds, "case count") for v in msg.cases.values()),

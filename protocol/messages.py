@@ -122,7 +122,7 @@ class AssignAck(Message, tag=True):
 
 class Turn(Message, tag=True):
     """Coordinator → agent: your planning turn in this tick; plan once your cache holds at
-    least these trajectory versions (what the previous planner ended with), and once you have
+    least these trajectory versions (every one the coordinator has booked), and once you have
     the orders and outcomes of this tick counted in ``expect`` for you. ``expect`` holds every
     agent's count so far (a planner's Offer passes its partner's on): messages of different
     senders may overtake each other, and an answer must not come from a stale state. Both

@@ -72,12 +72,26 @@ def test_the_plan_done_names_the_routes_the_turn_committed_and_no_others():
     decision, mine, done = (x for _, x in out)
     assert decision.other_yields and mine.agent == 1
     # the partner's alternative (the version the Decision gave it) and the planner's own route:
-    # the next Turn must require both, and the coordinator learns of the first from nobody else
+    # the next Turn must require both, and the partner's broadcast may reach the coordinator later
     assert done.versions == [(1, mine.version), (2, decision.version)]
     a, _ = planner_in_its_turn()
     out = a.bid_timed_out()  # nobody gave way: the planner's own route round the partner only
     assert kinds(out)[1:] == [(ALL, "Trajectory"), (COORDINATOR, "PlanDone")]
     assert out[-1][1].versions == [(1, a.version)]
+
+
+def test_a_turn_waits_for_the_routes_its_fleet_vector_requires():
+    a = AgentBrain(1, CFG)
+    a.handle(msg(m.Start, tick=0, config=CFG.to_dict(), poses=[m.AgentPose(1, 1, 1, 1), m.AgentPose(2, 2, 1, 0)]))
+    a.handle(msg(m.Trajectory, sender=2, tick=0, agent=2, version=1, t0=0, x=2, y=1, heading=0, actions=[]))
+    a.handle(msg(m.Tick, tick=1))
+    a.handle(msg(m.Assign, agent=1, task=7, pickup_x=3, pickup_y=1, delivery_x=3, delivery_y=3))
+    # agent 2's entry (index 1) asks for its route 2, which this agent has not heard yet
+    assert a.handle(msg(m.Turn, agent=1, index=0, versions=[1, 2], expect=[2, 0])) == []
+    assert a.wanted() == [2]
+    out = a.handle(msg(m.Trajectory, sender=2, tick=1, agent=2, version=2, t0=1, x=2, y=1, heading=0,
+                       actions=[int(Action.WAIT)] * 3))
+    assert kinds(out) == [(2, "Offer")] and out[0][1].versions == [1, 2]
 
 
 def test_a_repeated_turn_is_answered_as_before_and_never_planned_twice():
@@ -156,10 +170,13 @@ def test_the_tick_runs_its_stages_and_waits_for_every_acknowledgement():
     assert c.handle(ack) == []  # acknowledged twice: turned away, not booked again
     done = msg(m.PlanDone, sender=2, agent=2, route_len=1, versions=[], negotiations=[], restores=[], cases={})
     assert c.handle(done) == [] and "PlanDone: not the end of the current planning turn" in c.rejected
-    done = msg(m.PlanDone, sender=1, agent=1, route_len=1, versions=[(1, 2)], negotiations=[], restores=[],
-               cases={}, delivered=[(2, 1), (ALL, 2)])
-    # the turn committed route 2 of agent 1: no Tick before the coordinator holds it (the interlock checks it)
+    # the turn committed route 2 of agent 1; it names a route 5 of agent 2 too, which no decision
+    # of the turn gave it: turned away, or every later Turn would wait for a route that never comes
+    done = msg(m.PlanDone, sender=1, agent=1, route_len=1, versions=[(1, 2), (2, 5)], negotiations=[],
+               restores=[], cases={}, delivered=[(2, 1), (ALL, 2)])
+    # no Tick before the coordinator holds route 2 of agent 1 (the interlock checks it)
     assert c.handle(done) == [] and c.phase is Phase.ROUTES
+    assert "PlanDone: a version of agent 2, whose route the turn did not commit" in c.rejected
     out = c.handle(msg(m.Trajectory, sender=1, tick=1, agent=1, version=2, t0=1, x=1, y=1, heading=1, actions=[F]))
     assert kinds(out) == [(ALL, "Tick")] and c.tick == 2
     assert out[0][1].expect == [2, 3]  # 1: the Assign and the Turn; 2: a Decision and two levies

@@ -74,6 +74,7 @@ CASES = [
     (m.Turn, "expect", lambda s: [0] * (CFG.agents - 1)),
     (m.PlanDone, "agent", lambda s: s.sender % CFG.agents + 1), (m.PlanDone, "route_len", lambda s: 71),
     (m.PlanDone, "versions", lambda s: [(0, 1)]), (m.PlanDone, "versions", lambda s: [(1, -1)]),
+    (m.PlanDone, "versions", lambda s: [(-1, 1)]), (m.PlanDone, "versions", lambda s: [(1, 1)] * (CFG.agents + 1)),
     (m.PlanDone, "negotiations", lambda s: s.negotiations * (W.rounds + 1)),
     (m.PlanDone, "negotiations", lambda s: bad_negotiation(s.negotiations[0], planner=s.sender % CFG.agents + 1)),
     (m.PlanDone, "negotiations", lambda s: bad_negotiation(s.negotiations[0], other=7)),
