@@ -26,15 +26,15 @@ def kinds(out):
     return [(dest, type(x).__name__) for dest, x in out]
 
 
-def planner_in_its_turn():
+def planner_in_its_turn(versions=(1, 1)):
     """Agent 1 at (1, 1) facing east with a task to (3, 1); agent 2 idle at (2, 1), in the way.
-    Returns the brain after its Turn, and what it sent."""
+    Returns the brain after its Turn (requiring the fleet vector ``versions``), and what it sent."""
     a = AgentBrain(1, CFG)
     a.handle(msg(m.Start, tick=0, config=CFG.to_dict(), poses=[m.AgentPose(1, 1, 1, 1), m.AgentPose(2, 2, 1, 0)]))
     a.handle(msg(m.Trajectory, sender=2, tick=0, agent=2, version=1, t0=0, x=2, y=1, heading=0, actions=[]))
     a.handle(msg(m.Tick, tick=1))
     a.handle(msg(m.Assign, agent=1, task=7, pickup_x=3, pickup_y=1, delivery_x=3, delivery_y=3))
-    out = a.handle(msg(m.Turn, agent=1, index=0, versions=[1, 1], expect=[2, 0]))
+    out = a.handle(msg(m.Turn, agent=1, index=0, versions=list(versions), expect=[2, 0]))
     return a, out
 
 
@@ -81,13 +81,9 @@ def test_the_plan_done_names_the_routes_the_turn_committed_and_no_others():
 
 
 def test_a_turn_waits_for_the_routes_its_fleet_vector_requires():
-    a = AgentBrain(1, CFG)
-    a.handle(msg(m.Start, tick=0, config=CFG.to_dict(), poses=[m.AgentPose(1, 1, 1, 1), m.AgentPose(2, 2, 1, 0)]))
-    a.handle(msg(m.Trajectory, sender=2, tick=0, agent=2, version=1, t0=0, x=2, y=1, heading=0, actions=[]))
-    a.handle(msg(m.Tick, tick=1))
-    a.handle(msg(m.Assign, agent=1, task=7, pickup_x=3, pickup_y=1, delivery_x=3, delivery_y=3))
     # agent 2's entry (index 1) asks for its route 2, which this agent has not heard yet
-    assert a.handle(msg(m.Turn, agent=1, index=0, versions=[1, 2], expect=[2, 0])) == []
+    a, out = planner_in_its_turn(versions=(1, 2))
+    assert out == []
     assert a.wanted() == [2]
     out = a.handle(msg(m.Trajectory, sender=2, tick=1, agent=2, version=2, t0=1, x=2, y=1, heading=0,
                        actions=[int(Action.WAIT)] * 3))
