@@ -176,8 +176,9 @@ def _clear_path(occ: array, masks: list[int], n: int, depth: int, cells, aid: in
 
 
 def _put_back(occ: array, n: int, depth: int, cells, aid: int) -> None:
-    """Write back into the occupancy a path :func:`_clear_path` took out (its caller restores
-    the masks whole: ten-thousand-bit ints, a fifth of a crowded warehouse run's table work)."""
+    """Write back into the occupancy a path :func:`_clear_path` took out. Its caller restores
+    the masks whole: redoing them (a ten-thousand-bit int per layer on the MovingAI warehouse)
+    was 4 % of a 1 000-robot run, and the restore threw them away."""
     last = len(cells) - 1
     for t in range(last):
         occ[t * n + cells[t]] = aid
