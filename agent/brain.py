@@ -231,8 +231,7 @@ class AgentBrain:
         return True
 
     def _owed(self, msg: m.Tick | m.End | m.Turn) -> int:
-        expect = msg.expect
-        return expect[self.id - 1] if len(expect) >= self.id else 0
+        return m.entry(msg.expect, self.id)
 
     def missing(self, versions: list[int]) -> list[int]:
         """Agents whose trajectory this agent holds in an older version than the fleet vector
@@ -516,8 +515,7 @@ class AgentBrain:
 
     def _offer(self, ask: Ask) -> Envelope:
         j = ask.partner
-        told = self._turn_expect
-        expect = (told[j - 1] if len(told) >= j else 0) + self._sent[j] + self._sent[ALL]
+        expect = m.entry(self._turn_expect, j) + self._sent[j] + self._sent[ALL]
         return self._send(j, m.Offer, to=j, round=ask.round, actions=list(ask.route), delta_i=_wire(ask.delta_i),
                           balance=ask.balance, versions=self._versions(), expect=expect)
 

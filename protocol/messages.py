@@ -26,6 +26,11 @@ ALL = -1
 VIEWER = -2  # a viewer's id: it listens and sends nothing
 
 
+def entry(vector: list[int], agent: int) -> int:
+    """Agent ``agent``'s entry of a fleet vector (0 in an empty one)."""
+    return vector[agent - 1] if len(vector) >= agent else 0
+
+
 class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):
     """Header common to every message."""
 
