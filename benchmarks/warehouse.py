@@ -52,7 +52,9 @@ cfg = SimConfig(policy=sys.argv[2], map=sys.argv[3], agents=int(sys.argv[4]), ti
 t0 = time.perf_counter()
 r = simulate(cfg)
 wall = time.perf_counter() - t0
-print(json.dumps({"wall": wall, "throughput": r.throughput, "astar": r.metrics["A* Calls"],
+# the longest a robot went without coming closer to its goal (to the end, if it never did again)
+longest = max((cfg.ticks if e["until"] is None else e["until"]) - e["since"] for e in r.stuck) if r.stuck else 0
+print(json.dumps({"wall": wall, "longest": longest, "throughput": r.throughput, "astar": r.metrics["A* Calls"],
                   "violations": len(r.violations), "stuck": r.stuck_robots,
                   "stuck_at_end": r.stuck_at_end, "starving": len(r.starving),
                   "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
@@ -143,7 +145,7 @@ def main() -> int:
         cases += [(p, floor, n) for n in counts for p in args.policies.split(",")]
     print(f"pickup-and-delivery, T = {args.ticks}, seed {args.seed}, {fixes_text(args)}, one core per run")
     print(f"{'map':24} {'robots':>6} {'policy':13} {'tasks/tick':>10} {'ticks/s':>8} {'A*/tick':>8} "
-          f"{'stuck':>5} {'at end':>6} {'viol.':>5} {'peak MiB':>8}")
+          f"{'stuck':>5} {'at end':>6} {'longest':>7} {'viol.':>5} {'peak MiB':>8}")
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, fixes(args, case[1]))) for case in cases]
         for (policy, floor, n), fut in futures:
@@ -155,7 +157,8 @@ def main() -> int:
             target = TARGETS.get((floor, n)) if policy == "karma" else None
             mark = "" if target is None else (" ok" if tps >= target else f" (target {target:g})")
             print(f"{floor:24} {n:6d} {policy:13} {r['throughput']:10.3f} {tps:8.2f} {r['astar'] / args.ticks:8.0f} "
-                  f"{r['stuck']:5d} {r['stuck_at_end']:6d} {r['violations']:5d} {r['peak_mib']:8.0f}{mark}", flush=True)
+                  f"{r['stuck']:5d} {r['stuck_at_end']:6d} {r['longest']:7d} {r['violations']:5d} "
+                  f"{r['peak_mib']:8.0f}{mark}", flush=True)
     if args.lifelong:
         lifelong(args)
     print(PUBLISHED)

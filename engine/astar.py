@@ -76,6 +76,7 @@ def search_exact(
     visited = set()
     last_busy: dict[int, int] = {}
     bans = table.bans or ()
+    no_rest = grid.no_rest
     steps = 0
     while open_list:
         steps += 1
@@ -94,7 +95,7 @@ def search_exact(
         base = t * n_cells
         if occ[base + c] != -1:
             continue
-        if gr:
+        if gr and c not in no_rest:
             lb = last_busy.get(c)
             if lb is None:
                 lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
@@ -159,7 +160,7 @@ def search_fast(
     sid0 = (start << 3) | (heading << 1) | (start == goal)
     if occ[start] != -1:
         return None
-    if not any(table.masks[: eff + 1]):
+    if not any(table.masks[: eff + 1]) and goal not in grid.no_rest:
         return _descend(grid, start, heading, goal, dist)
     kernels = _compiled()
     if kernels and sbits + ((eff + 1) * tt_span).bit_length() < 63:
@@ -184,6 +185,7 @@ def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations
     parent = {sid0: -1}
     last_busy: dict[int, int] = {}
     bans = table.bans or ()
+    no_rest = grid.no_rest
     push, pop = heapq.heappush, heapq.heappop
     steps = 0
     while open_list:
@@ -201,7 +203,7 @@ def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations
         c = q - t * n_cells
         hd = (sid >> 1) & 3
         gr = sid & 1
-        if gr:
+        if gr and c not in no_rest:
             lb = last_busy.get(c)
             if lb is None:
                 lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
@@ -280,7 +282,7 @@ class _GridArrays:
     """A floor's tables as the kernels take them: forward and backward moves, the reverse-move
     lists (CSR) of the distance tables, and the bitsets of :func:`_consts` in 64-bit words."""
 
-    __slots__ = ("fwd", "bwd", "xs", "ys", "back_start", "back", "words", "full", "moves")
+    __slots__ = ("fwd", "bwd", "xs", "ys", "back_start", "back", "words", "full", "moves", "restable", "no_rest")
 
     def __init__(self, grid: Grid) -> None:
         import numpy as np
@@ -292,8 +294,11 @@ class _GridArrays:
         self.back_start = np.cumsum([0] + [len(b) for b in back], dtype=np.int64)
         self.back = np.array([p for b in back for p in b], np.int32)
         self.words = (grid.cells + 63) // 64
-        full, moves = _consts(grid)
+        full, moves, restable = _consts(grid)
         self.full = _words([full], self.words)[0]
+        self.restable = _words([restable], self.words)[0]
+        self.no_rest = np.zeros(grid.cells, np.uint8)
+        self.no_rest[sorted(grid.no_rest)] = 1
         self.moves = _words(list(moves), self.words)
 
 
@@ -349,10 +354,10 @@ def _search_compiled(kernels, grid: Grid, start: int, heading: int, goal: int, t
     # proof it would spare (the same answers, 10 % more ticks/s on the warehouse maps).
     bans = kernels.np.array(sorted(table.bans), kernels.np.int64) if table.bans else sc.no_bans
     k = kernels.astar_phase(occ, n_cells, eff, ga.fwd, dist, sid0, h0, goal, four, max_iterations, LAYERED_AFTER,
-                            sbits, bans, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
+                            sbits, bans, ga.no_rest, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
     if k == kernels.GO_LAYERED:
         masks = _words(table.masks[: eff + 1], ga.words)
-        k = kernels.layered(masks, occ, ga.fwd, ga.bwd, n_cells, ga.full, ga.moves, grid.height,
+        k = kernels.layered(masks, occ, ga.fwd, ga.bwd, n_cells, ga.full, ga.restable, ga.moves, grid.height,
                             start, heading, goal, eff, four, bans, sc.cells, sc.heads)
     if k < 0:
         return None
@@ -410,6 +415,7 @@ def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: 
     parent = {sid0: -1}
     last_busy: dict[int, int] = {}
     bans = table.bans or ()
+    no_rest = grid.no_rest
     push, pop = heapq.heappush, heapq.heappop
     steps = 0
     while open_list:
@@ -425,7 +431,7 @@ def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: 
         t = q // n_cells
         c = q - t * n_cells
         gr = sid & 1
-        if gr:
+        if gr and c not in no_rest:
             lb = last_busy.get(c)
             if lb is None:
                 lb = last_busy[c] = _last_busy(occ, n_cells, c, eff)
@@ -506,7 +512,7 @@ def _unwind_fast(grid: Grid, sid: int, parent: dict[int, int]) -> list[int]:
     return grid.route(cells, heads)
 
 
-_MASKS: dict[str, tuple[int, tuple[int, int, int, int]]] = {}
+_MASKS: dict[str, tuple[int, tuple[int, int, int, int], int]] = {}
 
 
 def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
@@ -515,8 +521,8 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
     proof of failure is acted on, so exact searches stay exact."""
     masks = table.masks
     n = grid.height
-    full, (m0, m1, m2, m3) = _consts(grid)
-    free, rest = _free_layers(full, masks, eff)
+    full, (m0, m1, m2, m3), restable = _consts(grid)
+    free, rest = _free_layers(full, masks, eff, restable)
     sbit, gbit = 1 << start, 1 << goal
     if not free[0] & sbit:
         return True
@@ -539,11 +545,12 @@ def hopeless(grid: Grid, start: int, goal: int, table: Table, eff: int) -> bool:
     return True
 
 
-def _free_layers(full: int, masks: list[int], eff: int) -> tuple[list[int], list[int]]:
-    """Per layer up to ``eff``: the free cells, and the cells free from then through ``eff``."""
+def _free_layers(full: int, masks: list[int], eff: int, restable: int) -> tuple[list[int], list[int]]:
+    """Per layer up to ``eff``: the free cells, and the cells a route may rest on from then on
+    (free through ``eff``, and among ``restable``: not a junction of the lanes)."""
     free = [full & ~masks[t] for t in range(eff + 1)]
     rest = [0] * (eff + 1)
-    acc = full
+    acc = restable
     for t in range(eff, -1, -1):
         acc &= free[t]
         rest[t] = acc
@@ -587,8 +594,8 @@ def layered(grid: Grid, start: int, heading: int, goal: int, table: Table, eff: 
     if grid.four:
         return _layered_four(grid, start, heading, goal, table, eff)
     size = grid.height
-    full = _consts(grid)[0]
-    free, rest = _free_layers(full, table.masks, eff)
+    full, _, restable = _consts(grid)
+    free, rest = _free_layers(full, table.masks, eff, restable)
     sbit, gbit = 1 << start, 1 << goal
     if not free[0] & sbit:
         return None
@@ -668,8 +675,8 @@ def _layered_four(grid: Grid, start: int, heading: int, goal: int, table: Table,
     """:func:`layered` for 4-connected robots: one reachable set per layer (before and after
     the goal), a move along any of the four directions, the heading never changing."""
     size = grid.height
-    full = _consts(grid)[0]
-    free, rest = _free_layers(full, table.masks, eff)
+    full, _, restable = _consts(grid)
+    free, rest = _free_layers(full, table.masks, eff, restable)
     sbit, gbit = 1 << start, 1 << goal
     if not free[0] & sbit:
         return None
@@ -728,16 +735,18 @@ def _behind(grid: Grid, cell: int, heading: int) -> int:
     return grid.bwd[cell * 4 + heading]
 
 
-def _consts(grid: Grid) -> tuple[int, tuple[int, int, int, int]]:
+def _consts(grid: Grid) -> tuple[int, tuple[int, int, int, int], int]:
     # ``full`` is the floor's free cells, so that every layer's free set leaves out obstacles;
     # ``moves[h]`` the cells from which a move along h is allowed (stays on the floor, enters no
-    # obstacle, follows the lanes), so that a shifted set never wraps round a column's end.
+    # obstacle, follows the lanes), so that a shifted set never wraps round a column's end;
+    # ``restable`` the free cells a route may end on (all but the lanes' junctions).
     consts = _MASKS.get(grid.key)
     if consts is None:
         blocked, fwd = grid.blocked, grid.fwd
         full = sum(1 << c for c in range(grid.cells) if c not in blocked)
         moves = tuple(sum(1 << c for c in range(grid.cells) if fwd[c * 4 + h] >= 0) for h in range(4))
-        consts = _MASKS[grid.key] = (full, moves)
+        restable = full & ~sum(1 << c for c in grid.no_rest)
+        consts = _MASKS[grid.key] = (full, moves, restable)
     return consts
 
 

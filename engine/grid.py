@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from engine.lanes import LANES, forbidden_moves, lane_cells
+from engine.lanes import LANES, forbidden_moves, junctions, lane_cells
 from engine.maps import Map, square
 from engine.types import ACTION_CODES, ACTION_MODELS, DIRS, Action, turned
 
@@ -24,8 +24,9 @@ class Grid:
     obstacles are never entered."""
 
     __slots__ = ("map", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
-                 "ys", "blocked", "lanes", "against", "lane_cells", "fwd", "bwd", "succ", "_action_of", "task_cells",
-                 "pickup_cells", "delivery_cells", "spawn_cells", "parking_ok", "parking_offsets", "_travel")
+                 "ys", "blocked", "lanes", "against", "lane_cells", "no_rest", "fwd", "bwd", "succ", "_action_of",
+                 "task_cells", "pickup_cells", "delivery_cells", "spawn_cells", "parking_ok", "parking_offsets",
+                 "_travel")
 
     def __init__(self, floor: int | Map, actions: str = "rotate", lanes: str = "two-way") -> None:
         if isinstance(floor, int):
@@ -63,6 +64,8 @@ class Grid:
         self.against = against = forbidden_moves(floor, lanes)
         #: the corridor cells driven one way (robots queue there; see engine.planning)
         self.lane_cells = lane_cells(floor, against)
+        #: where no route may end (the lanes' junctions: a robot resting there blocks cross traffic)
+        self.no_rest = junctions(floor, self.lane_cells)
         fwd = []
         for c in range(self.cells):
             x, y = self.xs[c], self.ys[c]

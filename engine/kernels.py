@@ -227,7 +227,7 @@ def _banned(bans, code):
 
 @_jit
 def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iterations, layered_after, sbits,
-                bans, heap, keys, vals, out_cells, out_heads):
+                bans, no_rest, heap, keys, vals, out_cells, out_heads):
     """:func:`engine.astar.search_fast` from its first pop until it would hand over: a route's
     length in states (written to ``out_*``), NO_ROUTE, or GO_LAYERED (at ``layered_after`` pops).
     It skips the Python's proof of hopelessness (see :func:`engine.astar._search_compiled`)."""
@@ -252,7 +252,7 @@ def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iteratio
         c = q - t * n_cells
         hd = (sid >> 1) & 3
         gr = sid & 1
-        if gr and _last_busy(occ, n_cells, c, eff) < t:
+        if gr and not no_rest[c] and _last_busy(occ, n_cells, c, eff) < t:
             return _unwind(keys, vals, mask, sid, n_cells, out_cells, out_heads)
         nt = t + 1
         if nt > eff:
@@ -393,14 +393,14 @@ def _lowest(x, lo, hi):
 
 
 @_jit
-def _free_layers(masks, full, eff):
+def _free_layers(masks, full, restable, eff):
     w = full.size
     free = np.empty((eff + 1, w), np.uint64)
     rest = np.empty((eff + 1, w), np.uint64)
     for t in range(eff + 1):
         for i in range(w):
             free[t, i] = full[i] & ~masks[t, i]
-    acc = full.copy()
+    acc = restable.copy()
     for t in range(eff, -1, -1):
         for i in range(w):
             acc[i] &= free[t, i]
@@ -480,12 +480,12 @@ def _advance_four(x, k, f, full, size, tmp, tmp2, out, lo, hi):
 
 
 @_jit
-def layered(masks, occ, fwd, bwd, n_cells, full, moves, size, start, heading, goal, eff, four, bans,
+def layered(masks, occ, fwd, bwd, n_cells, full, restable, moves, size, start, heading, goal, eff, four, bans,
             out_cells, out_heads):
     """:func:`engine.astar.layered` (and its 4-connected form) with its walk back: the route's
     length in states (written to ``out_*``) or NO_ROUTE."""
     w = full.size
-    free, rest = _free_layers(masks, full, eff)
+    free, rest = _free_layers(masks, full, restable, eff)
     lo = hi = start >> 6
     if not _bit(free[0], start, lo, hi):
         return NO_ROUTE

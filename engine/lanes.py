@@ -18,7 +18,9 @@ than one strongly connected part, every forbidden move between two parts is allo
 Each round joins every part to a neighbour, so the repair ends, and on a connected floor it
 ends strongly connected.
 
-The planner drives one-way floors in shorter legs (:mod:`engine.planning`): a goal beyond half
+No route rests on a junction of the lanes (:func:`junctions`: where a corridor meets cross
+traffic), so that queues wait off the crossings. The planner drives one-way floors in shorter
+legs (:mod:`engine.planning`): a goal beyond half
 the horizon is planned to through a waypoint; with make_way a robot that finds no route tries
 a quarter and an eighth of the horizon along its way when it stands in a corridor (its
 :func:`lane_cells`), then waits where it is while nobody needs its cell (half a horizon of turns
@@ -75,6 +77,21 @@ def lane_cells(floor: Map, banned: frozenset[int]) -> frozenset[int]:
     cells = [c for c in range(w * h) if c not in blocked]
     across_x, across_y = _corridors(cells, _ahead(floor))
     return frozenset(c for c in across_x | across_y if any(c * 4 + d in banned for d in range(4)))
+
+
+def junctions(floor: Map, lanes: frozenset[int]) -> frozenset[int]:
+    """The cells where a one-way corridor meets other traffic: free cells outside the corridors
+    next to a corridor cell (crossings of an aisle with a cross aisle, an aisle's mouth on the
+    open floor). No route rests on them (:mod:`engine.astar`): a robot that waited on a crossing
+    for the queue ahead blocked the cross traffic, whose queues blocked others in turn, until
+    whole blocks of aisles stood still (1 000 robots on the MovingAI warehouse)."""
+    if not lanes:
+        return frozenset()
+    ahead = _ahead(floor)
+    cells = [c for c in range(floor.width * floor.height) if c not in floor.blocked]
+    across_x, across_y = _corridors(cells, ahead)
+    corridor = across_x | across_y
+    return frozenset(n for c in lanes for d in range(4) if (n := ahead(c, d)) >= 0 and n not in corridor)
 
 
 def _ahead(floor: Map):

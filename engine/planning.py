@@ -156,9 +156,9 @@ class Planner:
     def parking(self, table: Table, cell: int, heading: int) -> list[int] | None:
         """Route to the nearest cell within ±2 that stays free for the whole table (§12); with
         wide parking, then within ±4 and ±8 (at most WIDE_TRIES searches per wider ring)."""
-        n, occ = self.grid.cells, table.occ
+        n, occ, no_rest = self.grid.cells, table.occ, self.grid.no_rest
         # ranked after filtering: only the candidates that may be searched need their travel
-        free = [c for c in self.grid.parking_candidates(cell) if max(occ[c::n]) == -1]
+        free = [c for c in self.grid.parking_candidates(cell) if max(occ[c::n]) == -1 and c not in no_rest]
         for c in self._by_travel(cell, heading, free):
             route = self.parking_search(cell, heading, c, table)
             if route is not None:
@@ -166,7 +166,7 @@ class Planner:
         for inner, reach in zip(self.reaches, self.reaches[1:]):
             tries = 0
             ring = [c for c in self.grid.parking_candidates(cell, reach)
-                    if self.grid.chebyshev(cell, c) > inner and max(occ[c::n]) == -1]
+                    if self.grid.chebyshev(cell, c) > inner and max(occ[c::n]) == -1 and c not in no_rest]
             for c in self._by_travel(cell, heading, ring):
                 route = self.parking_search(cell, heading, c, table)
                 if route is not None:
@@ -221,10 +221,12 @@ class Planner:
             # and on the open floor between corridors that is how head-on jams start)
             queue = cell in self.grid.lane_cells
             shortest = max(1, self.horizon // 8) if queue else leg
+            tried = goal
             while route is None and leg >= shortest:
                 near = self._leg(cell, heading, goal, leg)
-                if near != goal:
+                if near != tried:  # a robot turning round first has the same shortest legs
                     route = self.around_everyone(view, me, near)
+                    tried = near
                 elif not queue:
                     break
                 leg //= 2
@@ -241,7 +243,16 @@ class Planner:
         if near is None:
             if len(self._legs) >= 64:
                 self._legs.clear()
-            near = self._legs[key] = partway(self.grid, cell, heading, goal, leg, leg)
+            steps = leg
+            near = partway(self.grid, cell, heading, goal, leg, steps)
+            # A leg of turns alone ends where the robot stands, and a route there is no route at
+            # all: a robot that faced the wrong way along a corridor held still for good, and the
+            # queue behind it with it (600 robots on the MovingAI warehouse, from tick 2 on). The
+            # leg runs on to the first cell the robot drives to.
+            while near == cell != goal:
+                steps += 1
+                near = partway(self.grid, cell, heading, goal, leg, steps)
+            self._legs[key] = near
         return near
 
     def may_wait(self, table: Table, cell: int) -> bool:
@@ -254,7 +265,7 @@ class Planner:
         horizon kept crossings blocked for long enough that a crowded floor delivered less
         (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half)."""
         return (self.partway and self.grid.lanes == "one-way" and self.waited < self.horizon // 2
-                and max(table.occ[cell::self.grid.cells]) == -1)
+                and cell not in self.grid.no_rest and max(table.occ[cell::self.grid.cells]) == -1)
 
     def turn_ended(self, route) -> None:
         """Count the turns in a row that ended in a wait (:meth:`may_wait`)."""

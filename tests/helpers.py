@@ -37,8 +37,8 @@ def swaps_with(grid: Grid, start: int, heading: int, route, path) -> bool:
 
 
 def assert_valid_route(grid: Grid, table: Table, start: int, heading: int, goal: int, route, horizon: int):
-    """A search's answer obeys the model: its action codes, free cells, no swap, a safe rest, the goal on the
-    way; a 4-connected robot never turns."""
+    """A search's answer obeys the model: its action codes, free cells, no swap, a safe rest off the lanes'
+    junctions, the goal on the way; a 4-connected robot never turns."""
     assert all(a in grid.codes for a in route)
     cells, heads = grid.replay(start, heading, route)
     if grid.four:
@@ -53,11 +53,13 @@ def assert_valid_route(grid: Grid, table: Table, start: int, heading: int, goal:
             assert not banned(grid, table, t - 1, cells[t - 1], cells[t]), "a banned move"
     eff = min(horizon, table.depth)
     assert all(table.occ[t * n + cells[-1]] == -1 for t in range(len(cells) - 1, eff + 1)), "unsafe rest"
+    assert cells[-1] not in grid.no_rest, "a rest on a junction"
     assert goal in cells
 
 
 def exhaustive_length(grid: Grid, start: int, heading: int, goal: int, table: Table, horizon: int):
-    """Shortest reach-then-rest route length by breadth-first search over time (or None)."""
+    """Shortest reach-then-rest route length by breadth-first search over time (or None); no
+    route rests on a junction of the lanes."""
     n, occ = grid.cells, table.occ
     eff = min(horizon, table.depth)
 
@@ -65,7 +67,7 @@ def exhaustive_length(grid: Grid, start: int, heading: int, goal: int, table: Ta
         return occ[t * n + c] == -1
 
     def rests(t, c):
-        return all(free(tt, c) for tt in range(t, eff + 1))
+        return c not in grid.no_rest and all(free(tt, c) for tt in range(t, eff + 1))
 
     if not free(0, start):
         return None

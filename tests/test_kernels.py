@@ -159,7 +159,7 @@ def test_compiled_point_distances_equal_the_python_search(actions):
 
 def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
     seen = set()
-    for name, four_at in (("astar_phase", 8), ("layered", 12), ("point_distance", 6)):
+    for name, four_at in (("astar_phase", 8), ("layered", 13), ("point_distance", 6)):
         real = getattr(kernels, name)
 
         def spy(*args, _real=real, _name=name, _at=four_at):

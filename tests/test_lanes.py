@@ -103,6 +103,21 @@ def test_the_warehouse_aisles_and_gaps_run_one_way_and_alternate():
     assert all(a in (b, -1) for a, b in zip(grid.fwd, two_way.fwd))
 
 
+def test_the_junctions_of_the_lanes_are_the_crossings_and_the_aisle_mouths():
+    """No route rests where an aisle meets cross traffic: on the MovingAI warehouse the cells
+    where a gap column crosses an aisle row, and each aisle's two ends on the open floor; never
+    a station, a corridor cell or open floor away from the aisles; none on two-way floors."""
+    floor = resolve("warehouse-10-20-10-2-1")
+    grid = Grid(floor, lanes="one-way")
+    c = floor.cell
+    aisles = range(1, floor.height - 1, 3)
+    gaps = range(36, 135, 11)
+    want = {c(x, y) for y in aisles for x in (25, *gaps, 135)}
+    assert grid.no_rest == want
+    assert not grid.no_rest & set(grid.task_cells) and not grid.no_rest & grid.lane_cells
+    assert Grid(floor).no_rest == frozenset() == Grid(square(12), lanes="one-way").no_rest
+
+
 @pytest.mark.parametrize("name", ["warehouse-10-20-10-2-1", "kiva"])
 def test_every_free_cell_reaches_every_other_on_one_way_lanes(name):
     grid = grid_of(resolve(name), "rotate", "one-way")
@@ -295,6 +310,16 @@ def test_a_robot_without_a_route_tries_ever_shorter_legs_on_one_way_lanes(lanes)
     assert planner.token_passing(View(), 0, near_goal, step_aside=False) is None
     along = [min_time(grid, start, 1, c) for c in asked]
     assert along == [20] + ([12, 6] if lanes == "one-way" else [])
+    # facing against the aisle: the shortest legs are turns alone, and a route to the cell it
+    # stands on was no route (it held still for good, and the queue behind it); they run on to
+    # the first cell it drives to
+    if lanes == "one-way":
+        planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)
+        planner.around_everyone = around_everyone
+        asked.clear()
+        View.pose = lambda self, me: (start, 3)
+        assert planner.token_passing(View(), 0, goal, step_aside=False) is None
+        assert asked == [goal, grid.cell(33, 61), grid.cell(31, 61)]
 
 
 def test_a_robot_steps_aside_to_the_nearest_cell_it_can_drive_to_not_a_loop_away():
@@ -326,7 +351,8 @@ def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_la
     route needs it, at most half a horizon of turns in a row, and then steps aside as the paper says;
     it steps aside at once where another route crosses its cell. At a crossing every parking
     cell is ahead along a one-way lane: robots were carried past their turn, round a shelf block,
-    again and again. Two-way floors step aside as before."""
+    again and again. A robot on a junction of the lanes never waits there (it blocks the cross
+    traffic). Two-way floors step aside as before."""
     from engine.planning import WAITING, Planner
     from engine.reservations import Trajectory, TrajectoryView
 
@@ -335,8 +361,9 @@ def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_la
     planner = Planner(grid, horizon, 1000, exact=False, wide_parking=True)
     planner.around_everyone = lambda view, me, target: None  # no route, whatever the goal
     view = TrajectoryView(grid, 20)
-    crossing, goal = grid.cell(113, 37), grid.cell(113, 30)  # its way turns north up a gap
-    view.update(Trajectory.build(grid, 0, 1, 0, crossing, 1, ()))
+    # one cell before a crossing where its way turns south down a gap
+    before, goal = grid.cell(112, 37), grid.cell(113, 30)
+    view.update(Trajectory.build(grid, 0, 1, 0, before, 1, ()))
 
     def turn():
         route = planner.token_passing(view, 0, goal, step_aside=True)
@@ -346,11 +373,19 @@ def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_la
     routes = [turn() for _ in range(horizon // 2 + 1)]
     if lanes == "one-way":
         assert routes[:-1] == [WAITING] * (horizon // 2)
-    assert routes[-1] != WAITING and grid.replay(crossing, 1, routes[-1])[0][-1] != crossing
+    assert routes[-1] != WAITING and grid.replay(before, 1, routes[-1])[0][-1] != before
     # another robot's committed route through the cell: step aside at once
     planner.turn_ended(())
-    view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(111, 37), 1, (Action.FORWARD,) * 3))
+    view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(110, 37), 1, (Action.FORWARD,) * 3))
     assert turn() != WAITING
+    # on the crossing itself: step aside at once (not onto a junction), whoever needs the cell
+    view.remove_agent(1)
+    planner.turn_ended(())
+    crossing = grid.cell(113, 37)
+    assert (lanes == "one-way") == (crossing in grid.no_rest)
+    view.update(Trajectory.build(grid, 0, 2, 0, crossing, 1, ()))
+    route = turn()
+    assert route != WAITING and grid.replay(crossing, 1, route)[0][-1] not in grid.no_rest | {crossing}
 
 
 def test_a_route_to_a_waypoint_may_not_rest_past_it_the_wrong_way_on_one_way_lanes():
