@@ -156,9 +156,9 @@ class Planner:
     def parking(self, table: Table, cell: int, heading: int) -> list[int] | None:
         """Route to the nearest cell within ±2 that stays free for the whole table (§12); with
         wide parking, then within ±4 and ±8 (at most WIDE_TRIES searches per wider ring)."""
-        n, occ, no_rest = self.grid.cells, table.occ, self.grid.no_rest
+        occ = table.occ
         # ranked after filtering: only the candidates that may be searched need their travel
-        free = [c for c in self.grid.parking_candidates(cell) if max(occ[c::n]) == -1 and c not in no_rest]
+        free = [c for c in self.grid.parking_candidates(cell) if self._free_to_rest(occ, c)]
         for c in self._by_travel(cell, heading, free):
             route = self.parking_search(cell, heading, c, table)
             if route is not None:
@@ -166,7 +166,7 @@ class Planner:
         for inner, reach in zip(self.reaches, self.reaches[1:]):
             tries = 0
             ring = [c for c in self.grid.parking_candidates(cell, reach)
-                    if self.grid.chebyshev(cell, c) > inner and max(occ[c::n]) == -1 and c not in no_rest]
+                    if self.grid.chebyshev(cell, c) > inner and self._free_to_rest(occ, c)]
             for c in self._by_travel(cell, heading, ring):
                 route = self.parking_search(cell, heading, c, table)
                 if route is not None:
@@ -265,7 +265,12 @@ class Planner:
         horizon kept crossings blocked for long enough that a crowded floor delivered less
         (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half)."""
         return (self.partway and self.grid.lanes == "one-way" and self.waited < self.horizon // 2
-                and cell not in self.grid.no_rest and max(table.occ[cell::self.grid.cells]) == -1)
+                and self._free_to_rest(table.occ, cell))
+
+    def _free_to_rest(self, occ, cell: int) -> bool:
+        """Whether a robot may stand on a cell through the whole table: nobody's committed route
+        needs it, and it is no junction of the lanes (the rule every search keeps for a rest)."""
+        return cell not in self.grid.no_rest and max(occ[cell::self.grid.cells]) == -1
 
     def turn_ended(self, route) -> None:
         """Count the turns in a row that ended in a wait (:meth:`may_wait`)."""
