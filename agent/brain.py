@@ -301,6 +301,10 @@ class AgentBrain:
         t = msg.tick
         self.tick = t
         self.view.set_tick(t)
+        if (msg.claims or self.view.claims) and msg.claims is not self.view.claims_from:
+            # (the simulator's agents share one view and get one Tick: its claims are read once)
+            self.view.set_claims({c.agent: tuple(self.grid.cell(x, y) for x, y in c.cells) for c in msg.claims})
+            self.view.claims_from = msg.claims
         if len(self._requests) > 2:  # a resumed run goes back one tick at most
             for old in [k for k in self._requests if k < t - 1]:
                 del self._requests[old]

@@ -37,6 +37,8 @@ LANES = {"kiva": "two-way", "warehouse-10-20-10-2-1": "one-way"}
 #: warehouse, whose one-cell corridors a 50-step route holds for far longer than it needs them
 #: (every route must end on a cell nobody crosses for the rest of the horizon).
 HORIZONS = {"kiva": 50, "warehouse-10-20-10-2-1": 10}
+#: The right of way each map runs with by default (engine/right_of_way.py; 0: none).
+RIGHT_OF_WAY = {"kiva": 0, "warehouse-10-20-10-2-1": 0}
 TARGETS = {("kiva", 200): 10.0, ("warehouse-10-20-10-2-1", 1000): 2.0}  # Karma ticks/s
 PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.49 at 128, 1.57 at 192; "
              "Follower 3.94 at 192")
@@ -100,7 +102,8 @@ def fixes(args, floor: str) -> dict:
     """The settings that are not the paper's, as the command line chose them."""
     return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on",
             "lanes": per_map(args.lanes, LANES, floor),
-            "planning_horizon": int(per_map(args.horizon, HORIZONS, floor))}
+            "planning_horizon": int(per_map(args.horizon, HORIZONS, floor)),
+            "right_of_way": int(per_map(args.right_of_way, RIGHT_OF_WAY, floor))}
 
 
 def fixes_text(args) -> str:
@@ -109,7 +112,7 @@ def fixes_text(args) -> str:
         return ", ".join(f"{f} {v}" for f, v in defaults.items()) if chosen == "map" else chosen
 
     return (f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {shown(args.lanes, LANES)}, "
-            f"horizon: {shown(args.horizon, HORIZONS)}")
+            f"horizon: {shown(args.horizon, HORIZONS)}, right of way: {shown(args.right_of_way, RIGHT_OF_WAY)}")
 
 
 def main() -> int:
@@ -132,11 +135,16 @@ def main() -> int:
                          "the MovingAI warehouse, whose aisles are such corridors, two-way on Kiva)")
     ap.add_argument("--horizon", default="map",
                     help="planning horizon (default: each map's own, 50 on Kiva, 10 on the MovingAI warehouse)")
+    ap.add_argument("--right-of-way", default="map",
+                    help="R: a robot standing still that has come no closer to its goal for R ticks claims the "
+                         "next cells of its way (default: each map's own, none on either; 0: none)")
     ap.add_argument("--lifelong-actions", choices=("4-connected", "rotate"), default="4-connected",
                     help="the robots of the lifelong section (default: POGEMA's 4-connected moves)")
     args = ap.parse_args()
     if args.horizon != "map" and not (args.horizon.isdigit() and 1 <= int(args.horizon) <= 1000):
         ap.error(f"--horizon must be 'map' or a number of actions from 1 to 1000, got {args.horizon!r}")
+    if args.right_of_way != "map" and not (args.right_of_way.isdigit() and int(args.right_of_way) <= 1_000_000):
+        ap.error(f"--right-of-way must be 'map' or a number of ticks from 0 to 1000000, got {args.right_of_way!r}")
     cases = []
     for floor in args.maps.split(","):
         if floor not in MATRIX:

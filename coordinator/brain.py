@@ -26,6 +26,7 @@ from engine.metrics import run_metrics
 from engine.policies import POLICIES
 from engine.reservations import Trajectory
 from engine.results import AgentRecord, NegotiationRecord, RunResult, TaskEvent, TickRecord, ViolationRecord
+from engine.right_of_way import claims as claims_of
 from engine.safety import check_tick, starving
 from engine.steps import STEP_ORDERS, Stage
 from engine.streams import make_streams
@@ -310,8 +311,26 @@ class CoordinatorBrain:
         out = []
         for aid in self.scheduled_stops.pop(t, []):
             out.extend(self.agent_gone(aid))
-        out.append((ALL, self._msg(m.Tick, expect=expect)))
+        out.append((ALL, self._msg(m.Tick, expect=expect, claims=self._claims(t))))
         return self.freeze_before(out)
+
+    def _claims(self, t: int) -> list[m.Claim]:
+        """The right of way of tick ``t`` (:mod:`engine.right_of_way`), from the poses, progress
+        and committed routes the coordinator holds at the end of the tick before."""
+        s, grid, after = self.s, self.grid, self.config.right_of_way
+        if after <= 0 or t < 2:
+            return []
+        poses = {a: (grid.cell(x, y), h) for a, (x, y, h) in s.poses.items()}  # the stopped block too
+        goals = {task.agent: task.delivery if task.picked is not None else task.pickup
+                 for task in s.tasks if task.agent is not None and task.agent in s.live}
+        since = {a: p[3] for a, p in s.progress.items()}
+        standing = set()
+        for a in goals:
+            tr = s.trajectories.get(a)
+            if tr is not None and not any(tr.actions[max(0, t - 1 - tr.t0):]):
+                standing.add(a)
+        return [m.Claim(a, [grid.xy(c) for c in cells])
+                for a, cells in claims_of(grid, poses, goals, since, standing, t - 1, after).items()]
 
     def idle(self) -> list[Envelope]:
         """Run the ticks of a world nobody is left in (no one would ever answer them)."""

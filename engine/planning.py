@@ -145,7 +145,7 @@ class Planner:
         # stopped robots are obstacles in every such table, and only ever join: their count keys them
         key = ("around", cell, heading, goal, self.target, len(view.ghosts),
                tuple((a, trajs[a].version) for a in considered))
-        return self._cached(view, key, lambda: view.of_agents(considered), cell, heading, goal)
+        return self._cached(view, key, lambda: view.of_agents(considered, me), cell, heading, goal)
 
     def around_everyone(self, view: TrajectoryView, me: int, goal: int) -> list[int] | None:
         """Shortest route to ``goal`` around every other agent's committed trajectory."""
@@ -232,7 +232,8 @@ class Planner:
                 leg //= 2
         if route is None and step_aside:
             with view.excluding((me,)) as table:
-                route = list(WAITING) if self.may_wait(table, cell) else self.parking(table, cell, heading)
+                waits = self.may_wait(table, cell, me in view.claims)
+                route = list(WAITING) if waits else self.parking(table, cell, heading)
         return route
 
     def _leg(self, cell: int, heading: int, goal: int, leg: int) -> int:
@@ -255,7 +256,7 @@ class Planner:
             self._legs[key] = near
         return near
 
-    def may_wait(self, table: Table, cell: int) -> bool:
+    def may_wait(self, table: Table, cell: int, claimant: bool = False) -> bool:
         """Whether a busy robot without a route waits in its cell instead of stepping aside: on
         one-way lanes with make_way, while nobody's committed route needs the cell, for at most
         half a horizon of turns in a row. Every parking cell there is ahead along a one-way lane,
@@ -263,8 +264,12 @@ class Planner:
         block of shelves again and again (robots drove 100 cells and more without coming
         closer). The bound breaks a cycle of robots that each wait for the other's cell; a whole
         horizon kept crossings blocked for long enough that a crowded floor delivered less
-        (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half)."""
-        return (self.partway and self.grid.lanes == "one-way" and self.waited < self.horizon // 2
+        (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half).
+
+        A robot with the right of way (``claimant``, :mod:`engine.right_of_way`) waits a horizon
+        longer: its claim clears the way within one, and stepping aside would give it up."""
+        bound = self.horizon // 2 + (self.horizon if claimant else 0)
+        return (self.partway and self.grid.lanes == "one-way" and self.waited < bound
                 and self._free_to_rest(table.occ, cell))
 
     def _free_to_rest(self, occ, cell: int) -> bool:

@@ -15,6 +15,11 @@ from functools import lru_cache
 
 from engine.grid import Grid
 
+#: Claims of the right of way (:meth:`TrajectoryView.set_claims`) stand in the tables under the
+#: claimant's id plus this: above every agent id, so that every check for a free entry sees
+#: them, and told apart from agents wherever a conflict is looked for.
+CLAIM = 1 << 24
+
 
 def filled(value: int, k: int) -> array:
     """``k`` copies of ``value`` in the tables' storage: C ints, which the compiled search
@@ -220,6 +225,12 @@ class TrajectoryView:
         self._versions_stale: set[int] = set()
         # Agents that stopped for good (a crash, a lost link): cells they block forever.
         self.ghosts: dict[int, tuple[int, ...]] = {}
+        # The right of way of this tick (set_claims): claimant -> cells, and cell -> claim id.
+        # Every entry of a claimed cell that no committed route holds shows the claim.
+        self.claims: dict[int, tuple[int, ...]] = {}
+        self._claim_at: dict[int, int] = {}
+        self._claim_runs: dict[int, array] = {}  # claimant -> its id through the depth
+        self.claims_from: object = None  # what the claims were read from (the reader's to use)
         self._scratch: Table | None = None  # an empty table to lend (:meth:`of_agents`)
 
     # ----------------------------------------------------------------- maintenance
@@ -248,6 +259,51 @@ class TrajectoryView:
         for aid, cells in self.ghosts.items():
             for c in cells:
                 self._add(aid, (c,))
+        self._fill_claims(range(len(self.occ)) if self._claim_at else ())
+
+    def set_claims(self, claims: dict[int, tuple[int, ...]]) -> None:
+        """This tick's right of way (:mod:`engine.right_of_way`): no route but the claimant's
+        may enter a claimed cell where no committed route holds it already. Claims give way to
+        every committed route (a route written over one takes the entry), and take back what a
+        route gives up."""
+        if claims == self.claims:
+            return  # every agent of the simulator's shared view sets the same claims
+        occ, masks, n = self.occ, self.masks, self.grid.cells
+        for c, cid in self._claim_at.items():
+            bit = ~(1 << c)
+            for t in range(self.depth + 1):
+                if occ[t * n + c] == cid:
+                    occ[t * n + c] = -1
+                    masks[t] &= bit
+        self.claims = dict(claims)
+        self._claim_at = {c: CLAIM + a for a, cells in self.claims.items() for c in cells}
+        self._claim_runs = {a: filled(CLAIM + a, self.depth + 1) for a in self.claims}
+        self._fill_claims(c + t * n for c in self._claim_at for t in range(self.depth + 1))
+        self.stamp += 1
+
+    def _fill_claims(self, indices, occ: array | None = None, masks: list[int] | None = None,
+                     skip: tuple[int, ...] = ()) -> None:
+        """Write the claims (but those of ``skip``) into the free entries among ``indices`` (of
+        this view's table, or of ``occ`` and ``masks``)."""
+        at = self._claim_at
+        if not at:
+            return
+        if occ is None:
+            occ, masks = self.occ, self.masks
+        n = self.grid.cells
+        for i in indices:
+            cid = at.get(i % n)
+            if cid is not None and occ[i] == -1 and cid - CLAIM not in skip:
+                occ[i] = cid
+                masks[i // n] |= 1 << (i % n)
+
+    def _yield_claims(self, cells) -> None:
+        """Free the claimed entries a path is about to take (it writes them next)."""
+        if self._claim_at:
+            occ = self.occ
+            for i in self._indices(cells):
+                if occ[i] >= CLAIM:
+                    occ[i] = -1
 
     def make_ghost(self, aid: int, cells) -> None:
         """An agent that stopped: it leaves the list of agents and its cells stay blocked."""
@@ -256,6 +312,7 @@ class TrajectoryView:
         self.remove_agent(aid)
         self.ghosts[aid] = tuple(cells)
         for c in cells:
+            self._yield_claims((c,))
             self._add(aid, (c,))
         self.stamp += 1
 
@@ -266,14 +323,22 @@ class TrajectoryView:
             return
         if len(traj.actions) > self.depth:
             raise ValueError(f"trajectory of agent {traj.agent} is longer than the table depth {self.depth}")
+        if traj.agent in self.claims and any(traj.actions):
+            self._drop_claim(traj.agent)  # the claimant is on its way: its route holds what it needs
         if old is not None:
-            self._remove(old.agent, old.cells_from(self.tick))
+            freed = old.cells_from(self.tick)
+            self._remove(old.agent, freed)
         else:
+            freed = None
             self.ids.append(traj.agent)
             self.ids.sort()
         self._versions_stale.add(traj.agent)
         self.trajectories[traj.agent] = traj
-        self._add(traj.agent, traj.cells_from(self.tick))
+        cells = traj.cells_from(self.tick)
+        self._yield_claims(cells)
+        self._add(traj.agent, cells)
+        if freed is not None and self._claim_at:
+            self._fill_claims(self._indices(freed))
         self.stamp += 1
 
     def remove_agent(self, aid: int) -> None:
@@ -282,9 +347,24 @@ class TrajectoryView:
         if old is None:
             return
         self._remove(aid, old.cells_from(self.tick))
+        if self._claim_at:
+            self._fill_claims(self._indices(old.cells_from(self.tick)))
         self.ids.remove(aid)
         self._versions_stale.add(aid)
         self.stamp += 1
+
+    def _drop_claim(self, aid: int) -> None:
+        """Take one claimant's claim out for the rest of the tick."""
+        cells = self.claims.pop(aid)
+        del self._claim_runs[aid]
+        occ, masks, n, cid = self.occ, self.masks, self.grid.cells, CLAIM + aid
+        for c in cells:
+            del self._claim_at[c]
+            bit = ~(1 << c)
+            for t in range(self.depth + 1):
+                if occ[t * n + c] == cid:
+                    occ[t * n + c] = -1
+                    masks[t] &= bit
 
     def _indices(self, cells) -> list[int]:
         n, depth = self.grid.cells, self.depth
@@ -413,7 +493,28 @@ class TrajectoryView:
                 _clear_path(occ, masks, n, depth, cells, aid)
                 continue
             self._erase(occ, masks, aid, cells, excluded, keep_overlap=True)
+        self._unclaim(occ, masks, excluded)
+        for aid in excluded:
+            if aid in self.trajectories:
+                self._fill_claims(self._indices(self.cells_now(aid)), occ, masks, excluded)
         return Table(occ, masks, n)
+
+    def _unclaim(self, occ: array, masks: list[int], excluded: tuple[int, ...]) -> list[int]:
+        """Take the claims of ``excluded`` agents out of a table (a claimant's own claim is no
+        obstacle to it); the entries freed."""
+        freed = []
+        if not self.claims:
+            return freed
+        n = self.grid.cells
+        for aid in excluded:
+            for c in self.claims.get(aid, ()):
+                bit = ~(1 << c)
+                for t in range(self.depth + 1):
+                    if occ[t * n + c] == CLAIM + aid:
+                        occ[t * n + c] = -1
+                        masks[t] &= bit
+                        freed.append(t * n + c)
+        return freed
 
     @contextmanager
     def excluding(self, excluded: tuple[int, ...]):
@@ -430,6 +531,10 @@ class TrajectoryView:
         saved = masks.copy()
         for aid, cells in gone:
             _clear_path(occ, masks, n, depth, cells, aid)
+        unclaimed = self._unclaim(occ, masks, excluded)
+        if self._claim_at:  # the entries the excluded held are free: claimed, where claimed
+            for _, cells in gone:
+                self._fill_claims(self._indices(cells), skip=excluded)
         table = Table(occ, masks, n)
         table.log = []
         try:
@@ -441,33 +546,52 @@ class TrajectoryView:
                 _unwrite(occ, n, depth, cells, aid)
             for aid, cells in gone:
                 _put_back(occ, n, depth, cells, aid)
+            for i in unclaimed:
+                occ[i] = self._claim_at[i % n]
             masks[:] = saved
 
     @contextmanager
-    def of_agents(self, agents: list[int]):
+    def of_agents(self, agents: list[int], me: int | None = None):
         """:meth:`table_of`, in a scratch table this view keeps (cleared after the block)."""
         table = self._scratch or Table.empty(self.grid.cells, self.depth)  # in use already: a fresh one
         self._scratch = None
         table.log = []
         try:
-            yield self._write_agents(table, agents)
+            yield self._write_agents(table, agents, me)
         finally:
             # every (t, cell) written shows the last path that wrote it, which clears it
             n, depth, occ = self.grid.cells, self.depth, table.occ
             for cells, aid in table.log:
                 _unwrite(occ, n, depth, cells, aid)
+            free = _free_run(depth + 1)
+            for aid, cells in self.claims.items():
+                if aid != me:
+                    for c in cells:
+                        occ[c::n] = free
             table.masks[:] = [0] * len(table.masks)
             table.log = table.bans = None
             self._scratch = table
 
-    def table_of(self, agents: list[int]) -> Table:
-        """Reservation of just the listed agents, written in list order (later ones win)."""
-        return self._write_agents(Table.empty(self.grid.cells, self.depth), agents)
+    def table_of(self, agents: list[int], me: int | None = None) -> Table:
+        """Reservation of just the listed agents, written in list order (later ones win), over
+        the stopped robots and the claims of the right of way (but ``me``'s own)."""
+        return self._write_agents(Table.empty(self.grid.cells, self.depth), agents, me)
 
-    def _write_agents(self, table: Table, agents: list[int]) -> Table:
+    def _write_agents(self, table: Table, agents: list[int], me: int | None) -> Table:
         for aid, cells in self.ghosts.items():  # a stopped robot is an obstacle for every plan
             for c in cells:
                 table.write_path((c,), aid, only_free=False)
+        if self.claims:  # and so is a claim, but to its claimant (written whole: a tick's claims are many)
+            occ, n, bits = table.occ, self.grid.cells, 0
+            for aid, cells in self.claims.items():
+                if aid != me:
+                    run = self._claim_runs[aid]
+                    for c in cells:
+                        occ[c::n] = run
+                        bits |= 1 << c
+            masks = table.masks
+            for t in range(len(masks)):
+                masks[t] |= bits
         for aid in agents:
             table.write_path(self.cells_now(aid), aid, only_free=False)
         return table
@@ -515,4 +639,6 @@ class TrajectoryView:
                         found.add(k)
         found.discard(me)
         found.difference_update(self.ghosts)
+        if self.claims:
+            return sorted(a for a in found if a < CLAIM)
         return sorted(found)

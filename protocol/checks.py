@@ -19,6 +19,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from engine.config import SimConfig
+from engine.right_of_way import REACH
 from engine.types import ACTION_CODES
 from protocol import messages as m
 from protocol.messages import ALL, COORDINATOR
@@ -250,6 +251,16 @@ def _levy(msg: m.Levy, w: World) -> str | None:
     return _first(_agent(w, msg.yielder), _delta(w, msg.delta, "Δ"), _count(msg.round, w.rounds, "round"))
 
 
+def _tick(msg: m.Tick, w: World) -> str | None:
+    if len(msg.claims) > w.agents or len({c.agent for c in msg.claims}) != len(msg.claims):
+        return f"{len(msg.claims)} claims for {len({c.agent for c in msg.claims})} agents"
+    for c in msg.claims:
+        if not 1 <= len(c.cells) <= REACH:
+            return f"a claim of {len(c.cells)} cells"
+    return _first(_expect(w, msg.expect), *(_agent(w, c.agent) for c in msg.claims),
+                  *(_cell(w, x, y) for c in msg.claims for x, y in c.cells))
+
+
 def _gone(msg: m.Gone, w: World) -> str | None:
     if not 1 <= len(msg.cells) <= 2:
         return f"{len(msg.cells)} blocked cells"
@@ -265,7 +276,7 @@ def _report(msg: m.Report, w: World) -> str | None:
 
 _FIELDS = {
     m.Start: _start,
-    m.Tick: lambda msg, w: _expect(w, msg.expect),
+    m.Tick: _tick,
     m.State: _state,
     m.Trajectory: _trajectory,
     m.Release: lambda msg, w: _first(_agent(w, msg.agent), None if msg.task >= 1 else f"task {msg.task}",

@@ -57,13 +57,22 @@ class Start(Message, tag=True):
     poses: list[AgentPose]
 
 
+class Claim(msgspec.Struct, frozen=True, array_like=True):
+    """A robot's right of way for one tick (:mod:`engine.right_of_way`): cells nobody else may
+    plan into where no committed route holds them."""
+
+    agent: int
+    cells: list[tuple[int, int]]
+
+
 class Tick(Message, tag=True):
     """Coordinator → all: execute one action and report your state, once you have received the
     ``expect`` messages owed to you from the previous tick (coordinator orders and negotiation
     outcomes: over a network, messages of different keys or senders can overtake each other);
-    a fleet vector."""
+    a fleet vector. ``claims``: the right of way in this tick's planning."""
 
     expect: list[int] = []
+    claims: list[Claim] = []
 
 
 class State(Message, tag=True):

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from engine.grid import Grid
-from engine.reservations import Table, Trajectory, TrajectoryView
+from engine.reservations import CLAIM, Table, Trajectory, TrajectoryView
 from engine.types import Action
 
 
@@ -153,3 +153,72 @@ def test_the_version_vector_follows_every_change_and_never_alters_one_handed_out
         assert listed == [view.trajectories[x].version if x in view.trajectories else 0 for x in range(1, n + 1)]
         handed.append((listed, list(listed)))
     assert all(got == kept for got, kept in handed)  # a message holding an earlier list keeps it
+
+
+def with_claims(table: Table, view: TrajectoryView, skip=()) -> Table:
+    """A table with the view's claims (but ``skip``'s) written into its free entries."""
+    n = view.grid.cells
+    for a, cells in view.claims.items():
+        if a in skip:
+            continue
+        for c in cells:
+            for t in range(view.depth + 1):
+                if table.occ[t * n + c] == -1:
+                    table.occ[t * n + c] = CLAIM + a
+                    table.masks[t] |= 1 << c
+    return table
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10**9))
+def test_claims_hold_every_free_entry_of_their_cells_and_give_way_to_routes(seed):
+    """The right of way in the view: wherever no committed route holds a claimed cell, the claim
+    does, whatever routes come and go; a claimant's own tables leave its claim out; no claim is
+    ever a conflict."""
+    rng = random.Random(seed)
+    grid = Grid(rng.choice([4, 5, 7]))
+    view = TrajectoryView(grid, 12)
+    versions = {}
+    for _ in range(40):
+        op = rng.random()
+        if op < 0.1:
+            view.set_tick(view.tick + 1)
+            continue
+        if op < 0.25:
+            cells = rng.sample(range(grid.cells), k=rng.randint(0, 6))
+            claimants = rng.sample(range(1, 7), k=rng.randint(0, 3))
+            view.set_claims({a: tuple(cells[k::len(claimants)]) for k, a in enumerate(claimants)
+                             if cells[k::len(claimants)]})
+        else:
+            aid = rng.randint(1, 6)
+            versions[aid] = versions.get(aid, 0) + 1
+            if aid in view.trajectories:
+                cell, head = view.cell(aid), view.heading(aid)
+            else:
+                cell, head = rng.randrange(grid.cells), rng.randrange(4)
+            waits = rng.random() < 0.3
+            actions = [Action.WAIT if waits else rng.choice(list(Action)) for _ in range(rng.randint(0, 10))]
+            view.update(Trajectory.build(grid, aid, versions[aid], view.tick, cell, head, actions))
+            if any(actions):
+                assert aid not in view.claims
+        assert (view.occ, view.masks) == (lambda t: (t.occ, t.masks))(with_claims(scratch(view, view.ids), view))
+        ex = tuple(rng.sample(view.ids, k=min(len(view.ids), rng.randint(0, 2))))
+        want = with_claims(scratch(view, [a for a in view.ids if a not in ex]), view, skip=ex)
+        got = view.table_excluding(ex)
+        assert (got.occ, got.masks) == (want.occ, want.masks)
+        before = (view.occ[:], view.masks.copy())
+        with view.excluding(ex) as lent:
+            assert (lent.occ, lent.masks) == (want.occ, want.masks)
+        assert (view.occ, view.masks) == before
+        if not view.ids:
+            continue
+        sub = rng.sample(view.ids, k=min(len(view.ids), 3))
+        me = rng.choice(view.ids)
+        with view.of_agents(sub, me) as lent:
+            mine = with_claims(scratch(view, []), view, skip=(me,))
+            for a in sub:
+                mine.write_path(view.cells_now(a), a, only_free=False)
+            assert (lent.occ, lent.masks) == (mine.occ, mine.masks)
+        probe = Trajectory.build(grid, me, 0, view.tick, view.cell(me), view.heading(me),
+                                 [rng.choice(list(Action)) for _ in range(rng.randint(1, 8))]).cells
+        assert view.conflicting_agents(me, probe) == pairwise_conflicts(view, me, probe)
