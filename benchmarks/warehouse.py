@@ -12,6 +12,7 @@ options below change each.
     python benchmarks/warehouse.py --maps kiva --agents 50,100 --ticks 100 --policies karma
     python benchmarks/warehouse.py --jobs 2                         # two runs at a time
     python benchmarks/warehouse.py --maps kiva --agents 50 --ticks 50 --no-lifelong   # a quick look
+    python benchmarks/warehouse.py --maps warehouse-10-20-10-2-1 --agents 600,1000 --no-lifelong --right-of-way 50
 
 Published figures on the Kiva layout (POGEMA's lifelong setting: 4-connected moves, goal
 sequences, 256 steps; not the pickup-and-delivery runs above): RHCR 3.49 goals/step at 128
@@ -37,7 +38,9 @@ LANES = {"kiva": "two-way", "warehouse-10-20-10-2-1": "one-way"}
 #: warehouse, whose one-cell corridors a 50-step route holds for far longer than it needs them
 #: (every route must end on a cell nobody crosses for the rest of the horizon).
 HORIZONS = {"kiva": 50, "warehouse-10-20-10-2-1": 10}
-#: The right of way each map runs with by default (engine/right_of_way.py; 0: none).
+#: The right of way each map runs with by default (engine/right_of_way.py; 0: none). None on the
+#: MovingAI warehouse either: at 1 000 robots claims cost 10-20 % of the throughput and leave as
+#: many robots stuck (README, "A right of way"); ``--right-of-way 50`` measures them.
 RIGHT_OF_WAY = {"kiva": 0, "warehouse-10-20-10-2-1": 0}
 TARGETS = {("kiva", 200): 10.0, ("warehouse-10-20-10-2-1", 1000): 2.0}  # Karma ticks/s
 PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.49 at 128, 1.57 at 192; "

@@ -35,7 +35,8 @@ def claims(grid: Grid, poses: dict[int, tuple[int, int]], goals: dict[int, int],
     A claim may end on a crossing (where nobody may stop): it then holds the cross traffic back
     until the cell beyond frees. Measured on the MovingAI warehouse (Karma, 1 000 robots, T =
     300), claims cut short of a crossing, or passing the cells of robots that drive on, left as
-    many robots stuck as no claims at all (69 and 74 against 73); these left 38."""
+    many robots stuck as no claims at all (69 and 74 against 73); these left 38 (over 500 ticks
+    they leave as many as none: README, "A right of way")."""
     if after <= 0:
         return {}
     occupied = {cell for cell, _ in poses.values()}

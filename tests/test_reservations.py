@@ -39,26 +39,37 @@ def pairwise_conflicts(view: TrajectoryView, me: int, cells) -> list[int]:
     return out
 
 
+def random_world(seed: int):
+    """A random small square with an empty view of depth 12: (rng, grid, view, versions)."""
+    rng = random.Random(seed)
+    grid = Grid(rng.choice([4, 5, 7]))
+    return rng, grid, TrajectoryView(grid, 12), {}
+
+
+def random_update(rng: random.Random, view: TrajectoryView, versions: dict, waits: bool = False):
+    """A random agent's next route (from where its last one has it), adopted by the view."""
+    grid = view.grid
+    aid = rng.randint(1, 6)
+    versions[aid] = versions.get(aid, 0) + 1
+    if aid in view.trajectories:
+        cell, head = view.cell(aid), view.heading(aid)
+    else:
+        cell, head = rng.randrange(grid.cells), rng.randrange(4)
+    actions = [Action.WAIT if waits else rng.choice(list(Action)) for _ in range(rng.randint(0, 10))]
+    view.update(Trajectory.build(grid, aid, versions[aid], view.tick, cell, head, actions))
+    return aid, actions
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 10**9))
 def test_view_matches_tables_built_from_scratch(seed):
-    rng = random.Random(seed)
-    grid = Grid(rng.choice([4, 5, 7]))
-    view = TrajectoryView(grid, 12)
-    versions = {}
+    rng, grid, view, versions = random_world(seed)
     for _ in range(40):
         op = rng.random()
         if op < 0.15:
             view.set_tick(view.tick + 1)
             continue
-        aid = rng.randint(1, 6)
-        versions[aid] = versions.get(aid, 0) + 1
-        if aid in view.trajectories:
-            cell, head = view.cell(aid), view.heading(aid)
-        else:
-            cell, head = rng.randrange(grid.cells), rng.randrange(4)
-        actions = [rng.choice(list(Action)) for _ in range(rng.randint(0, 10))]
-        view.update(Trajectory.build(grid, aid, versions[aid], view.tick, cell, head, actions))
+        random_update(rng, view, versions)
         ex = tuple(rng.sample(view.ids, k=min(len(view.ids), rng.randint(0, 2))))
         got = view.table_excluding(ex)
         want = scratch(view, [a for a in view.ids if a not in ex])
@@ -175,10 +186,7 @@ def test_claims_hold_every_free_entry_of_their_cells_and_give_way_to_routes(seed
     """The right of way in the view: wherever no committed route holds a claimed cell, the claim
     does, whatever routes come and go; a claimant's own tables leave its claim out; no claim is
     ever a conflict."""
-    rng = random.Random(seed)
-    grid = Grid(rng.choice([4, 5, 7]))
-    view = TrajectoryView(grid, 12)
-    versions = {}
+    rng, grid, view, versions = random_world(seed)
     for _ in range(40):
         op = rng.random()
         if op < 0.1:
@@ -190,17 +198,9 @@ def test_claims_hold_every_free_entry_of_their_cells_and_give_way_to_routes(seed
             view.set_claims({a: tuple(cells[k::len(claimants)]) for k, a in enumerate(claimants)
                              if cells[k::len(claimants)]})
         else:
-            aid = rng.randint(1, 6)
-            versions[aid] = versions.get(aid, 0) + 1
-            if aid in view.trajectories:
-                cell, head = view.cell(aid), view.heading(aid)
-            else:
-                cell, head = rng.randrange(grid.cells), rng.randrange(4)
-            waits = rng.random() < 0.3
-            actions = [Action.WAIT if waits else rng.choice(list(Action)) for _ in range(rng.randint(0, 10))]
-            view.update(Trajectory.build(grid, aid, versions[aid], view.tick, cell, head, actions))
+            aid, actions = random_update(rng, view, versions, waits=rng.random() < 0.3)
             if any(actions):
-                assert aid not in view.claims
+                assert aid not in view.claims  # a claimant that drives gives its claim up
         assert (view.occ, view.masks) == (lambda t: (t.occ, t.masks))(with_claims(scratch(view, view.ids), view))
         ex = tuple(rng.sample(view.ids, k=min(len(view.ids), rng.randint(0, 2))))
         want = with_claims(scratch(view, [a for a in view.ids if a not in ex]), view, skip=ex)
