@@ -3,6 +3,8 @@ others' plans and the claimant's, and that it travels in the Tick (processes equ
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from engine.config import SimConfig
 from engine.grid import Grid, grid_of
 from engine.maps import resolve
@@ -118,7 +120,7 @@ def claimed(cfg: SimConfig):
 
 def test_claims_change_a_run_and_break_no_rule():
     with_claims, n = claimed(CFG)
-    without, none = claimed(SimConfig(**{**CFG.__dict__, "right_of_way": 0}))
+    without, none = claimed(replace(CFG, right_of_way=0))
     assert n > 0 and none == 0
     assert with_claims.records != without.records
     assert with_claims.violations == [] and with_claims.departures_line() == ""

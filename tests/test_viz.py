@@ -158,3 +158,29 @@ def test_one_way_lanes_are_drawn_once_as_arrows_along_them(tmp_path):
     simulate(SimConfig(policy="karma", map=cfg.map, agents=20, ticks=2, seed=2),
              sink=RerunSink(open_recording("test", record=str(plain))))
     assert "/world/lanes" not in entities(plain)
+
+
+def test_the_claims_of_the_right_of_way_are_drawn_in_the_tick_they_hold(tmp_path):
+    from dataclasses import replace
+
+    from protocol import messages as m
+    from tests.test_right_of_way import CFG
+
+    path = tmp_path / "claims.rrd"
+    sink = RerunSink(open_recording("test", record=str(path)))
+    sent: dict[int, int] = {}
+    seen = sink.on_message
+
+    def spy(msg):
+        if type(msg) is m.Tick:
+            sent[msg.tick] = sum(len(c.cells) for c in msg.claims)
+        seen(msg)
+
+    sink.on_message = spy
+    simulate(CFG, sink=sink)
+    drawn = {t: len(v[0] or []) for t, v in rows(path, "/world/claims", "Points2D:positions").items()}
+    assert sum(sent.values()) > 0
+    assert drawn == {t: n for t, n in sent.items() if t <= CFG.ticks}
+    plain = tmp_path / "plain.rrd"
+    simulate(replace(CFG, right_of_way=0), sink=RerunSink(open_recording("test", record=str(plain))))
+    assert "/world/claims" not in entities(plain)

@@ -23,6 +23,7 @@ STATUS_COLOURS = {Status.IDLE: (120, 120, 120), Status.PICKUP: (0, 114, 178), St
 BORDER, FLOOR, OBSTACLE = (95, 95, 105), (235, 235, 228), (40, 40, 48)
 PICKUP_COLOUR, DELIVERY_COLOUR = (230, 159, 0), (0, 158, 115)
 LANE_COLOUR = (86, 180, 233, 160)
+CLAIM_COLOUR = (204, 121, 167, 150)  # the cells a robot has the right of way to
 
 
 def blueprint() -> rrb.Blueprint:
@@ -57,6 +58,7 @@ class RerunSink:
         self.delays: dict[int, float] = {}
         self.completed = 0
         self.negotiations = 0
+        self.claims: dict[int, list[tuple[int, int]]] | None = None  # tick -> claimed cells (with claims)
 
     def _p(self, x: int, y: int) -> tuple[float, float]:
         # Cell (x, y) is the floor image's pixel; Rerun's 2D views draw y downwards, so the
@@ -65,9 +67,11 @@ class RerunSink:
 
     # ------------------------------------------------------------------ inputs
     def on_message(self, msg: m.Message) -> None:
-        """Start and Trajectory messages; everything else is ignored."""
+        """Start, Trajectory and Tick messages (a Tick's claims); everything else is ignored."""
         if isinstance(msg, m.Start):
             self.start(SimConfig.from_dict(msg.config))
+        elif isinstance(msg, m.Tick) and self.claims is not None:
+            self.claims[msg.tick] = [xy for claim in msg.claims for xy in claim.cells]
         elif isinstance(msg, m.Trajectory) and self.grid is not None:
             old = self.trajs.get(msg.agent)
             if old is None or msg.version > old.version:
@@ -119,6 +123,10 @@ class RerunSink:
         static("world/negotiations", rr.LineStrips2D.from_fields(radii=[0.06], draw_order=2.5), static=True)
         static("world/violations", rr.Points2D.from_fields(radii=[0.45], colors=[(255, 0, 0)], draw_order=5.0),
                static=True)
+        if config.right_of_way:
+            self.claims = {}
+            static("world/claims", rr.Points2D.from_fields(radii=[0.42], colors=[CLAIM_COLOUR], draw_order=0.5),
+                   static=True)
         self.rec.log("run", rr.TextDocument(
             f"{config.policy} on {config.map_name if config.map else f'{config.grid}x{config.grid}'} "
             f"({self.grid.width}x{self.grid.height}{'' if config.map else ' with border'}), "
@@ -168,6 +176,8 @@ class RerunSink:
         self._tasks(rec, xy)
         self._negotiations(rec, xy)
         emit("world/violations", rr.Points2D, t, positions=[self._p(v.x, v.y) for v in rec.violations])
+        if self.claims is not None:
+            emit("world/claims", rr.Points2D, t, positions=[self._p(x, y) for x, y in self.claims.pop(t, [])])
         for v in rec.violations:
             emit("events/violations", rr.TextLog, t, text=f"t={t}: {v.kind} of agents {v.agents} at ({v.x}, {v.y})",
                  level="ERROR")
