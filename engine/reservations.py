@@ -259,7 +259,7 @@ class TrajectoryView:
         for aid, cells in self.ghosts.items():
             for c in cells:
                 self._add(aid, (c,))
-        self._fill_claims(range(len(self.occ)) if self._claim_at else ())
+        self._fill_claims(self._claimed_indices())
 
     def set_claims(self, claims: dict[int, tuple[int, ...]]) -> None:
         """This tick's right of way (:mod:`engine.right_of_way`): no route but the claimant's
@@ -268,18 +268,17 @@ class TrajectoryView:
         route gives up."""
         if claims == self.claims:
             return  # every agent of the simulator's shared view sets the same claims
-        occ, masks, n = self.occ, self.masks, self.grid.cells
-        for c, cid in self._claim_at.items():
-            bit = ~(1 << c)
-            for t in range(self.depth + 1):
-                if occ[t * n + c] == cid:
-                    occ[t * n + c] = -1
-                    masks[t] &= bit
+        self._unclaim(self.occ, self.masks, tuple(self.claims))
         self.claims = dict(claims)
         self._claim_at = {c: CLAIM + a for a, cells in self.claims.items() for c in cells}
         self._claim_runs = {a: filled(CLAIM + a, self.depth + 1) for a in self.claims}
-        self._fill_claims(c + t * n for c in self._claim_at for t in range(self.depth + 1))
+        self._fill_claims(self._claimed_indices())
         self.stamp += 1
+
+    def _claimed_indices(self):
+        """Every entry of every claimed cell."""
+        n = self.grid.cells
+        return (c + t * n for c in self._claim_at for t in range(self.depth + 1))
 
     def _fill_claims(self, indices, occ: array | None = None, masks: list[int] | None = None,
                      skip: tuple[int, ...] = ()) -> None:
@@ -346,25 +345,20 @@ class TrajectoryView:
         old = self.trajectories.pop(aid, None)
         if old is None:
             return
-        self._remove(aid, old.cells_from(self.tick))
+        freed = old.cells_from(self.tick)
+        self._remove(aid, freed)
         if self._claim_at:
-            self._fill_claims(self._indices(old.cells_from(self.tick)))
+            self._fill_claims(self._indices(freed))
         self.ids.remove(aid)
         self._versions_stale.add(aid)
         self.stamp += 1
 
     def _drop_claim(self, aid: int) -> None:
         """Take one claimant's claim out for the rest of the tick."""
-        cells = self.claims.pop(aid)
-        del self._claim_runs[aid]
-        occ, masks, n, cid = self.occ, self.masks, self.grid.cells, CLAIM + aid
-        for c in cells:
+        self._unclaim(self.occ, self.masks, (aid,))
+        for c in self.claims.pop(aid):
             del self._claim_at[c]
-            bit = ~(1 << c)
-            for t in range(self.depth + 1):
-                if occ[t * n + c] == cid:
-                    occ[t * n + c] = -1
-                    masks[t] &= bit
+        del self._claim_runs[aid]
 
     def _indices(self, cells) -> list[int]:
         n, depth = self.grid.cells, self.depth
