@@ -257,6 +257,9 @@ def _tick(msg: m.Tick, w: World) -> str | None:
     for c in msg.claims:
         if not 1 <= len(c.cells) <= REACH:
             return f"a claim of {len(c.cells)} cells"
+    cells = [tuple(xy) for c in msg.claims for xy in c.cells]
+    if len(set(cells)) != len(cells):
+        return "a cell claimed twice"  # a view keeps one claimant per cell
     return _first(_expect(w, msg.expect), *(_agent(w, c.agent) for c in msg.claims),
                   *(_cell(w, x, y) for c in msg.claims for x, y in c.cells))
 

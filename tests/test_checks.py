@@ -60,6 +60,8 @@ CASES = [
     (m.Tick, "claims", lambda s: [m.Claim(1, [(1, 1), (1, 2), (1, 3), (1, 4)])]),
     (m.Tick, "claims", lambda s: [m.Claim(1, [(1, 7)])]),
     (m.Tick, "claims", lambda s: [m.Claim(1, [(1, 1)]), m.Claim(1, [(1, 2)])]),
+    (m.Tick, "claims", lambda s: [m.Claim(1, [(1, 1), (1, 1)])]),
+    (m.Tick, "claims", lambda s: [m.Claim(1, [(1, 1)]), m.Claim(2, [(1, 1)])]),
     (m.State, "x", lambda s: 7), (m.State, "y", lambda s: -1), (m.State, "heading", lambda s: 4),
     (m.State, "status", lambda s: 3), (m.State, "task", lambda s: 0), (m.State, "remaining", lambda s: 91),
     (m.State, "balance", lambda s: NAN), (m.State, "balance", lambda s: 1e12), (m.State, "version", lambda s: -1),
@@ -136,5 +138,5 @@ def test_the_bounds_are_the_worlds(samples):
     assert problem(msgspec.structs.replace(pd, negotiations=pd.negotiations[:1] * W.rounds), W, None) is None
     tr = samples[m.Trajectory]
     assert problem(msgspec.structs.replace(tr, actions=[0] * W.depth), W, None) is None
-    claims = [m.Claim(a, [(1, 1), (2, 1), (CFG.size - 1, 1)]) for a in range(1, CFG.agents + 1)]
+    claims = [m.Claim(a, [(1, a), (2, a), (CFG.size - 1, a)]) for a in range(1, CFG.agents + 1)]
     assert problem(msgspec.structs.replace(samples[m.Tick], claims=claims), W, None) is None
