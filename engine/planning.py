@@ -264,7 +264,11 @@ class Planner:
         block of shelves again and again (robots drove 100 cells and more without coming
         closer). The bound breaks a cycle of robots that each wait for the other's cell; a whole
         horizon kept crossings blocked for long enough that a crowded floor delivered less
-        (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half).
+        (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half). On that
+        full floor the step aside that ends the wait is what carries a turning robot past its
+        turn, again and again (255 of the 257 such misses of the robots stuck at the end of one
+        run); waiting longer, without bound or only for such robots, blocked the aisle behind
+        them and left more stuck (README, "Known limits").
 
         A robot with the right of way (``claimant``, :mod:`engine.right_of_way`) waits a horizon
         longer: its claim clears the way within one, and stepping aside would give it up."""
