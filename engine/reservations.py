@@ -325,10 +325,8 @@ class TrajectoryView:
         if traj.agent in self.claims and any(traj.actions):
             self._drop_claim(traj.agent)  # the claimant is on its way: its route holds what it needs
         if old is not None:
-            freed = old.cells_from(self.tick)
-            self._remove(old.agent, freed)
+            self._remove(old.agent, old.cells_from(self.tick))
         else:
-            freed = None
             self.ids.append(traj.agent)
             self.ids.sort()
         self._versions_stale.add(traj.agent)
@@ -336,8 +334,6 @@ class TrajectoryView:
         cells = traj.cells_from(self.tick)
         self._yield_claims(cells)
         self._add(traj.agent, cells)
-        if freed is not None and self._claim_at:
-            self._fill_claims(self._indices(freed))
         self.stamp += 1
 
     def remove_agent(self, aid: int) -> None:
@@ -345,10 +341,7 @@ class TrajectoryView:
         old = self.trajectories.pop(aid, None)
         if old is None:
             return
-        freed = old.cells_from(self.tick)
-        self._remove(aid, freed)
-        if self._claim_at:
-            self._fill_claims(self._indices(freed))
+        self._remove(aid, old.cells_from(self.tick))
         self.ids.remove(aid)
         self._versions_stale.add(aid)
         self.stamp += 1
@@ -396,10 +389,13 @@ class TrajectoryView:
                 occ[i] = max(lst)
 
     def _remove(self, aid: int, cells) -> None:
+        """Take a path out of the table; the claims take back the entries it gives up."""
         if not self.overlap and len(cells) - 1 <= self.depth:
             _clear_path(self.occ, self.masks, self.grid.cells, self.depth, cells, aid)
-            return
-        self._erase(self.occ, self.masks, aid, cells, (aid,), keep_overlap=False)
+        else:
+            self._erase(self.occ, self.masks, aid, cells, (aid,), keep_overlap=False)
+        if self._claim_at:
+            self._fill_claims(self._indices(cells))
 
     def _erase(self, occ: array, masks: list[int], aid: int, cells, excluded: tuple[int, ...],
                keep_overlap: bool) -> None:
