@@ -324,13 +324,13 @@ class CoordinatorBrain:
         goals = {task.agent: task.delivery if task.picked is not None else task.pickup
                  for task in s.tasks if task.agent is not None and task.agent in s.live}
         since = {a: p[3] for a, p in s.progress.items()}
-        standing = set()
-        for a in goals:
+        moving = set()
+        for a in s.live:
             tr = s.trajectories.get(a)
-            if tr is not None and not any(tr.actions[max(0, t - 1 - tr.t0):]):
-                standing.add(a)
+            if tr is not None and any(tr.actions[max(0, t - 1 - tr.t0):]):
+                moving.add(a)
         return [m.Claim(a, [grid.xy(c) for c in cells])
-                for a, cells in claims_of(grid, poses, goals, since, standing, t - 1, after).items()]
+                for a, cells in claims_of(grid, poses, goals, since, moving, t - 1, after).items()]
 
     def idle(self) -> list[Envelope]:
         """Run the ticks of a world nobody is left in (no one would ever answer them)."""

@@ -8,7 +8,10 @@ aside, looped round a block of shelves and missed the gap again, some for hundre
 
 With ``right_of_way`` R, a robot with a goal that stands still (its committed route holds no
 move) and has come no closer to its goal for R ticks claims the first free cells of its
-unobstructed way, up to :data:`REACH` of them, up to the first cell another robot stands on.
+unobstructed way, up to :data:`REACH` of them, up to the first cell a robot stands still on (a
+cell a robot drives out of is claimed with the rest: claims stopped short of a crossing that the
+cross traffic drove through, so that they came and went from tick to tick and the claimant,
+after its wait, stepped aside past its turn again).
 The coordinator names the claims in each Tick; in every robot's view a claimed cell is then an
 obstacle to every route but the claimant's wherever no committed route holds it already
 (:meth:`engine.reservations.TrajectoryView.set_claims`). Routes committed before the claim run
@@ -27,22 +30,27 @@ REACH = 3
 
 
 def claims(grid: Grid, poses: dict[int, tuple[int, int]], goals: dict[int, int], since: dict[int, int],
-           standing: set[int], tick: int, after: int) -> dict[int, tuple[int, ...]]:
+           moving: set[int], tick: int, after: int) -> dict[int, tuple[int, ...]]:
     """The claims of a tick: claimant -> cells. ``poses``: every robot's (cell, heading);
     ``goals``: the cell each busy robot drives to; ``since``: the last tick each came closer;
-    ``standing``: the robots whose committed route holds no move.
+    ``moving``: the robots whose committed route still holds a move (every other one stands still).
 
     A claim may end on a crossing (where nobody may stop): it then holds the cross traffic back
-    until the cell beyond frees. Measured on the MovingAI warehouse (Karma, 1 000 robots, T =
-    300), claims cut short of a crossing, or passing the cells of robots that drive on, left as
-    many robots stuck as no claims at all (69 and 74 against 73); these left 38 (over 500 ticks
-    they leave as many as none: README, "A right of way")."""
+    until the cell beyond frees. On the full MovingAI warehouse (Karma, 1 000 robots, T = 300, no
+    shelf cap) no form of claim helped much: cut short of a crossing, or passing the cells of
+    robots that drive on, they left 69 and 74 robots stuck against 73 without claims. Under a
+    shelf cap of 400 (T = 500, seed 1) a robot stuck at the end of a run with claims that
+    stopped at every occupied cell had claimed the crossing of its turn, lost the claim whenever
+    the cross traffic drove over it, and stepped aside past the turn; passing such cells, it and
+    the one of another run got through (over the ten runs of 600 and 1 000 robots under every
+    policy: one run left 2 robots stuck where the earlier rule left 1 in each of two; README,
+    "A cap on the shelf area")."""
     if after <= 0:
         return {}
-    occupied = {cell for cell, _ in poses.values()}
+    occupied = {cell for a, (cell, _) in poses.items() if a not in moving}
     taken: set[int] = set()
     out: dict[int, tuple[int, ...]] = {}
-    stalled = sorted((since[a], a) for a in goals if a in standing and a in since and tick - since[a] >= after)
+    stalled = sorted((since[a], a) for a in goals if a not in moving and a in since and tick - since[a] >= after)
     for _, a in stalled:
         cells = _way(grid, *poses[a], goals[a], occupied | taken)
         if cells:

@@ -20,25 +20,27 @@ def test_a_robot_standing_stalled_claims_the_first_free_cells_of_its_way():
     grid = Grid(9)
     me, goal = grid.cell(1, 1), grid.cell(8, 1)
     poses = {1: (me, EAST), 2: (grid.cell(5, 5), 0)}
-    got = claims(grid, poses, {1: goal}, {1: 0}, {1}, tick=10, after=4)
+    got = claims(grid, poses, {1: goal}, {1: 0}, set(), tick=10, after=4)
     assert got == {1: tuple(grid.cell(x, 1) for x in range(2, 2 + REACH))}
     # not yet stalled long enough, not standing still, or the rule off: no claim
-    assert claims(grid, poses, {1: goal}, {1: 7}, {1}, tick=10, after=4) == {}
-    assert claims(grid, poses, {1: goal}, {1: 0}, set(), tick=10, after=4) == {}
-    assert claims(grid, poses, {1: goal}, {1: 0}, {1}, tick=10, after=0) == {}
-    # up to the first cell another robot stands on (a queue's head claims, the queue does not)
+    assert claims(grid, poses, {1: goal}, {1: 7}, set(), tick=10, after=4) == {}
+    assert claims(grid, poses, {1: goal}, {1: 0}, {1}, tick=10, after=4) == {}
+    assert claims(grid, poses, {1: goal}, {1: 0}, set(), tick=10, after=0) == {}
+    # up to the first cell another robot stands still on (a queue's head claims, the queue does not)
     poses[2] = (grid.cell(3, 1), EAST)
-    assert claims(grid, poses, {1: goal, 2: goal}, {1: 0, 2: 0}, {1, 2}, tick=10, after=4) == {
+    assert claims(grid, poses, {1: goal, 2: goal}, {1: 0, 2: 0}, set(), tick=10, after=4) == {
         1: (grid.cell(2, 1),), 2: tuple(grid.cell(x, 1) for x in range(4, 4 + REACH))}
+    # a robot that drives on leaves its cell: the claim takes it too
+    assert claims(grid, poses, {1: goal, 2: goal}, {1: 0, 2: 0}, {2}, tick=10, after=4) == got
 
 
 def test_the_longest_stalled_robot_claims_a_cell_first():
     grid = Grid(9)
     poses = {1: (grid.cell(1, 3), EAST), 2: (grid.cell(3, 1), 0)}  # both drive through (3, 3)
     goals = {1: grid.cell(8, 3), 2: grid.cell(3, 8)}
-    first = claims(grid, poses, goals, {1: 2, 2: 1}, {1, 2}, tick=20, after=4)
+    first = claims(grid, poses, goals, {1: 2, 2: 1}, set(), tick=20, after=4)
     assert grid.cell(3, 3) in first[2] and grid.cell(3, 3) not in first.get(1, ())
-    second = claims(grid, poses, goals, {1: 1, 2: 2}, {1, 2}, tick=20, after=4)
+    second = claims(grid, poses, goals, {1: 1, 2: 2}, set(), tick=20, after=4)
     assert grid.cell(3, 3) in second[1] and grid.cell(3, 3) not in second.get(2, ())
 
 
@@ -139,7 +141,7 @@ def test_a_claim_may_end_on_a_crossing_and_hold_the_cross_traffic_back():
     me, crossing, beyond = grid.cell(46, 7), grid.cell(47, 7), grid.cell(48, 7)  # the row is driven east
     assert crossing in grid.no_rest and beyond not in grid.no_rest
     goals, since = {1: grid.cell(52, 7)}, {1: 0}
-    assert claims(grid, {1: (me, EAST)}, goals, since, {1}, tick=10, after=4) == {
+    assert claims(grid, {1: (me, EAST)}, goals, since, set(), tick=10, after=4) == {
         1: (crossing, beyond, grid.cell(49, 7))}
-    assert claims(grid, {1: (me, EAST), 2: (beyond, EAST)}, goals, since, {1}, tick=10, after=4) == {
+    assert claims(grid, {1: (me, EAST), 2: (beyond, EAST)}, goals, since, set(), tick=10, after=4) == {
         1: (crossing,)}
