@@ -28,6 +28,7 @@ from engine.reservations import Trajectory
 from engine.results import AgentRecord, NegotiationRecord, RunResult, TaskEvent, TickRecord, ViolationRecord
 from engine.right_of_way import claims as claims_of
 from engine.safety import check_tick, starving
+from engine.shelf_cap import may_work, shelf_area
 from engine.steps import STEP_ORDERS, Stage
 from engine.streams import make_streams
 from engine.tasks import TaskRecord, spawn_agents, spawn_task
@@ -213,7 +214,8 @@ class CoordinatorBrain:
         if self.layout is not None:
             spawned = [(self.grid.cell(x, y), h) for x, y, h in self.layout.agents]
         else:
-            spawned = spawn_agents(self.grid, cfg.agents, self.streams.agent_spawn())
+            spawned = spawn_agents(self.grid, cfg.agents, self.streams.agent_spawn(), cfg.shelf_cap,
+                                   shelf_area(self.grid.map) if cfg.shelf_cap else frozenset())
         poses = []
         for aid, (cell, heading) in zip(self.ids, spawned):
             x, y = self.grid.xy(cell)
@@ -495,7 +497,8 @@ class CoordinatorBrain:
 
     def _goals(self) -> list[tuple[int, int]]:
         """Lifelong MAPF: a new goal for every idle robot, in id order, a station drawn uniformly
-        from those no robot stands on, no stopped robot blocks and no other goal holds."""
+        from those no robot stands on, no stopped robot blocks and no other goal holds (under a
+        shelf cap, for the idle robots that may work)."""
         s, grid = self.s, self.grid
         idle = [a for a in sorted(s.live) if s.status[a] == Status.IDLE]
         if not idle:
@@ -508,6 +511,8 @@ class CoordinatorBrain:
                     self._add_task(goal, goal, s.tick)
                     pairs.append((a, s.last_task_id))
             return pairs
+        if self.config.shelf_cap:
+            idle = sorted(self._may_work(idle))
         rng = self.streams.task_spawn(s.tick)
         taken = {grid.cell(px, py) for a, (px, py, _) in s.poses.items() if a in s.live}
         taken.update(s.ghost_cells)
@@ -529,9 +534,11 @@ class CoordinatorBrain:
         if self.config.tasks == "lifelong":
             return self._hand_out(self._goals())
         cands = []
+        idle = [a for a in sorted(s.live) if s.status[a] == Status.IDLE]
+        allowed = self._may_work(idle) if self.config.shelf_cap else set(idle)
         for a in sorted(s.live):
             st = s.status[a]
-            if st == Status.IDLE or st == Status.CARRY:
+            if (st == Status.IDLE and a in allowed) or st == Status.CARRY:
                 state = s.states[a]
                 delivery = self.by_id[state.task].delivery if st == Status.CARRY else None
                 cands.append(Candidate(a, st, self.grid.cell(state.x, state.y), state.heading, state.remaining,
@@ -542,6 +549,13 @@ class CoordinatorBrain:
         # a shuffle of one candidate draws nothing: no generator is needed for it
         shuffle = self.streams.assignment(t) if len(cands) > 1 else None
         return self._hand_out(assign(self.grid, cands, open_tasks, t, self.config.alpha, shuffle))
+
+    def _may_work(self, idle: list[int]) -> set[int]:
+        """The idle robots that may get work under the shelf cap (:mod:`engine.shelf_cap`)."""
+        s, grid = self.s, self.grid
+        where = {a: grid.cell(*s.poses[a][:2]) for a in s.live}
+        busy = [(a, where[a]) for a in sorted(s.live) if s.status[a] != Status.IDLE]
+        return may_work(grid.map, self.config.shelf_cap, [(a, where[a]) for a in idle], busy)
 
     def _hand_out(self, pairs: list[tuple[int, int]]) -> tuple[list[Envelope], bool]:
         """Send each (agent, task) its Assign; the tick goes on once every AssignAck is in."""

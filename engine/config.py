@@ -55,6 +55,8 @@ FIELD_HELP = {
     "right_of_way": "R: a robot with a goal that stands still and has come no closer to it for R ticks claims the "
                     "next free cells of its way, which nobody else may then plan into until it drives (0: never; "
                     "a fix of starvation where a stream of robots never leaves a gap; not the paper's)",
+    "shelf_cap": "N: an idle robot outside the shelf area gets a task only while fewer than N robots are in it "
+                 "or bound for it (0: no cap; the robots above it wait outside; not the paper's)",
     "strict_swaps": "true: an alternative bid against a planner's path never swaps with it, also where that path "
                     "shares a cell with a third robot (the paper's swap test misses those, and a bidder can then "
                     "offer the same conflicting route until the negotiation's round cap; not the paper's)",
@@ -63,7 +65,8 @@ FIELD_HELP = {
 #: Settings added after the paper's; each appears in :meth:`SimConfig.to_dict` only when it is
 #: not its default, so that the paper's configurations, their digests and caches stay as they were.
 _LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery", "actions": "rotate",
-          "delay_credit": 0.0, "strict_swaps": False, "lanes": "two-way", "right_of_way": 0}
+          "delay_credit": 0.0, "strict_swaps": False, "lanes": "two-way", "right_of_way": 0,
+          "shelf_cap": 0}
 
 
 @dataclass(frozen=True)
@@ -135,6 +138,7 @@ class SimConfig:
     lanes: LaneRule = "two-way"
     delay_credit: float = 0.0
     right_of_way: int = 0
+    shelf_cap: int = 0
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -144,7 +148,7 @@ class SimConfig:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("grid", "agents", "ticks", "seed", "planning_horizon", "horizon_buffer",
-                          "max_iterations", "stuck_after", "right_of_way"):
+                          "max_iterations", "stuck_after", "right_of_way", "shelf_cap"):
                 need(isinstance(v, int) and not isinstance(v, bool),
                      f"{f.name} must be an integer, got {v!r}")
             elif f.name in ("tau", "initial_karma", "min_balance", "delta_threshold", "alpha", "delay_credit"):
@@ -192,6 +196,7 @@ class SimConfig:
         need(isinstance(self.strict_swaps, bool), f"strict_swaps must be true or false, got {self.strict_swaps!r}")
         need(0 <= self.right_of_way <= 1_000_000,
              f"right_of_way must be between 0 and 1000000, got {self.right_of_way}")
+        need(0 <= self.shelf_cap <= 1_000_000, f"shelf_cap must be between 0 and 1000000, got {self.shelf_cap}")
         need(1 <= self.stuck_after <= 1_000_000, f"stuck_after must be between 1 and 1000000, got {self.stuck_after}")
 
     @property

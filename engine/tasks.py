@@ -38,17 +38,25 @@ class TaskRecord:
         return self.task_time() - self.min_pickup - self.min_task
 
 
-def spawn_agents(grid: Grid, n: int, rng: np.random.Generator) -> list[tuple[int, int]]:
+def spawn_agents(grid: Grid, n: int, rng: np.random.Generator, cap: int = 0,
+                 area: frozenset[int] = frozenset()) -> list[tuple[int, int]]:
     """(cell, heading) of n agents: a free cell, then a heading, one agent after the other; on a
-    map with enough home cells, a home cell."""
+    map with enough home cells, a home cell. With a cap on the robots in an ``area`` (the shelf
+    area, :mod:`engine.shelf_cap`), once ``cap`` robots stand in it the rest spawn outside it
+    while there is room there: a floor starts within its cap."""
     homes = grid.map.homes
     free = list(homes) if homes and n <= len(homes) else list(grid.spawn_cells)
     out = []
-    for _ in range(n):
+    inside = 0
+    for k in range(n):
+        if cap and inside == cap and n - k <= sum(1 for c in free if c not in area):
+            free = [c for c in free if c not in area]
+            cap = 0  # filtered once: nothing left to count
         if not free:
             raise ValueError("no free cell left to spawn an agent")
         idx = int(rng.choice(len(free)))
         cell = free.pop(idx)
+        inside += cell in area
         heading = int(rng.choice([0, 1, 2, 3]))
         out.append((cell, heading))
     return out

@@ -57,6 +57,8 @@ class Fleet:
                  headings: Sequence[int] | None = None, **settings) -> None:
         """``floor``: a built-in map name or a map's text; ``starts``: one free (x, y) per robot;
         ``settings``: any other :class:`SimConfig` field (tau, make_way, planning_horizon, ...)."""
+        if settings.get("shelf_cap"):
+            raise ValueError("shelf_cap: the host hands out the goals, so who works is the host's to cap")
         headings = list(headings) if headings is not None else [0] * len(starts)
         if len(headings) != len(starts):
             raise ValueError(f"{len(starts)} starts but {len(headings)} headings")
