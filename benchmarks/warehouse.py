@@ -5,14 +5,16 @@ The issue's matrix (pickup-and-delivery, T = 500): the Kiva map at 50/100/200/30
 warehouse-10-20-10-2-1 at 100/300/600/1000. Targets: Karma at >= 10 ticks/s with 200 robots
 on Kiva and >= 2 ticks/s with 1000 robots on the MovingAI warehouse; 0 violations, 0 robots
 stuck for good. make_way and strict_swaps are on, and each map has its lane rule (:data:`LANES`:
-one-way on the MovingAI warehouse) and planning horizon (:data:`HORIZONS`: 10 there); the
-options below change each.
+one-way on the MovingAI warehouse), planning horizon (:data:`HORIZONS`: 10 there), right of way
+(:data:`RIGHT_OF_WAY`: 50 there) and shelf cap (:data:`SHELF_CAP`: 400 there); the options below
+change each. "worked" counts the robots that delivered a task (under a shelf cap the others
+waited outside the shelf area).
 
     python benchmarks/warehouse.py                                  # the whole matrix (hours)
     python benchmarks/warehouse.py --maps kiva --agents 50,100 --ticks 100 --policies karma
     python benchmarks/warehouse.py --jobs 2                         # two runs at a time
     python benchmarks/warehouse.py --maps kiva --agents 50 --ticks 50 --no-lifelong   # a quick look
-    python benchmarks/warehouse.py --maps warehouse-10-20-10-2-1 --agents 600,1000 --no-lifelong --right-of-way 50
+    python benchmarks/warehouse.py --maps warehouse-10-20-10-2-1 --no-lifelong --shelf-cap 0 --right-of-way 0  # without
 
 Published figures on the Kiva layout (POGEMA's lifelong setting: 4-connected moves, goal
 sequences, 256 steps; not the pickup-and-delivery runs above): RHCR 3.49 goals/step at 128
@@ -38,10 +40,14 @@ LANES = {"kiva": "two-way", "warehouse-10-20-10-2-1": "one-way"}
 #: warehouse, whose one-cell corridors a 50-step route holds for far longer than it needs them
 #: (every route must end on a cell nobody crosses for the rest of the horizon).
 HORIZONS = {"kiva": 50, "warehouse-10-20-10-2-1": 10}
-#: The right of way each map runs with by default (engine/right_of_way.py; 0: none). None on the
-#: MovingAI warehouse either: at 1 000 robots claims cost 10-20 % of the throughput and leave as
-#: many robots stuck (README, "A right of way"); ``--right-of-way 50`` measures them.
-RIGHT_OF_WAY = {"kiva": 0, "warehouse-10-20-10-2-1": 0}
+#: The right of way each map runs with by default (engine/right_of_way.py; 0: none): on the
+#: MovingAI warehouse 50, beside its shelf cap. Without the cap, at 1 000 robots, claims cost
+#: throughput and leave as many robots stuck (README, "A right of way").
+RIGHT_OF_WAY = {"kiva": 0, "warehouse-10-20-10-2-1": 50}
+#: The cap on robots in the shelf area each map runs with by default (engine/shelf_cap.py; 0:
+#: none): 400 on the MovingAI warehouse, where from 600 robots on the aisles otherwise fill until
+#: robots starve at the turns (README, "A cap on the shelf area"); Kiva's aisles are wider.
+SHELF_CAP = {"kiva": 0, "warehouse-10-20-10-2-1": 400}
 TARGETS = {("kiva", 200): 10.0, ("warehouse-10-20-10-2-1", 1000): 2.0}  # Karma ticks/s
 PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.49 at 128, 1.57 at 192; "
              "Follower 3.94 at 192")
@@ -61,7 +67,7 @@ wall = time.perf_counter() - t0
 longest = max((cfg.ticks if e["until"] is None else e["until"]) - e["since"] for e in r.stuck) if r.stuck else 0
 print(json.dumps({"wall": wall, "longest": longest, "throughput": r.throughput, "astar": r.metrics["A* Calls"],
                   "violations": len(r.violations), "stuck": r.stuck_robots,
-                  "stuck_at_end": r.stuck_at_end, "starving": len(r.starving),
+                  "stuck_at_end": r.stuck_at_end, "starving": len(r.starving), "delivering": len(r.completed),
                   "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
@@ -106,7 +112,8 @@ def fixes(args, floor: str) -> dict:
     return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on",
             "lanes": per_map(args.lanes, LANES, floor),
             "planning_horizon": int(per_map(args.horizon, HORIZONS, floor)),
-            "right_of_way": int(per_map(args.right_of_way, RIGHT_OF_WAY, floor))}
+            "right_of_way": int(per_map(args.right_of_way, RIGHT_OF_WAY, floor)),
+            "shelf_cap": int(per_map(args.shelf_cap, SHELF_CAP, floor))}
 
 
 def fixes_text(args) -> str:
@@ -115,7 +122,8 @@ def fixes_text(args) -> str:
         return ", ".join(f"{f} {v}" for f, v in defaults.items()) if chosen == "map" else chosen
 
     return (f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {shown(args.lanes, LANES)}, "
-            f"horizon: {shown(args.horizon, HORIZONS)}, right of way: {shown(args.right_of_way, RIGHT_OF_WAY)}")
+            f"horizon: {shown(args.horizon, HORIZONS)}, right of way: {shown(args.right_of_way, RIGHT_OF_WAY)}, "
+            f"shelf cap: {shown(args.shelf_cap, SHELF_CAP)}")
 
 
 def main() -> int:
@@ -140,7 +148,11 @@ def main() -> int:
                     help="planning horizon (default: each map's own, 50 on Kiva, 10 on the MovingAI warehouse)")
     ap.add_argument("--right-of-way", default="map",
                     help="R: a robot standing still that has come no closer to its goal for R ticks claims the "
-                         "next cells of its way (default: each map's own, none on either; 0: none)")
+                         "next cells of its way (default: each map's own, none on Kiva, 50 on the MovingAI warehouse; "
+                         "0: none)")
+    ap.add_argument("--shelf-cap", default="map",
+                    help="N: at most N robots in the shelf area or bound for it, the others wait outside "
+                         "(default: each map's own, none on Kiva, 400 on the MovingAI warehouse; 0: none)")
     ap.add_argument("--lifelong-actions", choices=("4-connected", "rotate"), default="4-connected",
                     help="the robots of the lifelong section (default: POGEMA's 4-connected moves)")
     args = ap.parse_args()
@@ -148,6 +160,8 @@ def main() -> int:
         ap.error(f"--horizon must be 'map' or a number of actions from 1 to 1000, got {args.horizon!r}")
     if args.right_of_way != "map" and not (args.right_of_way.isdigit() and int(args.right_of_way) <= 1_000_000):
         ap.error(f"--right-of-way must be 'map' or a number of ticks from 0 to 1000000, got {args.right_of_way!r}")
+    if args.shelf_cap != "map" and not (args.shelf_cap.isdigit() and int(args.shelf_cap) <= 1_000_000):
+        ap.error(f"--shelf-cap must be 'map' or a number of robots from 0 to 1000000, got {args.shelf_cap!r}")
     cases = []
     for floor in args.maps.split(","):
         if floor not in MATRIX:
@@ -156,7 +170,7 @@ def main() -> int:
         cases += [(p, floor, n) for n in counts for p in args.policies.split(",")]
     print(f"pickup-and-delivery, T = {args.ticks}, seed {args.seed}, {fixes_text(args)}, one core per run")
     print(f"{'map':24} {'robots':>6} {'policy':13} {'tasks/tick':>10} {'ticks/s':>8} {'A*/tick':>8} "
-          f"{'stuck':>5} {'at end':>6} {'longest':>7} {'viol.':>5} {'peak MiB':>8}")
+          f"{'stuck':>5} {'at end':>6} {'longest':>7} {'viol.':>5} {'peak MiB':>8} {'worked':>6}")
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, fixes(args, case[1]))) for case in cases]
         for (policy, floor, n), fut in futures:
@@ -169,7 +183,7 @@ def main() -> int:
             mark = "" if target is None else (" ok" if tps >= target else f" (target {target:g})")
             print(f"{floor:24} {n:6d} {policy:13} {r['throughput']:10.3f} {tps:8.2f} {r['astar'] / args.ticks:8.0f} "
                   f"{r['stuck']:5d} {r['stuck_at_end']:6d} {r['longest']:7d} {r['violations']:5d} "
-                  f"{r['peak_mib']:8.0f}{mark}", flush=True)
+                  f"{r['peak_mib']:8.0f} {r['delivering']:6d}{mark}", flush=True)
     if args.lifelong:
         lifelong(args)
     print(PUBLISHED)

@@ -103,9 +103,9 @@ def test_the_shipped_analyses_are_valid():
     assert len(tau.runs) == 2 * 20 * (3 + 11)
     wh = load(ROOT / "analyses" / "warehouse.toml")
     assert wh.runs and all(r.config.make_way and r.config.strict_swaps for r in wh.runs)
-    moving_ai = {(r.config.lanes, r.config.planning_horizon) for r in wh.runs
-                 if r.config.map == "warehouse-10-20-10-2-1"}
-    assert moving_ai == {("one-way", 10)}
+    moving_ai = {(r.config.lanes, r.config.planning_horizon, r.config.shelf_cap, r.config.right_of_way)
+                 for r in wh.runs if r.config.map == "warehouse-10-20-10-2-1"}
+    assert moving_ai == {("one-way", 10, 400, 50)}
 
 
 @pytest.mark.parametrize("data, message", [
