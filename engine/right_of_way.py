@@ -44,7 +44,8 @@ def claims(grid: Grid, poses: dict[int, tuple[int, int]], goals: dict[int, int],
     the cross traffic drove over it, and stepped aside past the turn; passing such cells, it and
     the one of another run got through (over the ten runs of 600 and 1 000 robots under every
     policy: one run left 2 robots stuck where the earlier rule left 1 in each of two; README,
-    "A cap on the shelf area")."""
+    "A cap on the shelf area"). Without the cap, at 1 000 robots (T = 500), such claims did
+    harm: 128 stuck at the end (Karma) against 110 with the earlier rule and 94 without claims."""
     if after <= 0:
         return {}
     occupied = {cell for a, (cell, _) in poses.items() if a not in moving}
