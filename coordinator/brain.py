@@ -22,13 +22,14 @@ from engine.assignment import Candidate, OpenTask, assign
 from engine.astar import min_time
 from engine.config import Layout, SimConfig
 from engine.grid import grid_for
+from engine.maps import shelf_area
 from engine.metrics import run_metrics
 from engine.policies import POLICIES
 from engine.reservations import Trajectory
 from engine.results import AgentRecord, NegotiationRecord, RunResult, TaskEvent, TickRecord, ViolationRecord
 from engine.right_of_way import claims as claims_of
 from engine.safety import check_tick, starving
-from engine.shelf_cap import may_work, shelf_area
+from engine.shelf_cap import may_work
 from engine.steps import STEP_ORDERS, Stage
 from engine.streams import make_streams
 from engine.tasks import TaskRecord, spawn_agents, spawn_task

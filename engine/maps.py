@@ -212,10 +212,49 @@ def _component(start: int, free: set[int], width: int, height: int) -> set[int]:
     return seen
 
 
+def _on_edge(c: int, width: int, height: int) -> bool:
+    """Whether a cell lies on the map's outermost rows and columns."""
+    return c // height in (0, width - 1) or c % height in (0, height - 1)
+
+
 def _outer_wall(cells: dict[int, str], width: int, height: int) -> set[int]:
     """Obstacles on the map's outermost rows and columns: the outer wall, not a shelf."""
-    return {c for c, k in cells.items() if k == "blocked"
-            and (c // height in (0, width - 1) or c % height in (0, height - 1))}
+    return {c for c, k in cells.items() if k == "blocked" and _on_edge(c, width, height)}
+
+
+@lru_cache(maxsize=16)
+def shelf_area(floor: Map) -> frozenset[int]:
+    """The free cells with a shelf (an obstacle off the outer wall) among their eight neighbours:
+    the aisles, their crossings and the cells in front of the shelf blocks' ends (empty on the
+    paper's square). See :mod:`engine.shelf_cap`."""
+    w, h, blocked = floor.width, floor.height, floor.blocked
+    out = set()
+    for c in blocked:
+        if _on_edge(c, w, h):
+            continue
+        x, y = divmod(c, h)
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                n = (x + dx) * h + y + dy
+                if 0 <= x + dx < w and 0 <= y + dy < h and n not in blocked:
+                    out.add(n)
+    return frozenset(out)
+
+
+@lru_cache(maxsize=16)
+def steps_to_shelf_area(floor: Map) -> dict[int, int]:
+    """Each free cell's distance (moves between free neighbours) to the nearest cell of the shelf area."""
+    w, h, blocked = floor.width, floor.height, floor.blocked
+    area = shelf_area(floor)
+    dist = dict.fromkeys(area, 0)
+    queue = deque(area)
+    while queue:
+        c = queue.popleft()
+        for n in _around(c, w, h):
+            if n not in blocked and n not in dist:
+                dist[n] = dist[c] + 1
+                queue.append(n)
+    return dist
 
 
 @lru_cache(maxsize=16)

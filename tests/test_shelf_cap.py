@@ -10,8 +10,8 @@ import pytest
 
 from engine.config import Layout, SimConfig
 from engine.grid import grid_of
-from engine.maps import parse, resolve, square
-from engine.shelf_cap import may_work, shelf_area, steps_to_area
+from engine.maps import parse, resolve, shelf_area, square, steps_to_shelf_area
+from engine.shelf_cap import may_work
 from engine.tasks import spawn_agents
 from engine.types import Status
 from sim.run import simulate
@@ -44,7 +44,7 @@ def test_the_shelf_area_is_every_cell_beside_a_shelf_or_diagonal_to_one():
     assert set(warehouse.pickups) <= shelf_area(warehouse) and len(shelf_area(warehouse)) == 2771
     # the outer wall is no shelf: the paper's square has no shelf area
     assert shelf_area(square(12)) == frozenset()
-    assert steps_to_area(floor)[floor.cell(9, 3)] == 1 and steps_to_area(floor)[floor.cell(15, 0)] == 7
+    assert steps_to_shelf_area(floor)[floor.cell(9, 3)] == 1 and steps_to_shelf_area(floor)[floor.cell(15, 0)] == 7
 
 
 def test_robots_outside_are_let_in_while_there_is_room_the_nearest_first():
