@@ -5,6 +5,7 @@ FROM python:3.11-slim AS runtime
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 NUMBA_CACHE_DIR=/numba-cache
 WORKDIR /app
 COPY pyproject.toml README.md ./
+COPY karma_dmapf ./karma_dmapf
 COPY engine ./engine
 COPY protocol ./protocol
 COPY cli ./cli
@@ -18,7 +19,7 @@ COPY analyses ./analyses
 COPY reference ./reference
 COPY maps ./maps
 RUN pip install --no-cache-dir . && useradd --create-home karma && mkdir /keystore /keys /results /numba-cache && \
-    cd / && python -m engine.kernels && chown karma /keystore /keys /results && chown -R karma /numba-cache
+    cd / && python -m karma_dmapf.engine.kernels && chown karma /keystore /keys /results && chown -R karma /numba-cache
 USER karma
 CMD ["karma-sim"]
 

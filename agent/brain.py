@@ -14,20 +14,20 @@ from collections.abc import Callable, Generator
 
 import msgspec
 
-from engine import karma
-from engine.astar import min_time
-from engine.config import SimConfig
-from engine.grid import grid_for
-from engine.planning import Planner
-from engine.reservations import Trajectory as Traj
-from engine.reservations import TrajectoryView
-from engine.steps import STEP_ORDERS
-from engine.streams import make_streams
-from engine.turn import SILENT, Ask, Bid, Rules, Settled, TurnOutcome, bid_for, decide, plan_turn
-from engine.types import INF, Status
-from protocol import messages as m
-from protocol.checks import Refusals
-from protocol.messages import ALL, COORDINATOR, COUNTED, Envelope
+from karma_dmapf.engine import karma
+from karma_dmapf.engine.astar import min_time
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.engine.planning import Planner
+from karma_dmapf.engine.reservations import Trajectory as Traj
+from karma_dmapf.engine.reservations import TrajectoryView
+from karma_dmapf.engine.steps import STEP_ORDERS
+from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.engine.turn import SILENT, Ask, Bid, Rules, Settled, TurnOutcome, bid_for, decide, plan_turn
+from karma_dmapf.engine.types import INF, Status
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import Refusals
+from karma_dmapf.protocol.messages import ALL, COORDINATOR, COUNTED, Envelope
 
 log = logging.getLogger(__name__)
 

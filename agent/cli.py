@@ -6,9 +6,9 @@ import logging
 import signal
 import sys
 
-from cli.options import OneLineParser, add_zenoh_arguments, positive_int, seconds
-from protocol import keys
-from protocol.transport import zenoh_config, zenoh_error
+from karma_dmapf.cli.options import OneLineParser, add_zenoh_arguments, positive_int, seconds
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.transport import zenoh_config, zenoh_error
 
 
 def build_parser() -> OneLineParser:
@@ -43,8 +43,8 @@ def run(p: OneLineParser, args, runtime=None) -> int:
         zconf = zenoh_config(args, identity=keys.identity(args.id))
     except ValueError as exc:
         p.error(str(exc))
-    from agent.runtime import AgentRuntime, DuplicateIdentity  # zenoh starts only after the checks
-    from engine.astar import use_compiled, warm_kernels
+    from karma_dmapf.agent.runtime import AgentRuntime, DuplicateIdentity  # zenoh starts only after the checks
+    from karma_dmapf.engine.astar import use_compiled, warm_kernels
 
     use_compiled(args.compiled_search)
     if args.compiled_search:

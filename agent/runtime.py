@@ -12,14 +12,14 @@ import logging
 import queue
 import time
 
-from agent.brain import AgentBrain
-from engine.config import SimConfig
-from protocol import keys
-from protocol import messages as m
-from protocol.checks import World, problem
-from protocol.codec import encode
-from protocol.messages import COORDINATOR
-from protocol.transport import Link
+from karma_dmapf.agent.brain import AgentBrain
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import World, problem
+from karma_dmapf.protocol.codec import encode
+from karma_dmapf.protocol.messages import COORDINATOR
+from karma_dmapf.protocol.transport import Link
 
 log = logging.getLogger(__name__)
 

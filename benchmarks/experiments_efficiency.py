@@ -10,18 +10,16 @@ all cores. The target is under 20 minutes on 2 cores.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from karma_dmapf.experiments.cli import make_figures
+from karma_dmapf.experiments.report import write
+from karma_dmapf.experiments.runner import run_experiment
+from karma_dmapf.experiments.spec import load
 
-from experiments.cli import make_figures  # noqa: E402
-from experiments.report import write  # noqa: E402
-from experiments.runner import run_experiment  # noqa: E402
-from experiments.spec import load  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def main() -> int:

@@ -10,15 +10,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from coordinator.brain import Phase  # noqa: E402
-from engine.config import SimConfig  # noqa: E402
-from sim.fuzz import fuzz, snapshot  # noqa: E402
+from karma_dmapf.coordinator.brain import Phase
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.fuzz import fuzz, snapshot
 
 
 def main() -> int:

@@ -11,18 +11,14 @@ Welch's two-sample t-test and the Mann-Whitney U test at the 1 % level. Prints o
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from engine.config import SimConfig  # noqa: E402
-from sim.batch import expand, run_many  # noqa: E402
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.batch import expand, run_many
 
 SCENARIOS = {5: 10, 10: 30, 15: 80}
 METRICS = ("Completed Tasks", "A* Calls", "Avg Task Time (incl. Reallocation) (all agents)",

@@ -18,18 +18,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from cli.options import config_to_args  # noqa: E402
-from coordinator.demo import run_world  # noqa: E402
-from engine.config import SimConfig  # noqa: E402
-from security.keystore import create  # noqa: E402
-from sim.run import simulate  # noqa: E402
+from karma_dmapf.cli.options import config_to_args
+from karma_dmapf.coordinator.demo import run_world
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.security.keystore import create
+from karma_dmapf.sim.run import simulate
 
 GRID = {10: 5, 30: 10, 80: 15}
 

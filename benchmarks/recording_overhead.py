@@ -9,16 +9,13 @@ import are excluded (one warm-up recording first).
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from engine.config import SimConfig  # noqa: E402
-from sim.run import simulate  # noqa: E402
-from sim.scenario import parse_seeds  # noqa: E402
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.run import simulate
+from karma_dmapf.sim.scenario import parse_seeds
 
 
 def main() -> int:
@@ -29,7 +26,7 @@ def main() -> int:
     ap.add_argument("--agents", type=int, default=30)
     ap.add_argument("--repeat", type=int, default=3, help="runs of each kind per seed, alternating; the fastest counts")
     args = ap.parse_args()
-    from viz.sink import RerunSink, open_recording
+    from karma_dmapf.viz.sink import RerunSink, open_recording
 
     out = Path(tempfile.mkdtemp(prefix="rrd-"))
     simulate(SimConfig(grid=5, agents=4, ticks=5), sink=RerunSink(open_recording("warm", record=str(out / "w.rrd"))))

@@ -12,17 +12,13 @@ runs the same sweep as tests).
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from engine.config import SimConfig  # noqa: E402
-from engine.karma import MECHANISMS  # noqa: E402
-from engine.policies import POLICIES  # noqa: E402
-from sim.batch import expand, run_many  # noqa: E402
-from sim.scenario import parse_seeds  # noqa: E402
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.karma import MECHANISMS
+from karma_dmapf.engine.policies import POLICIES
+from karma_dmapf.sim.batch import expand, run_many
+from karma_dmapf.sim.scenario import parse_seeds
 
 SCENARIOS = {5: (10, "41-60"), 6: (25, "1-50"), 10: (30, "41-60"), 15: (80, "41-43")}
 

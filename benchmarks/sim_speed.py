@@ -15,15 +15,11 @@ import argparse
 import cProfile
 import io
 import pstats
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from engine.astar import warm_kernels  # noqa: E402
-from engine.config import SimConfig  # noqa: E402
-from sim.run import simulate  # noqa: E402
+from karma_dmapf.engine.astar import warm_kernels
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.run import simulate
 
 SCENARIOS = {5: (10, 400), 10: (30, 100), 15: (80, 100)}
 PAPER_KARMA_SECONDS = {5: 7.0, 10: 22.0, 15: 200.0}

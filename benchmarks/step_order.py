@@ -15,16 +15,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from engine.config import SimConfig  # noqa: E402
-from experiments import paper  # noqa: E402
-from sim.batch import run_many  # noqa: E402
-from sim.scenario import parse_seeds  # noqa: E402
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.experiments import paper
+from karma_dmapf.sim.batch import run_many
+from karma_dmapf.sim.scenario import parse_seeds
 
 SCENARIOS = {5: (10, 400), 15: (80, 100)}
 POLICIES = ("token_passing", "egoistic", "utilitarian", "trip_karma")

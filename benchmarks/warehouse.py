@@ -55,9 +55,8 @@ PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.4
 # One run, in a child process: its result as one JSON line (peak memory from the child's rusage).
 CHILD = r"""
 import json, resource, sys, time
-sys.path.insert(0, sys.argv[1])
-from engine.config import SimConfig
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.run import simulate
 cfg = SimConfig(policy=sys.argv[2], map=sys.argv[3], agents=int(sys.argv[4]), ticks=int(sys.argv[5]),
                 seed=int(sys.argv[6]), **json.loads(sys.argv[7]))
 t0 = time.perf_counter()
@@ -76,8 +75,7 @@ print(json.dumps({"wall": wall, "longest": longest, "throughput": r.throughput, 
 POGEMA_CHILD = r"""
 import json, resource, sys, time, warnings
 warnings.simplefilter("ignore")
-sys.path.insert(0, sys.argv[1])
-from sim.pogema_host import run_in_pogema
+from karma_dmapf.sim.pogema_host import run_in_pogema
 t0 = time.perf_counter()
 r = run_in_pogema("kiva", int(sys.argv[3]), int(sys.argv[4]), policy=sys.argv[2], seed=int(sys.argv[5]),
                   **json.loads(sys.argv[6]))

@@ -60,7 +60,7 @@ def map_spec(value: str, base: str | os.PathLike | None = None) -> str:
     """What a configuration's ``map`` holds for a user's ``--map``/``map =``: '' or a built-in
     name as given, a map file (relative to ``base``) as its text, checked, so that a bad map is
     one line naming the problem; text already read passes through."""
-    from engine.maps import BUILTIN, MapError, parse
+    from karma_dmapf.engine.maps import BUILTIN, MapError, parse
 
     if not value or value in BUILTIN:
         return value

@@ -12,9 +12,9 @@ import sys
 import typing
 from dataclasses import fields
 
-from cli.files import InputFileError, map_spec
-from engine.config import FIELD_HELP, SimConfig
-from protocol.keys import check_world
+from karma_dmapf.cli.files import InputFileError, map_spec
+from karma_dmapf.engine.config import FIELD_HELP, SimConfig
+from karma_dmapf.protocol.keys import check_world
 
 
 class OneLineParser(argparse.ArgumentParser):

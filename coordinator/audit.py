@@ -24,15 +24,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from engine import karma
-from engine.astar import min_time
-from engine.grid import Grid
-from engine.reservations import Trajectory
-from engine.steps import StepOrder
-from engine.tasks import TaskRecord
-from engine.turn import Bid, Rules, decide
-from engine.types import INF, Status
-from protocol import messages as m
+from karma_dmapf.engine import karma
+from karma_dmapf.engine.astar import min_time
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.reservations import Trajectory
+from karma_dmapf.engine.steps import StepOrder
+from karma_dmapf.engine.tasks import TaskRecord
+from karma_dmapf.engine.turn import Bid, Rules, decide
+from karma_dmapf.engine.types import INF, Status
+from karma_dmapf.protocol import messages as m
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,28 +15,28 @@ from enum import Enum
 
 import msgspec
 
-from coordinator.audit import Auditor, Fault, Routes
-from coordinator.journal import EPOCH_SEQ, Entry
-from coordinator.state import CoordinatorState
-from engine.assignment import Candidate, OpenTask, assign
-from engine.astar import min_time
-from engine.config import Layout, SimConfig
-from engine.grid import grid_for
-from engine.maps import shelf_area
-from engine.metrics import run_metrics
-from engine.policies import POLICIES
-from engine.reservations import Trajectory
-from engine.results import AgentRecord, NegotiationRecord, RunResult, TaskEvent, TickRecord, ViolationRecord
-from engine.right_of_way import claims as claims_of
-from engine.safety import check_tick, starving
-from engine.shelf_cap import may_work
-from engine.steps import STEP_ORDERS, Stage
-from engine.streams import make_streams
-from engine.tasks import TaskRecord, spawn_agents, spawn_task
-from engine.turn import Rules
-from engine.types import Status
-from protocol import messages as m
-from protocol.messages import ALL, COORDINATOR, COUNTED, Envelope
+from karma_dmapf.coordinator.audit import Auditor, Fault, Routes
+from karma_dmapf.coordinator.journal import EPOCH_SEQ, Entry
+from karma_dmapf.coordinator.state import CoordinatorState
+from karma_dmapf.engine.assignment import Candidate, OpenTask, assign
+from karma_dmapf.engine.astar import min_time
+from karma_dmapf.engine.config import Layout, SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.engine.maps import shelf_area
+from karma_dmapf.engine.metrics import run_metrics
+from karma_dmapf.engine.policies import POLICIES
+from karma_dmapf.engine.reservations import Trajectory
+from karma_dmapf.engine.results import AgentRecord, NegotiationRecord, RunResult, TaskEvent, TickRecord, ViolationRecord
+from karma_dmapf.engine.right_of_way import claims as claims_of
+from karma_dmapf.engine.safety import check_tick, starving
+from karma_dmapf.engine.shelf_cap import may_work
+from karma_dmapf.engine.steps import STEP_ORDERS, Stage
+from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.engine.tasks import TaskRecord, spawn_agents, spawn_task
+from karma_dmapf.engine.turn import Rules
+from karma_dmapf.engine.types import Status
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.messages import ALL, COORDINATOR, COUNTED, Envelope
 
 log = logging.getLogger(__name__)
 

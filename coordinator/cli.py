@@ -10,12 +10,12 @@ import sys
 import time
 import uuid
 
-from cli.files import check_writable
-from cli.options import OneLineParser, add_config_arguments, add_zenoh_arguments, config_from_args, seconds
-from engine.config import SimConfig
-from engine.metrics import METRIC_KEYS, summarize
-from protocol import keys
-from protocol.transport import zenoh_config, zenoh_error
+from karma_dmapf.cli.files import check_writable
+from karma_dmapf.cli.options import OneLineParser, add_config_arguments, add_zenoh_arguments, config_from_args, seconds
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.metrics import METRIC_KEYS, summarize
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.transport import zenoh_config, zenoh_error
 
 log = logging.getLogger("karma-coordinator")
 
@@ -42,7 +42,7 @@ def _take_over(args, config: SimConfig):
     """The journal's unfinished run to resume and its configuration (its own world and run id
     replace the command line's); (None, ``config``) when its run is over and the file may be
     journaled into afresh."""
-    from coordinator.journal import load
+    from karma_dmapf.coordinator.journal import load
 
     resume = load(args.journal)
     if resume.sealed:
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         zconf = zenoh_config(args, identity=keys.COORDINATOR_NAME)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
-    from coordinator.runtime import CoordinatorRuntime, DuplicateIdentity, StuckError
+    from karma_dmapf.coordinator.runtime import CoordinatorRuntime, DuplicateIdentity, StuckError
 
     _sigterm_is_interrupt()
     try:

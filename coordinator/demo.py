@@ -17,8 +17,16 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 
-from cli.files import check_writable
-from cli.options import OneLineParser, add_config_arguments, config_from_args, config_to_args, port, seconds, world
+from karma_dmapf.cli.files import check_writable
+from karma_dmapf.cli.options import (
+    OneLineParser,
+    add_config_arguments,
+    config_from_args,
+    config_to_args,
+    port,
+    seconds,
+    world,
+)
 
 
 def free_port() -> int:
@@ -64,10 +72,10 @@ def command(name: str) -> list[str]:
     here = os.path.join(os.path.dirname(sys.executable), name)
     if os.path.exists(here):
         return [here]
-    module = {"karma-agent": "agent.cli", "karma-coordinator": "coordinator.cli"}.get(name)
+    module = {"karma-agent": "karma_dmapf.agent.cli", "karma-coordinator": "karma_dmapf.coordinator.cli"}.get(name)
     if module:
         return [sys.executable, "-m", module]
-    return [sys.executable, "-c", "from coordinator.cli import hub_main; raise SystemExit(hub_main())"]
+    return [sys.executable, "-c", "from karma_dmapf.coordinator.cli import hub_main; raise SystemExit(hub_main())"]
 
 
 @dataclass
@@ -111,7 +119,7 @@ def run_world(config_args: list[str], agents: int, world: str = "demo", hub: boo
     world is secured: mutual TLS, through a hub that enforces the world's access control.
     """
     if "--compiled-search" in (extra_agent_args or []):
-        from engine.astar import warm_kernels
+        from karma_dmapf.engine.astar import warm_kernels
 
         # compiled here once, so that the agents load the search kernels rather than each compile them
         warm_kernels()
@@ -194,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     keystore = None
     try:
         if args.secure:
-            from security.keystore import create
+            from karma_dmapf.security.keystore import create
 
             keystore = tempfile.mkdtemp(prefix="karma-keystore-")
             create(os.path.join(keystore, "keys"), args.world, cfg.agents)

@@ -22,10 +22,10 @@ import os
 
 import msgspec
 
-from coordinator.state import CoordinatorState
-from engine.results import TickRecord
-from engine.tasks import TaskRecord
-from protocol import messages as m
+from karma_dmapf.coordinator.state import CoordinatorState
+from karma_dmapf.engine.results import TickRecord
+from karma_dmapf.engine.tasks import TaskRecord
+from karma_dmapf.protocol import messages as m
 
 JOURNAL_VERSION = 3  # 3: protocol 3 (fleet vectors) in the resent orders
 

@@ -8,15 +8,15 @@ import queue
 import sys
 import time
 
-from coordinator.brain import CoordinatorBrain, Phase
-from coordinator.journal import Header, JournalWriter, Resumed, Sealed
-from engine.config import SimConfig
-from engine.results import RunResult
-from protocol import keys
-from protocol import messages as m
-from protocol.checks import World
-from protocol.codec import encode, encode_record, record_line
-from protocol.transport import Link
+from karma_dmapf.coordinator.brain import CoordinatorBrain, Phase
+from karma_dmapf.coordinator.journal import Header, JournalWriter, Resumed, Sealed
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.results import RunResult
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import World
+from karma_dmapf.protocol.codec import encode, encode_record, record_line
+from karma_dmapf.protocol.transport import Link
 
 log = logging.getLogger(__name__)
 

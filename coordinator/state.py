@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import msgspec
 
-from engine.tasks import TaskRecord
-from protocol import messages as m
+from karma_dmapf.engine.tasks import TaskRecord
+from karma_dmapf.protocol import messages as m
 
 
 class CoordinatorState(msgspec.Struct):

@@ -7,8 +7,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from engine.grid import Grid
-from engine.types import Status
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.types import Status
 
 
 @dataclass(frozen=True, slots=True)

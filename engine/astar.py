@@ -22,9 +22,9 @@ from array import array
 from collections import OrderedDict, deque
 from typing import TYPE_CHECKING
 
-from engine.grid import STRIDE, Grid
-from engine.reservations import Table
-from engine.types import Action
+from karma_dmapf.engine.grid import STRIDE, Grid
+from karma_dmapf.engine.reservations import Table
+from karma_dmapf.engine.types import Action
 
 if TYPE_CHECKING:
     import numpy as np
@@ -270,7 +270,7 @@ def _compiled():
     global _kernels
     if _kernels is None:
         try:
-            from engine import kernels
+            from karma_dmapf.engine import kernels
         except ImportError:  # pragma: no cover - numba is a dependency
             _kernels = False
         else:

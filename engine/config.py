@@ -6,13 +6,13 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, get_args
 
-from engine.karma import PAYMENTS, PaymentName
-from engine.lanes import LaneRule
-from engine.maps import BUILTIN, Map, resolve, square
-from engine.policies import POLICIES, PolicyName
-from engine.steps import STEP_ORDERS, StepOrderName
-from engine.streams import StreamMode
-from engine.types import ACTION_MODELS
+from karma_dmapf.engine.karma import PAYMENTS, PaymentName
+from karma_dmapf.engine.lanes import LaneRule
+from karma_dmapf.engine.maps import BUILTIN, Map, resolve, square
+from karma_dmapf.engine.policies import POLICIES, PolicyName
+from karma_dmapf.engine.steps import STEP_ORDERS, StepOrderName
+from karma_dmapf.engine.streams import StreamMode
+from karma_dmapf.engine.types import ACTION_MODELS
 
 Loop = Literal["benchmark", "delay"]
 TaskModel = Literal["delivery", "lifelong"]

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from engine.lanes import LANES, forbidden_moves, junctions, lane_cells
-from engine.maps import Map, square
-from engine.types import ACTION_CODES, ACTION_MODELS, DIRS, Action, turned
+from karma_dmapf.engine.lanes import LANES, forbidden_moves, junctions, lane_cells
+from karma_dmapf.engine.maps import Map, square
+from karma_dmapf.engine.types import ACTION_CODES, ACTION_MODELS, DIRS, Action, turned
 
 #: Entries per state in :attr:`Grid.succ`: one per action code of every model, so that a route's
 #: codes index it directly whatever the model.

@@ -607,8 +607,8 @@ def _walk_back(layers, spans, rest, rows, bwd, goal, heading, t, four, out_cells
     return k
 
 
-if __name__ == "__main__":  # python -m engine.kernels: fill the cache (the Dockerfile does)
-    from engine.astar import warm_kernels
+if __name__ == "__main__":  # python -m karma_dmapf.engine.kernels: fill the cache (the Dockerfile does)
+    from karma_dmapf.engine.astar import warm_kernels
 
     print("search kernels:", "compiled and cached" if warm_kernels() else
           "not in use (numba is missing or KARMA_DMAPF_JIT=0), the Python searches run")

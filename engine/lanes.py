@@ -31,8 +31,8 @@ from __future__ import annotations
 
 from typing import Literal
 
-from engine.maps import Map
-from engine.types import DIRS
+from karma_dmapf.engine.maps import Map
+from karma_dmapf.engine.types import DIRS
 
 LaneRule = Literal["two-way", "one-way"]
 LANES: tuple[str, ...] = ("two-way", "one-way")

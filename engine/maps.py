@@ -261,7 +261,7 @@ def steps_to_shelf_area(floor: Map) -> dict[int, int]:
 def resolve(spec: str) -> Map:
     """The map a configuration names: '' (none: the caller's square), a built-in name, or map text."""
     if spec in BUILTIN:
-        text = resources.files("maps").joinpath(BUILTIN[spec]).read_text(encoding="utf-8")
+        text = resources.files("karma_dmapf.maps").joinpath(BUILTIN[spec]).read_text(encoding="utf-8")
         return parse(text, spec)
     if "\n" not in spec:
         raise MapError(f"unknown map {spec!r} (built in: {', '.join(BUILTIN)}; or give a map file)")

@@ -11,7 +11,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from engine.tasks import TaskRecord
+from karma_dmapf.engine.tasks import TaskRecord
 
 METRIC_KEYS = (
     "A* Calls",

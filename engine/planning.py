@@ -6,10 +6,10 @@ costs; none of them changes anything. Counted A* calls are tallied on the :class
 
 from __future__ import annotations
 
-from engine.astar import distances_to_goal, min_time, search_exact, search_fast
-from engine.grid import STRIDE, Grid
-from engine.reservations import Table, TrajectoryView
-from engine.types import INF, Action
+from karma_dmapf.engine.astar import distances_to_goal, min_time, search_exact, search_fast
+from karma_dmapf.engine.grid import STRIDE, Grid
+from karma_dmapf.engine.reservations import Table, TrajectoryView
+from karma_dmapf.engine.types import INF, Action
 
 #: Searches a wider parking ring may cost before the next one is tried.
 WIDE_TRIES = 4

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, NamedTuple, get_args
 
-from engine.types import INF
+from karma_dmapf.engine.types import INF
 
 PolicyName = Literal["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
 

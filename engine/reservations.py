@@ -13,7 +13,7 @@ from array import array
 from contextlib import contextmanager
 from functools import lru_cache
 
-from engine.grid import Grid
+from karma_dmapf.engine.grid import Grid
 
 #: Claims of the right of way (:meth:`TrajectoryView.set_claims`) stand in the tables under the
 #: claimant's id plus this: above every agent id, so that every check for a free entry sees

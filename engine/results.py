@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import msgspec
 
-from engine.config import SimConfig
-from engine.types import INF
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.types import INF
 
 
 class AgentRecord(msgspec.Struct, frozen=True, array_like=True):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from engine.grid import Grid
+from karma_dmapf.engine.grid import Grid
 
 
 @dataclass(frozen=True, slots=True)

@@ -21,7 +21,7 @@ A floor without shelves (the paper's square) has no shelf area and the cap chang
 
 from __future__ import annotations
 
-from engine.maps import Map, shelf_area, steps_to_shelf_area
+from karma_dmapf.engine.maps import Map, shelf_area, steps_to_shelf_area
 
 
 def may_work(floor: Map, cap: int, idle: list[tuple[int, int]], busy: list[tuple[int, int]]) -> set[int]:

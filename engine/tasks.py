@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.grid import Grid
+from karma_dmapf.engine.grid import Grid
 
 
 @dataclass(slots=True)

@@ -14,14 +14,14 @@ from collections.abc import Generator
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from engine import karma
-from engine.config import SimConfig
-from engine.planning import Planner
-from engine.policies import POLICIES, Policy, Sides, Terms, Verdict
-from engine.reservations import Trajectory, TrajectoryView
-from engine.results import NegotiationRecord
-from engine.streams import toss
-from engine.types import INF
+from karma_dmapf.engine import karma
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.planning import Planner
+from karma_dmapf.engine.policies import POLICIES, Policy, Sides, Terms, Verdict
+from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
+from karma_dmapf.engine.results import NegotiationRecord
+from karma_dmapf.engine.streams import toss
+from karma_dmapf.engine.types import INF
 
 
 @dataclass(frozen=True, slots=True)

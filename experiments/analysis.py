@@ -7,7 +7,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from engine.policies import POLICIES
+from karma_dmapf.engine.policies import POLICIES
 
 POLICY_ORDER = tuple(POLICIES)
 FAIR_METRICS = ("Std Cumulative Delay (per agent)", "Gini Cumulative Delay (per agent)")

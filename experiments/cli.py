@@ -6,17 +6,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from cli.options import OneLineParser, positive_int
-from experiments.runner import run_experiment
-from experiments.spec import ExperimentError, load, with_seeds
-from sim.scenario import ScenarioError, parse_seeds
+from karma_dmapf.cli.options import OneLineParser, positive_int
+from karma_dmapf.experiments.runner import run_experiment
+from karma_dmapf.experiments.spec import ExperimentError, load, with_seeds
+from karma_dmapf.sim.scenario import ScenarioError, parse_seeds
 
 ANALYSES = Path(__file__).resolve().parent.parent / "analyses"
 
 
 def make_figures(exp, records, out: Path) -> list[Path]:
     """The experiment's figures (PNG and PDF) under out/figures."""
-    from experiments import figures  # matplotlib: only to draw
+    from karma_dmapf.experiments import figures  # matplotlib: only to draw
 
     fig_dir = out / "figures"
     if exp.kind == "efficiency":
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         import matplotlib  # noqa: F401
     except ImportError:
         p.error("the figures need matplotlib: pip install 'karma-dmapf[experiments]' (python3 dev.py has it)")
-    from experiments import report
+    from karma_dmapf.experiments import report
 
     out = Path(args.out) if args.out else Path("results") / exp.name
     try:

@@ -15,8 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from engine.policies import POLICIES  # noqa: E402
-from experiments.analysis import by, by_world, fairness_table, ordered, stat  # noqa: E402
+from karma_dmapf.engine.policies import POLICIES  # noqa: E402
+from karma_dmapf.experiments.analysis import by, by_world, fairness_table, ordered, stat  # noqa: E402
 
 #: (colour, marker, hatch) per policy; a policy without one gets the spare styles in turn
 STYLE = {

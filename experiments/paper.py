@@ -6,7 +6,7 @@ import json
 from functools import cache
 from pathlib import Path
 
-from engine.policies import POLICIES
+from karma_dmapf.engine.policies import POLICIES
 
 ROOT = Path(__file__).resolve().parent.parent / "reference" / "paper_v1"
 

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.config import SimConfig
-from engine.policies import POLICIES
-from experiments import paper
-from experiments.analysis import by, fairness_table, ordered, stat
-from experiments.spec import Experiment
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.policies import POLICIES
+from karma_dmapf.experiments import paper
+from karma_dmapf.experiments.analysis import by, fairness_table, ordered, stat
+from karma_dmapf.experiments.spec import Experiment
 
 GAPS_EFFICIENCY = """\
 Why the corrected model's numbers differ from the paper's (each correction named by its commit in

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.astar import warm_kernels
-from engine.steps import STEP_ORDERS
-from experiments.spec import Experiment, Run
-from sim.batch import progress_bar
-from sim.run import simulate
+from karma_dmapf.engine.astar import warm_kernels
+from karma_dmapf.engine.steps import STEP_ORDERS
+from karma_dmapf.experiments.spec import Experiment, Run
+from karma_dmapf.sim.batch import progress_bar
+from karma_dmapf.sim.run import simulate
 
 RUNS_FILE = "runs.jsonl"
 #: The shape of a run record; a cached record of another shape lacks what the analyses read, so

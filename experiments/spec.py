@@ -26,10 +26,10 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from cli.files import InputFileError, map_spec, read_text
-from engine.config import SimConfig
-from engine.policies import POLICIES
-from sim.scenario import ScenarioError, parse_policies, parse_seeds
+from karma_dmapf.cli.files import InputFileError, map_spec, read_text
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.policies import POLICIES
+from karma_dmapf.sim.scenario import ScenarioError, parse_policies, parse_seeds
 
 KINDS = ("efficiency", "distribution", "tau", "fairness", "throughput")
 KARMA_FIELDS = ("tau", "initial_karma", "payment", "min_balance", "max_balance", "delta_threshold", "delay_credit")

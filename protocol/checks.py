@@ -18,11 +18,11 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
-from engine.config import SimConfig
-from engine.right_of_way import REACH
-from engine.types import ACTION_CODES
-from protocol import messages as m
-from protocol.messages import ALL, COORDINATOR
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.right_of_way import REACH
+from karma_dmapf.engine.types import ACTION_CODES
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.messages import ALL, COORDINATOR
 
 log = logging.getLogger(__name__)
 

@@ -6,8 +6,8 @@ import json
 
 import msgspec
 
-from engine.results import TickRecord
-from protocol.messages import PROTOCOL_VERSION, AnyMessage, Message
+from karma_dmapf.engine.results import TickRecord
+from karma_dmapf.protocol.messages import PROTOCOL_VERSION, AnyMessage, Message
 
 
 class ProtocolError(ValueError):

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import re
 
-from protocol.messages import ALL, COORDINATOR, VIEWER
+from karma_dmapf.protocol.messages import ALL, COORDINATOR, VIEWER
 
 _WORLD = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _AGENT = re.compile(r"^agent-([1-9][0-9]{0,8})$")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import msgspec
 
-from engine.results import NegotiationRecord
+from karma_dmapf.engine.results import NegotiationRecord
 
 PROTOCOL_VERSION = 3  # 3: fleet vectors instead of (agent, n) pairs; a turn's own versions
 #: Addresses: the coordinator, and everyone (a broadcast, never echoed to its sender).

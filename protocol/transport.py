@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from protocol import keys
-from protocol.checks import ADDRESSED, Refusals, World, problem
-from protocol.codec import ProtocolError, decode, encode
-from protocol.messages import Message
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.checks import ADDRESSED, Refusals, World, problem
+from karma_dmapf.protocol.codec import ProtocolError, decode, encode
+from karma_dmapf.protocol.messages import Message
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +76,7 @@ def zenoh_config(args, mode: str | None = None, default_listen: bool = True,
 def _refuse_open_listening(args, mode: str, identity: str | None) -> None:
     """A coordinator or hub listening beyond this machine without security would let anyone
     who reaches it join the world as any robot: refused, unless the user says --insecure."""
-    from cli.options import is_loopback
+    from karma_dmapf.cli.options import is_loopback
 
     if identity not in (keys.COORDINATOR_NAME, keys.HUB_NAME) or getattr(args, "insecure", False):
         return
@@ -88,7 +88,7 @@ def _refuse_open_listening(args, mode: str, identity: str | None) -> None:
 
 def _secure(conf: zenoh.Config, root: str, world: str, identity: str | None, mode: str, listen, connect) -> None:
     """Mutual TLS with this identity's enclave, tls/ only, and the world's access control."""
-    from security.keystore import KeystoreError, load
+    from karma_dmapf.security.keystore import KeystoreError, load
 
     try:
         store = load(root)

@@ -9,7 +9,7 @@ the world. A process without a certificate of the world's CA never gets past the
 
 from __future__ import annotations
 
-from protocol import keys
+from karma_dmapf.protocol import keys
 
 _WRITE = ["put", "declare_queryable", "reply", "liveliness_token"]
 _READ_SETUP = ["declare_subscriber"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import sys
 
-from cli.options import OneLineParser, positive_int, world
+from karma_dmapf.cli.options import OneLineParser, positive_int, world
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("show", help="what a keystore holds")
     s.add_argument("dir")
     args = p.parse_args(argv)
-    from security.keystore import DEFAULT_HOSTS, KeystoreError, create, load
+    from karma_dmapf.security.keystore import DEFAULT_HOSTS, KeystoreError, create, load
 
     try:
         if args.cmd == "show":

@@ -31,8 +31,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocol import keys
-from security.acl import access_control, mesh_control
+from karma_dmapf.protocol import keys
+from karma_dmapf.security.acl import access_control, mesh_control
 
 #: How long the certificates of a keystore are valid.
 VALID_DAYS = 825

@@ -8,11 +8,11 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 
-from engine.astar import warm_kernels
-from engine.config import SimConfig
-from engine.metrics import METRIC_KEYS, summarize
-from engine.results import RunResult
-from sim.run import simulate
+from karma_dmapf.engine.astar import warm_kernels
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.metrics import METRIC_KEYS, summarize
+from karma_dmapf.engine.results import RunResult
+from karma_dmapf.sim.run import simulate
 
 
 def expand(base: SimConfig, policies: Iterable[str], seeds: Iterable[int]) -> list[SimConfig]:
@@ -28,7 +28,7 @@ def _run_one(args: tuple) -> RunResult:
     config, keep_records, view = args
     sink = None
     if view is not None:
-        from viz.sink import RerunSink, open_recording  # only with a recording: rerun is optional
+        from karma_dmapf.viz.sink import RerunSink, open_recording  # only with a recording: rerun is optional
 
         kind, target = view
         name = f"{config.policy}-seed{config.seed}"

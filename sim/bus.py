@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from collections import Counter, deque
 
-from agent.brain import AgentBrain
-from coordinator.brain import CoordinatorBrain
-from protocol.codec import decode, encode
-from protocol.messages import ALL, COORDINATOR, Envelope, Trajectory
+from karma_dmapf.agent.brain import AgentBrain
+from karma_dmapf.coordinator.brain import CoordinatorBrain
+from karma_dmapf.protocol.codec import decode, encode
+from karma_dmapf.protocol.messages import ALL, COORDINATOR, Envelope, Trajectory
 
 
 class Bus:

@@ -9,12 +9,19 @@ import sys
 import time
 from dataclasses import fields
 
-from cli.options import OneLineParser, add_config_arguments, add_viewer_arguments, positive_int
-from engine.config import SimConfig
-from engine.policies import POLICIES
-from protocol.codec import record_line
-from sim.batch import expand, run_many, summary_by_policy
-from sim.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario, load_scenario_file, parse_policies, parse_seeds
+from karma_dmapf.cli.options import OneLineParser, add_config_arguments, add_viewer_arguments, positive_int
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.policies import POLICIES
+from karma_dmapf.protocol.codec import record_line
+from karma_dmapf.sim.batch import expand, run_many, summary_by_policy
+from karma_dmapf.sim.scenario import (
+    DEFAULT_SCENARIO,
+    ScenarioError,
+    load_scenario,
+    load_scenario_file,
+    parse_policies,
+    parse_seeds,
+)
 
 TABLE = (
     ("completed", "Completed Tasks", 1),

@@ -10,7 +10,7 @@ import math
 
 import msgspec
 
-from engine.results import RunResult
+from karma_dmapf.engine.results import RunResult
 
 
 def _same(a, b) -> bool:

@@ -20,15 +20,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from agent.brain import AgentBrain
-from coordinator.brain import CoordinatorBrain
-from engine.config import Layout, SimConfig
-from engine.grid import grid_for
-from engine.reservations import TrajectoryView
-from engine.streams import make_streams
-from engine.types import DIRS, Action
-from protocol import messages as m
-from sim.bus import Bus
+from karma_dmapf.agent.brain import AgentBrain
+from karma_dmapf.coordinator.brain import CoordinatorBrain
+from karma_dmapf.engine.config import Layout, SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.engine.reservations import TrajectoryView
+from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.engine.types import DIRS, Action
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.sim.bus import Bus
 
 #: Ticks the fleet's configuration allows (the host decides when to stop).
 ENDLESS = 10**8

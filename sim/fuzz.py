@@ -19,18 +19,18 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
-from agent.brain import AgentBrain
-from coordinator.brain import CoordinatorBrain, Phase
-from engine.config import SimConfig
-from engine.grid import grid_for
-from engine.reservations import TrajectoryView
-from protocol import keys
-from protocol import messages as m
-from protocol.checks import Refusals, World
-from protocol.codec import encode
-from protocol.messages import ALL, COORDINATOR
-from protocol.transport import Counters, Gate
-from sim.bus import Bus
+from karma_dmapf.agent.brain import AgentBrain
+from karma_dmapf.coordinator.brain import CoordinatorBrain, Phase
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.engine.reservations import TrajectoryView
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import Refusals, World
+from karma_dmapf.protocol.codec import encode
+from karma_dmapf.protocol.messages import ALL, COORDINATOR
+from karma_dmapf.protocol.transport import Counters, Gate
+from karma_dmapf.sim.bus import Bus
 
 WORLD = "fuzz"
 _KINDS = [t.__name__ for t in m.AnyMessage.__args__]

@@ -9,9 +9,9 @@ plan runs in POGEMA exactly as planned (checked at every step).
 
 from __future__ import annotations
 
-from engine.maps import Map, resolve
-from engine.types import Action
-from sim.fleet import Fleet
+from karma_dmapf.engine.maps import Map, resolve
+from karma_dmapf.engine.types import Action
+from karma_dmapf.sim.fleet import Fleet
 
 #: POGEMA's actions for a move along each of our headings (N, E, S, W): up, right, down, left
 POGEMA_MOVE = (1, 4, 2, 3)

@@ -10,9 +10,9 @@ import json
 import math
 from pathlib import Path
 
-from engine.config import SimConfig
-from engine.metrics import METRIC_KEYS
-from engine.policies import POLICIES
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.metrics import METRIC_KEYS
+from karma_dmapf.engine.policies import POLICIES
 
 ROOT = Path(__file__).resolve().parent.parent / "reference"
 FILES = ("v2_benchmark_T100.jsonl", "v2_benchmark_15x15_T100.jsonl")

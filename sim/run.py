@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import time
 
-from agent.brain import AgentBrain
-from coordinator.brain import CoordinatorBrain
-from engine.config import Layout, SimConfig
-from engine.grid import grid_for
-from engine.reservations import TrajectoryView
-from engine.results import RunResult
-from engine.streams import make_streams
-from sim.bus import Bus
+from karma_dmapf.agent.brain import AgentBrain
+from karma_dmapf.coordinator.brain import CoordinatorBrain
+from karma_dmapf.engine.config import Layout, SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.engine.reservations import TrajectoryView
+from karma_dmapf.engine.results import RunResult
+from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.sim.bus import Bus
 
 
 def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None, sink=None,

@@ -7,9 +7,9 @@ import tomllib
 from dataclasses import fields
 from typing import Any
 
-from cli.files import InputFileError, map_spec, read_text
-from engine.config import SimConfig
-from engine.policies import POLICIES
+from karma_dmapf.cli.files import InputFileError, map_spec, read_text
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.policies import POLICIES
 
 #: The scenario ``karma-sim`` runs with no arguments: the paper's middle warehouse.
 DEFAULT_SCENARIO = """

@@ -7,9 +7,9 @@ from __future__ import annotations
 import logging
 import time
 
-from agent.cli import build_parser, run
-from agent.runtime import AgentRuntime
-from protocol import messages as m
+from karma_dmapf.agent.cli import build_parser, run
+from karma_dmapf.agent.runtime import AgentRuntime
+from karma_dmapf.protocol import messages as m
 
 log = logging.getLogger(__name__)
 

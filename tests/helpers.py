@@ -5,8 +5,8 @@ from __future__ import annotations
 import heapq
 import random
 
-from engine.grid import Grid
-from engine.reservations import Table
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.reservations import Table
 
 DIRS = [(0, 1), (1, 0), (0, -1), (-1, 0)]
 
@@ -187,7 +187,7 @@ def avoiding_case(seed: int, size: int, depth: int, walkers: int, actions: str, 
 def avoiding_cases(seed: int, actions: str, sizes: list[int], depths: range, tries: int = 20000):
     """Up to ``tries`` random :func:`avoiding_case` arguments, each with whether the search on the
     paper's table (no bans) swaps with the avoided path: a swap its swap rule let through."""
-    from engine.astar import search_fast
+    from karma_dmapf.engine.astar import search_fast
 
     rng = random.Random(seed)
     for _ in range(tries):

@@ -18,8 +18,8 @@ from helpers import (
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.astar import hopeless, min_time, search_exact, search_fast
-from engine.grid import Grid
+from karma_dmapf.engine.astar import hopeless, min_time, search_exact, search_fast
+from karma_dmapf.engine.grid import Grid
 
 instances = st.builds(
     lambda seed, size, depth, walkers: (seed, size, depth, walkers),
@@ -97,7 +97,7 @@ def test_a_goal_held_for_the_whole_horizon_has_no_route():
 @settings(max_examples=300, deadline=None)
 @given(instances)
 def test_layered_search_is_exact(params):
-    from engine.astar import layered
+    from karma_dmapf.engine.astar import layered
     grid, table, start, heading, goal, horizon = _case(params)
     eff = min(horizon, table.depth)
     want = exhaustive_length(grid, start, heading, goal, table, horizon)
@@ -111,7 +111,7 @@ def test_layered_search_is_exact(params):
 @settings(max_examples=200, deadline=None)
 @given(instances)
 def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
-    import engine.astar as astar
+    import karma_dmapf.engine.astar as astar
     grid, table, start, heading, goal, horizon = _case(params)
     saved = astar.PROOF_AFTER, astar.LAYERED_AFTER
     try:
@@ -130,9 +130,9 @@ def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
 def test_min_time_without_a_table_is_the_tables_number(floor, model):
     # min_time answers from the goal's distance table when one is cached, else by a
     # point-to-point search: both must give the same number for every pose
-    import engine.astar as astar
-    from engine.grid import grid_of
-    from engine.maps import resolve
+    import karma_dmapf.engine.astar as astar
+    from karma_dmapf.engine.grid import grid_of
+    from karma_dmapf.engine.maps import resolve
 
     grid = grid_of(resolve(floor) if isinstance(floor, str) else floor, model)
     rng = random.Random(5)

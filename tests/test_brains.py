@@ -7,12 +7,12 @@ import logging
 
 import pytest
 
-from agent.brain import AgentBrain
-from coordinator.brain import CoordinatorBrain, Phase
-from engine.config import Layout, SimConfig
-from engine.types import Action, Status
-from protocol import messages as m
-from protocol.messages import ALL, COORDINATOR
+from karma_dmapf.agent.brain import AgentBrain
+from karma_dmapf.coordinator.brain import CoordinatorBrain, Phase
+from karma_dmapf.engine.config import Layout, SimConfig
+from karma_dmapf.engine.types import Action, Status
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.messages import ALL, COORDINATOR
 
 F = int(Action.FORWARD)
 CFG = SimConfig(policy="karma", grid=3, agents=2, ticks=5, seed=1)

@@ -9,10 +9,10 @@ import math
 import msgspec
 import pytest
 
-from engine.config import SimConfig
-from protocol import messages as m
-from protocol.checks import World, problem
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import World, problem
+from karma_dmapf.sim.run import simulate
 
 CFG = SimConfig(policy="karma", grid=5, agents=6, ticks=40, seed=3, payment="society")  # society: levies too
 W = World.of(CFG)

@@ -9,15 +9,16 @@ from pathlib import Path
 
 import pytest
 
-from engine.config import SimConfig
-from sim.cli import main
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.cli import main
+from karma_dmapf.sim.run import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sim.cli", *args], cwd=ROOT, capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "karma_dmapf.sim.cli", *args], cwd=ROOT, capture_output=True,
+                          text=True)
 
 
 def test_json_output_equals_direct_simulator_calls(tmp_path):
@@ -95,8 +96,8 @@ def test_checking_an_output_path_never_creates_it(tmp_path, monkeypatch):
     (a watcher of a journal saw it appear, vanish and come back)."""
     import os
 
-    from cli import files
-    from cli.files import InputFileError, check_writable
+    from karma_dmapf.cli import files
+    from karma_dmapf.cli.files import InputFileError, check_writable
 
     made, real_os_open, real_open = [], os.open, open
     monkeypatch.setattr(files.os, "open", lambda p, *a, **k: made.append(os.fspath(p)) or real_os_open(p, *a, **k))

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.demo import World, free_port, wait_for_port
-from engine.config import SimConfig
-from sim.run import simulate
+from karma_dmapf.coordinator.demo import World, free_port, wait_for_port
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.run import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -103,15 +103,16 @@ def image(tmp_path_factory) -> Path:
     pips = [r for r in runs if r.startswith("pip ")]
     assert pips, "the Dockerfile installs the project with pip"
     for r in runs:  # the image's user and folders are the container's business, not this machine's
-        assert r.startswith(("pip ", "useradd ", "mkdir ", "chown ", "cd /", "python -m engine.kernels")), r
+        assert r.startswith(("pip ", "useradd ", "mkdir ", "chown ", "cd /", "python -m karma_dmapf.engine.kernels")), r
     for r in pips:
         subprocess.run([str(env_dir / "bin" / "python"), "-m", *shlex.split(r)], cwd=app, check=True,
                        stdout=subprocess.DEVNULL)
     # the image compiles its search kernels into the cache its containers load (NUMBA_CACHE_DIR)
-    assert "python -m engine.kernels" in runs and "NUMBA_CACHE_DIR=/numba-cache" in (ROOT / "Dockerfile").read_text()
+    assert "python -m karma_dmapf.engine.kernels" in runs
+    assert "NUMBA_CACHE_DIR=/numba-cache" in (ROOT / "Dockerfile").read_text()
     cache = app.parent / "numba-cache"
-    warm = subprocess.run([str(env_dir / "bin" / "python"), "-m", "engine.kernels"], cwd=app.parent, check=True,
-                          capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
+    warm = subprocess.run([str(env_dir / "bin" / "python"), "-m", "karma_dmapf.engine.kernels"], cwd=app.parent,
+                          check=True, capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
     assert "compiled and cached" in warm.stdout and any(cache.rglob("*.nbi"))
     return env_dir / "bin"
 
@@ -160,7 +161,8 @@ def test_every_service_runs_from_the_image_install_secured(image, tmp_path, monk
     # the image's install finds its data without the source tree beside it
     out = subprocess.run([str(image / "karma-experiments"), "list"], capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0 and "efficiency" in out.stdout, out.stderr
-    out = subprocess.run([str(image / "python"), "-c", "from sim.reference import load; print(len(load()))"],
+    out = subprocess.run([str(image / "python"), "-c",
+                          "from karma_dmapf.sim.reference import load; print(len(load()))"],
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.stdout.strip() == "55", out.stderr
     assert sys.prefix not in str(image)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from engine.config import SimConfig
-from sim.conformance import differences
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.conformance import differences
+from karma_dmapf.sim.run import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -30,7 +30,8 @@ def test_the_wire_codec_changes_nothing():
 
 
 def _in_subprocess(hashseed: str) -> dict:
-    code = ("import json; from engine.config import SimConfig; from sim.run import simulate; "
+    code = ("import json; from karma_dmapf.engine.config import SimConfig; "
+            "from karma_dmapf.sim.run import simulate; "
             "r = simulate(SimConfig(policy='utilitarian', grid=5, agents=10, ticks=60, seed=11)); "
             "print(json.dumps(r.row()))")
     env = dict(os.environ, PYTHONHASHSEED=hashseed)

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from engine.config import SimConfig
-from experiments.cli import main
-from experiments.spec import ExperimentError, load, parse
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.experiments.cli import main
+from karma_dmapf.experiments.spec import ExperimentError, load, parse
+from karma_dmapf.sim.run import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(__file__).resolve().parent / "data"
@@ -81,7 +81,7 @@ def _row(world, policy, spread, delay, seeds="41–80", **cfg):
 
 
 def test_tuning_picks_the_fairest_mechanism_within_the_delay_goal_on_every_world():
-    from experiments.report import choose, mechanism
+    from karma_dmapf.experiments.report import choose, mechanism
 
     rows = [_row("a", "utilitarian", 1, 1), _row("b", "utilitarian", 1, 1),
             _row("a", "karma", 0.4, 1.05, tau=0.3), _row("b", "karma", 0.5, 1.01, tau=0.3),  # too costly on a
@@ -127,6 +127,6 @@ def test_cli_errors_exit_2_with_one_line(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("name = ")
     for args in (["run", str(bad)], ["run", "/no/such.toml"], ["run", str(DATA / "tiny_tau.toml"), "--jobs", "0"]):
-        proc = subprocess.run([sys.executable, "-m", "experiments.cli", *args], cwd=ROOT,
+        proc = subprocess.run([sys.executable, "-m", "karma_dmapf.experiments.cli", *args], cwd=ROOT,
                               capture_output=True, text=True)
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr

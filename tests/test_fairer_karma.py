@@ -8,12 +8,12 @@ import sys
 
 import pytest
 
-from engine import karma
-from engine.config import SimConfig
-from engine.karma import MECHANISMS
-from protocol import messages as m
-from protocol.checks import World, problem
-from sim.run import simulate
+from karma_dmapf.engine import karma
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.karma import MECHANISMS
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import World, problem
+from karma_dmapf.sim.run import simulate
 
 
 def test_a_delay_credit_is_the_rate_times_the_delay_within_the_ceiling():
@@ -59,8 +59,8 @@ def test_the_paper_policies_ignore_the_credit_and_digests_stay():
 def test_bad_credits_are_refused():
     with pytest.raises(ValueError, match="delay_credit"):
         SimConfig(delay_credit=-1)
-    bad = subprocess.run([sys.executable, "-m", "sim.cli", "--delay-credit", "nan"], capture_output=True, text=True,
-                         timeout=60)
+    bad = subprocess.run([sys.executable, "-m", "karma_dmapf.sim.cli", "--delay-credit", "nan"], capture_output=True,
+                         text=True, timeout=60)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
     world = World.of(SimConfig(grid=5, agents=4, ticks=100))
     ok = m.Release(tick=3, sender=0, agent=2, task=5, delay=12)
@@ -91,8 +91,8 @@ def test_every_mechanism_over_zenoh_equals_the_simulator(name, order, tmp_path):
 def test_a_watchdog_that_forgets_gone_agents_keeps_the_credits_of_live_ones():
     # the coordinator's watchdog (routes overdue) drops what stopped agents said this tick from
     # the ledger's log; delay credits are the coordinator's own entries and stay for live robots
-    from coordinator.audit import Credit
-    from coordinator.brain import CoordinatorBrain
+    from karma_dmapf.coordinator.audit import Credit
+    from karma_dmapf.coordinator.brain import CoordinatorBrain
 
     c = CoordinatorBrain(SimConfig(policy="karma", grid=5, agents=4, payment="none", delay_credit=1.0), audit=True)
     c.auditor.credit(2, 5)

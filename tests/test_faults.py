@@ -11,12 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from cli.options import config_to_args
-from coordinator.demo import World, command, free_port, wait_for_port
-from engine.config import SimConfig
-from engine.grid import grid_for
-from protocol import messages as m
-from sim.run import simulate
+from karma_dmapf.cli.options import config_to_args
+from karma_dmapf.coordinator.demo import World, command, free_port, wait_for_port
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.sim.run import simulate
 
 
 @pytest.fixture(autouse=True)
@@ -248,7 +248,7 @@ def test_the_coordinator_killed_and_restarted_resumes_from_its_journal(tmp_path,
 
 
 def _coordinator_error(argv, capsys) -> str:
-    from coordinator.cli import main
+    from karma_dmapf.coordinator.cli import main
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
@@ -258,7 +258,7 @@ def _coordinator_error(argv, capsys) -> str:
 
 
 def test_journal_options_are_checked_before_anything_starts(tmp_path, capsys):
-    from coordinator.journal import Header, JournalWriter
+    from karma_dmapf.coordinator.journal import Header, JournalWriter
     journal = tmp_path / "j.jsonl"
     assert "--resume needs the --journal" in _coordinator_error(["--resume"], capsys)
     w = JournalWriter(str(journal))

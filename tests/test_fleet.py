@@ -8,8 +8,8 @@ import warnings
 import numpy as np
 import pytest
 
-from engine.types import Action
-from sim.fleet import Fleet
+from karma_dmapf.engine.types import Action
+from karma_dmapf.sim.fleet import Fleet
 
 STARTS = [(1, 31), (2, 31), (4, 31), (5, 31)]
 
@@ -60,7 +60,7 @@ def test_the_fleet_refuses_what_it_cannot_plan_for():
 
 def test_pogema_lifelong_on_the_kiva_map_with_our_planner():
     pytest.importorskip("pogema")
-    from sim.pogema_host import run_in_pogema
+    from karma_dmapf.sim.pogema_host import run_in_pogema
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

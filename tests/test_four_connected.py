@@ -14,16 +14,16 @@ from helpers import assert_valid_route, exhaustive_length, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import engine.astar as astar
-from engine.astar import hopeless, layered, min_time, search_exact, search_fast
-from engine.config import SimConfig
-from engine.grid import Grid, grid_for
-from engine.maps import parse
-from engine.safety import check_tick
-from engine.types import Action
-from protocol import messages as m
-from protocol.checks import World, problem
-from sim.run import simulate
+import karma_dmapf.engine.astar as astar
+from karma_dmapf.engine.astar import hopeless, layered, min_time, search_exact, search_fast
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import Grid, grid_for
+from karma_dmapf.engine.maps import parse
+from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.engine.types import Action
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import World, problem
+from karma_dmapf.sim.run import simulate
 
 #: A small floor with shelves (MovingAI format): corridors one cell wide between them.
 SHELVES = parse("type octile\nheight 6\nwidth 7\nmap\n.......\n.@@.@@.\n.......\n.@@.@@.\n.......\n...@...\n")
@@ -157,12 +157,13 @@ def test_a_run_of_four_connected_robots_on_the_kiva_map(tasks):
 
 
 def test_karma_sim_runs_four_connected_robots_and_refuses_a_bad_model():
-    ok = subprocess.run([sys.executable, "-m", "sim.cli", "--actions", "4-connected", "--grid", "5",
+    ok = subprocess.run([sys.executable, "-m", "karma_dmapf.sim.cli", "--actions", "4-connected", "--grid", "5",
                          "--agents", "6", "--ticks", "20", "--seeds", "1", "--jobs", "1"],
                         capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0, ok.stderr
     assert "4-connected moves" in ok.stdout
-    bad = subprocess.run([sys.executable, "-m", "sim.cli", "--actions", "4-connected", "--streams", "reference"],
+    bad = subprocess.run([sys.executable, "-m", "karma_dmapf.sim.cli", "--actions", "4-connected", "--streams",
+                          "reference"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
@@ -178,7 +179,7 @@ def test_four_connected_agents_over_zenoh_equal_the_simulator(tmp_path):
 
 def test_pogema_runs_our_four_connected_plan_move_for_move():
     pytest.importorskip("pogema")
-    from sim.pogema_host import run_in_pogema
+    from karma_dmapf.sim.pogema_host import run_in_pogema
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -8,9 +8,9 @@ import logging
 
 import pytest
 
-from coordinator.brain import Phase
-from engine.config import SimConfig
-from sim.fuzz import fuzz, snapshot
+from karma_dmapf.coordinator.brain import Phase
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.fuzz import fuzz, snapshot
 
 N = 5000
 
@@ -44,7 +44,7 @@ def test_the_coordinator_survives_mutated_messages(phase, kinds):
 
 def test_the_fuzzer_finds_what_the_checks_stop():
     # without the wire checks the same mutations do crash a brain: the test above can fail
-    import protocol.transport as transport
+    import karma_dmapf.protocol.transport as transport
 
     checks = transport.problem
     transport.problem = lambda *a, **k: None

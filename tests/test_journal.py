@@ -8,16 +8,16 @@ from collections import Counter
 import msgspec
 import pytest
 
-from agent.brain import AgentBrain
-from coordinator.brain import CoordinatorBrain, Phase
-from coordinator.journal import Entry, Header, Incarnation, JournalError, JournalWriter, load
-from engine.config import SimConfig
-from engine.grid import grid_for
-from engine.reservations import TrajectoryView
-from engine.streams import make_streams
-from protocol import messages as m
-from sim.bus import Bus
-from sim.run import simulate
+from karma_dmapf.agent.brain import AgentBrain
+from karma_dmapf.coordinator.brain import CoordinatorBrain, Phase
+from karma_dmapf.coordinator.journal import Entry, Header, Incarnation, JournalError, JournalWriter, load
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.engine.reservations import TrajectoryView
+from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.sim.bus import Bus
+from karma_dmapf.sim.run import simulate
 
 
 class CrashingBus(Bus):
@@ -207,7 +207,7 @@ def test_a_checkpoint_that_does_not_fit_its_run_is_refused():
 
 
 def test_a_sealed_journal_says_its_run_is_over(tmp_path):
-    from coordinator.journal import Sealed
+    from karma_dmapf.coordinator.journal import Sealed
 
     path = tmp_path / "j.jsonl"
     JournalWriter.begin(str(path), Header("r1", "w", {})).close()

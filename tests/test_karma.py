@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.config import SimConfig
-from engine.karma import PAYMENTS, Deal, Levy, Limits, apply, settle, society_share
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.karma import PAYMENTS, Deal, Levy, Limits, apply, settle, society_share
+from karma_dmapf.sim.run import simulate
 
 
 def paid(result) -> float:
@@ -104,7 +104,7 @@ def test_the_payment_rules_are_a_registry():
 
 
 def test_the_record_shows_what_the_planner_paid_and_what_it_received():
-    from engine.karma import Payment, paid_to_other
+    from karma_dmapf.engine.karma import Payment, paid_to_other
 
     assert paid_to_other((Payment(1, 2, 3.0),), planner=1, other=2) == 3.0
     assert paid_to_other((Payment(2, 1, 3.0),), planner=1, other=2) == -3.0

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from engine import astar, kernels
-from engine.grid import Grid
-from engine.maps import parse, resolve
-from engine.reservations import Table
+from karma_dmapf.engine import astar, kernels
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.maps import parse, resolve
+from karma_dmapf.engine.reservations import Table
 
 pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 ROOT = Path(__file__).resolve().parent.parent
@@ -175,13 +175,13 @@ def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
 
 def test_a_run_without_the_kernels_is_the_same_run():
     """KARMA_DMAPF_JIT=0 (or no numba) falls back to the Python searches: the same records."""
-    code = ("import json, sys, hashlib, msgspec; sys.path.insert(0, sys.argv[1]);"
-            "from engine import kernels; from engine.config import SimConfig; from sim.run import simulate;"
+    code = ("import json, sys, hashlib, msgspec; from karma_dmapf.engine import kernels;"
+            "from karma_dmapf.engine.config import SimConfig; from karma_dmapf.sim.run import simulate;"
             "r = simulate(SimConfig(policy='karma', map='kiva', agents=30, ticks=30, seed=3, make_way=True));"
             "print(json.dumps([kernels.AVAILABLE, hashlib.sha256(msgspec.json.encode(r.records)).hexdigest()]))")
     out = {}
     for jit in ("1", "0"):
-        proc = subprocess.run([sys.executable, "-c", code, str(ROOT)], capture_output=True, text=True, check=True,
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                               env={**os.environ, "KARMA_DMAPF_JIT": jit})
         out[jit] = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["1"][0] is True and out["0"][0] is False

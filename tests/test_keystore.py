@@ -11,10 +11,10 @@ import pytest
 from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 
-from protocol.transport import zenoh_config
-from security.acl import access_control
-from security.cli import main as keystore_main
-from security.keystore import KeystoreError, create, load
+from karma_dmapf.protocol.transport import zenoh_config
+from karma_dmapf.security.acl import access_control
+from karma_dmapf.security.cli import main as keystore_main
+from karma_dmapf.security.keystore import KeystoreError, create, load
 
 
 @pytest.fixture(scope="module")

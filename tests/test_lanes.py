@@ -15,16 +15,16 @@ from helpers import assert_valid_route, exhaustive_length, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import engine.astar as astar
-from engine import kernels
-from engine.astar import hopeless, layered, min_time, search_exact, search_fast
-from engine.config import SimConfig
-from engine.grid import Grid, grid_of
-from engine.lanes import forbidden_moves
-from engine.maps import MapError, parse, resolve, square
-from engine.safety import check_tick
-from engine.types import DIRS, Action, turned
-from sim.run import simulate
+import karma_dmapf.engine.astar as astar
+from karma_dmapf.engine import kernels
+from karma_dmapf.engine.astar import hopeless, layered, min_time, search_exact, search_fast
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import Grid, grid_of
+from karma_dmapf.engine.lanes import forbidden_moves
+from karma_dmapf.engine.maps import MapError, parse, resolve, square
+from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.engine.types import DIRS, Action, turned
+from karma_dmapf.sim.run import simulate
 
 
 def shelf_map(rng: random.Random, width: int, height: int) -> str:
@@ -241,7 +241,7 @@ def test_the_lane_rule_is_a_setting_with_a_clear_error():
     assert "lanes" not in SimConfig().to_dict()  # the paper's configurations keep their digests
     with pytest.raises(ValueError, match="unknown lane rule 'uphill'"):
         SimConfig(lanes="uphill")
-    cli = subprocess.run([sys.executable, "-m", "sim.cli", "--lanes", "uphill", "--ticks", "1"],
+    cli = subprocess.run([sys.executable, "-m", "karma_dmapf.sim.cli", "--lanes", "uphill", "--ticks", "1"],
                          capture_output=True, text=True)
     assert cli.returncode == 2 and "uphill" in cli.stderr and "Traceback" not in cli.stderr
 
@@ -282,7 +282,7 @@ def test_a_robot_without_a_route_tries_ever_shorter_legs_on_one_way_lanes(lanes)
     """With make_way, a robot that finds no route to a goal beyond half the horizon tries the
     cell half the horizon along its unobstructed route; on one-way lanes then a quarter and an
     eighth of it, before it would step aside."""
-    from engine.planning import Planner
+    from karma_dmapf.engine.planning import Planner
 
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", lanes)
     planner = Planner(grid, 50, 1000, exact=False, wide_parking=True)
@@ -326,8 +326,8 @@ def test_a_robot_steps_aside_to_the_nearest_cell_it_can_drive_to_not_a_loop_away
     """Parking candidates rank by unobstructed travel on one-way lanes: in an aisle driven east
     the cells behind a robot are a loop round a shelf block away. On two-way floors the paper's
     ranking order stands (its first free candidate is taken)."""
-    from engine.planning import Planner
-    from engine.reservations import Table
+    from karma_dmapf.engine.planning import Planner
+    from karma_dmapf.engine.reservations import Table
 
     floor = resolve("warehouse-10-20-10-2-1")
     for lanes in ("one-way", "two-way"):
@@ -353,8 +353,8 @@ def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_la
     cell is ahead along a one-way lane: robots were carried past their turn, round a shelf block,
     again and again. A robot on a junction of the lanes never waits there (it blocks the cross
     traffic). Two-way floors step aside as before."""
-    from engine.planning import WAITING, Planner
-    from engine.reservations import Trajectory, TrajectoryView
+    from karma_dmapf.engine.planning import WAITING, Planner
+    from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
 
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", lanes)
     horizon = 10
@@ -394,8 +394,8 @@ def test_a_route_to_a_waypoint_may_not_rest_past_it_the_wrong_way_on_one_way_lan
     shelf block the wrong way: on one-way lanes such a route counts as none. Resting on the
     waypoint, or past it on the way, stays; so does every route to the target itself, and every
     route on two-way floors."""
-    from engine.astar import distances_to_goal
-    from engine.planning import Planner
+    from karma_dmapf.engine.astar import distances_to_goal
+    from karma_dmapf.engine.planning import Planner
 
     floor = resolve("warehouse-10-20-10-2-1")
     start, crossing, target = (110, 37), (113, 37), (113, 30)  # heading east; the way turns at x = 113
@@ -417,8 +417,8 @@ def test_a_route_to_a_waypoint_may_not_rest_past_it_the_wrong_way_on_one_way_lan
 def test_a_busy_robot_steps_aside_towards_its_target_not_past_its_turn():
     """On one-way lanes a busy robot ranks parking cells by travel there and on to its target:
     at a crossing whose way turns off, the nearest cell is straight on, past the turn."""
-    from engine.planning import Planner
-    from engine.reservations import Table
+    from karma_dmapf.engine.planning import Planner
+    from karma_dmapf.engine.reservations import Table
 
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", "one-way")
     planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)

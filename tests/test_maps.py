@@ -10,13 +10,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from engine.astar import min_time
-from engine.config import SimConfig
-from engine.grid import Grid, grid_for
-from engine.maps import MapError, parse, resolve
-from engine.safety import check_tick
-from engine.tasks import spawn_agents
-from sim.run import simulate
+from karma_dmapf.engine.astar import min_time
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import Grid, grid_for
+from karma_dmapf.engine.maps import MapError, parse, resolve
+from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.engine.tasks import spawn_agents
+from karma_dmapf.sim.run import simulate
 
 KIVA_ROWS = 33
 
@@ -85,14 +85,14 @@ def test_karma_sim_refuses_a_bad_map_in_one_line(tmp_path, args, message):
     bad = tmp_path / "bad.map"
     bad.write_text(movingai(["TTTT", "T.?T", "TTTT"]))
     args = [str(bad) if a == "{bad}" else a for a in args]
-    done = subprocess.run([sys.executable, "-m", "sim.cli", *args, "--ticks", "1", "--seeds", "1"],
+    done = subprocess.run([sys.executable, "-m", "karma_dmapf.sim.cli", *args, "--ticks", "1", "--seeds", "1"],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
 
 
 def test_a_scenario_names_a_map_file_beside_it(tmp_path):
-    from sim.scenario import ScenarioError, load_scenario_file
+    from karma_dmapf.sim.scenario import ScenarioError, load_scenario_file
 
     (tmp_path / "floor.map").write_text(movingai(["TTTTTT", "T....T", "T.TT.T", "T....T", "TTTTTT"]))
     (tmp_path / "s.toml").write_text('map = "floor.map"\nagents = 3\nticks = 5\n')
@@ -174,9 +174,9 @@ def test_a_far_goal_is_driven_to_leg_by_leg_through_waypoints_that_stay_put(acti
     unobstructed route, the same cell while its robot drives that route (one distance table per
     leg, not one per tick), never beyond the horizon; a goal within the horizon is its own. On
     one-way lanes the same from half the horizon on."""
-    from engine.astar import distances_to_goal
-    from engine.grid import STRIDE
-    from engine.planning import waypoint
+    from karma_dmapf.engine.astar import distances_to_goal
+    from karma_dmapf.engine.grid import STRIDE
+    from karma_dmapf.engine.planning import waypoint
 
     grid = Grid(resolve("warehouse-10-20-10-2-1"), actions, lanes)
     horizon, free = 50, [c for c in range(grid.cells) if c not in grid.blocked]

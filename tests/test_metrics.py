@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from engine.metrics import gini, run_metrics, summarize
-from engine.tasks import TaskRecord
+from karma_dmapf.engine.metrics import gini, run_metrics, summarize
+from karma_dmapf.engine.tasks import TaskRecord
 
 
 def task(assigned, picked, completed, min_pickup, min_task, spawned=0):

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from engine.karma import Limits, peer_payment, society_credit, society_debit, society_share
-from engine.policies import Sides, Terms, egoistic, karma, utilitarian
-from engine.results import case_key
-from engine.types import INF
+from karma_dmapf.engine.karma import Limits, peer_payment, society_credit, society_debit, society_share
+from karma_dmapf.engine.policies import Sides, Terms, egoistic, karma, utilitarian
+from karma_dmapf.engine.results import case_key
+from karma_dmapf.engine.types import INF
 
 
 def never():
@@ -112,7 +112,7 @@ def test_case_key_text():
 
 
 def test_utilitarian_never_sends_an_idle_agent_away_for_a_planner_that_can_go_round():
-    from engine.policies import Sides, Terms, utilitarian
+    from karma_dmapf.engine.policies import Sides, Terms, utilitarian
 
     def verdict(di, dj, idle):
         return utilitarian(Sides(di, dj, idle, 0.0, 0.0), Terms(), lambda: True).other_yields

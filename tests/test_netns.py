@@ -17,10 +17,10 @@ import uuid
 
 import pytest
 
-from cli.options import config_to_args
-from coordinator.demo import World, command
-from engine.config import SimConfig
-from security.keystore import create
+from karma_dmapf.cli.options import config_to_args
+from karma_dmapf.coordinator.demo import World, command
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.security.keystore import create
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                 reason="needs root and iproute2 for network namespaces")

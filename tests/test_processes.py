@@ -13,10 +13,10 @@ from concurrent.futures import ThreadPoolExecutor
 import msgspec
 import pytest
 
-from cli.options import config_to_args
-from coordinator.demo import free_port, run_world
-from engine.config import SimConfig
-from sim.run import simulate
+from karma_dmapf.cli.options import config_to_args
+from karma_dmapf.coordinator.demo import free_port, run_world
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.sim.run import simulate
 
 POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
 
@@ -89,7 +89,7 @@ def test_two_worlds_on_one_hub_never_see_each_other(tmp_path):
     port = free_port()
     a = SimConfig(policy="karma", grid=5, agents=6, ticks=40, seed=5)
     b = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=40, seed=6)
-    from coordinator.demo import World, command, wait_for_port
+    from karma_dmapf.coordinator.demo import World, command, wait_for_port
     hub = World()
     proc = hub.start(command("karma-hub") + ["--listen", f"tcp/127.0.0.1:{port}"])
     try:
@@ -105,7 +105,7 @@ def test_two_worlds_on_one_hub_never_see_each_other(tmp_path):
 
 
 def _world_via_hub(cfg, tmp_path, world, port):
-    from coordinator.demo import World, command
+    from karma_dmapf.coordinator.demo import World, command
     w = World()
     js, ev = tmp_path / f"{world}.json", tmp_path / f"{world}.jsonl"
     net = ["--connect", f"tcp/127.0.0.1:{port}", "--world", world]
@@ -123,8 +123,8 @@ def _world_via_hub(cfg, tmp_path, world, port):
 def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
     import zenoh
 
-    from protocol import keys
-    from protocol.transport import zenoh_config
+    from karma_dmapf.protocol import keys
+    from karma_dmapf.protocol.transport import zenoh_config
 
     cfg = SimConfig(policy="karma", grid=5, agents=6, ticks=60, seed=9)
     port = free_port()

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import pytest
 
-from sim.reference import config_of, describe, differences, load
-from sim.run import simulate
+from karma_dmapf.sim.reference import config_of, describe, differences, load
+from karma_dmapf.sim.run import simulate
 
 ROWS = load()
 

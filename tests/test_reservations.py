@@ -7,9 +7,9 @@ import random
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.grid import Grid
-from engine.reservations import CLAIM, Table, Trajectory, TrajectoryView
-from engine.types import Action
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.reservations import CLAIM, Table, Trajectory, TrajectoryView
+from karma_dmapf.engine.types import Action
 
 
 def scratch(view: TrajectoryView, agents) -> Table:

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from engine.config import SimConfig
-from engine.grid import Grid, grid_of
-from engine.maps import resolve
-from engine.planning import Planner
-from engine.reservations import Trajectory, TrajectoryView
-from engine.right_of_way import REACH, claims
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import Grid, grid_of
+from karma_dmapf.engine.maps import resolve
+from karma_dmapf.engine.planning import Planner
+from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
+from karma_dmapf.engine.right_of_way import REACH, claims
+from karma_dmapf.sim.run import simulate
 
 EAST = 1  # DIRS[1] = (1, 0)
 
@@ -102,7 +102,7 @@ CFG = SimConfig(policy="karma", map=CORRIDORS, agents=16, ticks=50, seed=5, make
 
 def claimed(cfg: SimConfig):
     """A run, and how many claims its Ticks carried."""
-    from protocol import messages as m
+    from karma_dmapf.protocol import messages as m
 
     count = [0]
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from engine.config import SimConfig
-from engine.grid import Grid
-from engine.karma import MECHANISMS
-from engine.safety import check_tick
-from sim.batch import expand, run_many
-from sim.run import simulate
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.karma import MECHANISMS
+from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.sim.batch import expand, run_many
+from karma_dmapf.sim.run import simulate
 
 POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 from helpers import exhaustive_length
 
-from engine.config import Layout, SimConfig
-from engine.grid import Grid
-from engine.planning import Planner
-from engine.reservations import Trajectory, TrajectoryView
-from engine.types import Action
-from sim.run import simulate
+from karma_dmapf.engine.config import Layout, SimConfig
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.planning import Planner
+from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
+from karma_dmapf.engine.types import Action
+from karma_dmapf.sim.run import simulate
 
 F, L, R, W = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.WAIT
 

@@ -19,15 +19,15 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 import zenoh
 
-from cli.options import config_to_args
-from coordinator.demo import World, command, free_port, run_world, wait_for_port
-from engine.config import SimConfig
-from engine.types import Action
-from protocol import keys
-from protocol import messages as m
-from protocol.codec import decode, decode_record, encode
-from security.keystore import create
-from sim.run import simulate
+from karma_dmapf.cli.options import config_to_args
+from karma_dmapf.coordinator.demo import World, command, free_port, run_world, wait_for_port
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.types import Action
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.codec import decode, decode_record, encode
+from karma_dmapf.security.keystore import create
+from karma_dmapf.sim.run import simulate
 
 CFG = SimConfig(policy="karma", grid=5, agents=6, ticks=50, seed=9)
 ATTACK_AT = 15  # the tick from which the impostor strikes

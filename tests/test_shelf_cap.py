@@ -8,13 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from engine.config import Layout, SimConfig
-from engine.grid import grid_of
-from engine.maps import parse, resolve, shelf_area, square, steps_to_shelf_area
-from engine.shelf_cap import may_work
-from engine.tasks import spawn_agents
-from engine.types import Status
-from sim.run import simulate
+from karma_dmapf.engine.config import Layout, SimConfig
+from karma_dmapf.engine.grid import grid_of
+from karma_dmapf.engine.maps import parse, resolve, shelf_area, square, steps_to_shelf_area
+from karma_dmapf.engine.shelf_cap import may_work
+from karma_dmapf.engine.tasks import spawn_agents
+from karma_dmapf.engine.types import Status
+from karma_dmapf.sim.run import simulate
 
 #: Two blocks of shelves on the left, open floor on the right (x 9 to 15).
 FLOOR = """type octile
@@ -108,7 +108,7 @@ def test_a_bad_cap_is_refused():
         SimConfig(shelf_cap=-1)
     with pytest.raises(ValueError, match="shelf_cap must be an integer"):
         SimConfig(shelf_cap=2.5)
-    from sim.fleet import Fleet
+    from karma_dmapf.sim.fleet import Fleet
 
     with pytest.raises(ValueError, match="the host's to cap"):  # goals from outside: the host decides
         Fleet("kiva", starts=[(1, 31)], shelf_cap=3)

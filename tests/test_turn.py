@@ -6,14 +6,14 @@ from dataclasses import replace
 
 import pytest
 
-from engine import karma
-from engine.config import SimConfig
-from engine.grid import Grid
-from engine.planning import Planner
-from engine.reservations import Trajectory, TrajectoryView
-from engine.streams import make_streams
-from engine.turn import SILENT, Ask, Bid, Rules, Settled, plan_turn
-from engine.types import Action
+from karma_dmapf.engine import karma
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.planning import Planner
+from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
+from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.engine.turn import SILENT, Ask, Bid, Rules, Settled, plan_turn
+from karma_dmapf.engine.types import Action
 
 F, W = Action.FORWARD, Action.WAIT
 
@@ -114,7 +114,7 @@ def test_the_rules_of_a_run_come_from_its_configuration():
 
 
 def test_with_make_way_a_robot_that_cannot_reach_a_far_goal_drives_half_the_horizon_instead_of_stepping_aside():
-    from engine.maps import parse
+    from karma_dmapf.engine.maps import parse
 
     # a corridor one cell wide (y = 1) under a shelf, open above its first cells; robot 2 rests
     # on the goal for the whole table, so no route reaches it
@@ -146,7 +146,7 @@ def test_with_strict_swaps_a_bid_never_swaps_with_the_planners_path_where_a_thir
     detection rejects. With strict swaps the bid goes round it."""
     from helpers import swaps_with
 
-    from engine.turn import bid_for
+    from karma_dmapf.engine.turn import bid_for
 
     grid = Grid(7)
     view = TrajectoryView(grid, 20)

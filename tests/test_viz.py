@@ -7,13 +7,13 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from cli.options import config_to_args  # noqa: E402
-from engine.config import SimConfig  # noqa: E402
-from engine.grid import grid_of  # noqa: E402
-from engine.maps import resolve  # noqa: E402
-from sim.cli import main as sim_main  # noqa: E402
-from sim.run import simulate  # noqa: E402
-from viz.sink import RerunSink, open_recording  # noqa: E402
+from karma_dmapf.cli.options import config_to_args  # noqa: E402
+from karma_dmapf.engine.config import SimConfig  # noqa: E402
+from karma_dmapf.engine.grid import grid_of  # noqa: E402
+from karma_dmapf.engine.maps import resolve  # noqa: E402
+from karma_dmapf.sim.cli import main as sim_main  # noqa: E402
+from karma_dmapf.sim.run import simulate  # noqa: E402
+from karma_dmapf.viz.sink import RerunSink, open_recording  # noqa: E402
 
 
 def rows(path, entity: str, column: str) -> dict[int, list]:
@@ -102,7 +102,7 @@ def test_karma_viz_from_processes_equals_karma_sim(tmp_path):
     import subprocess
     import sys
 
-    from coordinator.demo import World, command, free_port, wait_for_port
+    from karma_dmapf.coordinator.demo import World, command, free_port, wait_for_port
 
     cfg = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=50, seed=12)
     sim_rrd = tmp_path / "sim.rrd"
@@ -163,7 +163,7 @@ def test_one_way_lanes_are_drawn_once_as_arrows_along_them(tmp_path):
 def test_the_claims_of_the_right_of_way_are_drawn_in_the_tick_they_hold(tmp_path):
     from dataclasses import replace
 
-    from protocol import messages as m
+    from karma_dmapf.protocol import messages as m
     from tests.test_right_of_way import CFG
 
     path = tmp_path / "claims.rrd"

@@ -8,10 +8,10 @@ import signal
 import sys
 import time
 
-from cli.options import OneLineParser, add_viewer_arguments, add_zenoh_arguments, port, seconds
-from protocol import keys
-from protocol.messages import VIEWER
-from protocol.transport import zenoh_config
+from karma_dmapf.cli.options import OneLineParser, add_viewer_arguments, add_zenoh_arguments, port, seconds
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.messages import VIEWER
+from karma_dmapf.protocol.transport import zenoh_config
 
 log = logging.getLogger(__name__)
 
@@ -22,7 +22,7 @@ def import_viz():
     try:
         import rerun  # noqa: F401
 
-        from viz import sink
+        from karma_dmapf.viz import sink
     except ImportError:
         sys.stderr.write("karma: the Rerun viewer is not installed; install the viz extra: "
                          "pip install 'karma-dmapf[viz]'  (or: python3 dev.py sim, which does)\n")
@@ -49,7 +49,7 @@ class Watcher:
         return self.ended is not None and (self.last_tick >= (self.ticks or 0) or time.monotonic() - self.ended > 2.0)
 
     def _history(self) -> list:
-        from protocol.codec import ProtocolError, decode_records
+        from karma_dmapf.protocol.codec import ProtocolError, decode_records
 
         past = []
         for _key, data in self.link.fetch(self.history_key, timeout=1.0):
@@ -85,7 +85,7 @@ class Watcher:
 
     def ask_for_start(self) -> None:
         """The Start from the coordinator's queryable, if the run has begun."""
-        from protocol import messages as m
+        from karma_dmapf.protocol import messages as m
 
         for msg in self.link.query(self.start_key, None, timeout=0.2):
             if isinstance(msg, m.Start):
@@ -94,8 +94,8 @@ class Watcher:
 
     def take(self, key: str, data: bytes) -> None:
         """One sample from the world's keys."""
-        from protocol import messages as m
-        from protocol.codec import ProtocolError, decode_record
+        from karma_dmapf.protocol import messages as m
+        from karma_dmapf.protocol.codec import ProtocolError, decode_record
 
         if key == self.events_key:
             try:
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         p.error(str(exc))
     sink_mod = import_viz()
-    from protocol.transport import Link
+    from karma_dmapf.protocol.transport import Link
 
     def stop(*_):
         raise KeyboardInterrupt

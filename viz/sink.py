@@ -12,12 +12,12 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from engine.config import SimConfig
-from engine.grid import grid_for
-from engine.reservations import Trajectory
-from engine.results import TickRecord
-from engine.types import DIRS, Status
-from protocol import messages as m
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.grid import grid_for
+from karma_dmapf.engine.reservations import Trajectory
+from karma_dmapf.engine.results import TickRecord
+from karma_dmapf.engine.types import DIRS, Status
+from karma_dmapf.protocol import messages as m
 
 STATUS_COLOURS = {Status.IDLE: (120, 120, 120), Status.PICKUP: (0, 114, 178), Status.CARRY: (213, 94, 0)}
 BORDER, FLOOR, OBSTACLE = (95, 95, 105), (235, 235, 228), (40, 40, 48)
