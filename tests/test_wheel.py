@@ -4,6 +4,7 @@ karma_dmapf (with its data files), to a fresh environment, and its commands run 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -20,7 +21,11 @@ ROOT = Path(__file__).resolve().parent.parent
 def installed(tmp_path_factory) -> tuple[Path, set[str], Path]:
     """(the fresh environment's bin, what the install added to its site-packages, the wheel)."""
     tmp = tmp_path_factory.mktemp("wheel")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(tmp), str(ROOT)],
+    # a copy of the checkout, so setuptools' build/ can never carry a module the tree no longer has
+    src = tmp / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "build", "dist", "*.egg-info",
+                                                              "__pycache__", ".pytest_cache", ".ruff_cache"))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(tmp), str(src)],
                    check=True, capture_output=True)
     (wheel,) = tmp.glob("karma_dmapf-*.whl")
     env = tmp / "env"
