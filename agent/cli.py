@@ -7,8 +7,8 @@ import signal
 import sys
 
 from karma_dmapf.cli.options import OneLineParser, add_zenoh_arguments, positive_int, seconds
+from karma_dmapf.cli.zenoh import zenoh_config, zenoh_error
 from karma_dmapf.protocol import keys
-from karma_dmapf.protocol.transport import zenoh_config, zenoh_error
 
 
 def build_parser() -> OneLineParser:

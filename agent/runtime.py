@@ -18,8 +18,8 @@ from karma_dmapf.protocol import keys
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.checks import World, problem
 from karma_dmapf.protocol.codec import encode
+from karma_dmapf.protocol.link import Link
 from karma_dmapf.protocol.messages import COORDINATOR
-from karma_dmapf.protocol.transport import Link
 
 log = logging.getLogger(__name__)
 

@@ -88,7 +88,7 @@ def report(work: Path, mutmut: list[str], listing: str) -> None:
     rows = [(m.group(1), m.group(2).strip()) for m in rows if m]
     per: Counter[tuple[str, str]] = Counter()
     for name, status in rows:
-        per[(name.split(".x")[0], status)] += 1  # engine.safety.x_check_tick__mutmut_3, protocol.transport.xǁGateǁ…
+        per[(name.split(".x")[0], status)] += 1  # engine.safety.x_check_tick__mutmut_3, protocol.gate.xǁGateǁ…
     files = sorted({f for f, _ in per})
     statuses = sorted({s for _, s in per})
     print(f"{'module':28} " + " ".join(f"{s:>10}" for s in statuses))

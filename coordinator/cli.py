@@ -12,10 +12,10 @@ import uuid
 
 from karma_dmapf.cli.files import check_writable
 from karma_dmapf.cli.options import OneLineParser, add_config_arguments, add_zenoh_arguments, config_from_args, seconds
+from karma_dmapf.cli.zenoh import zenoh_config, zenoh_error
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.metrics import METRIC_KEYS, summarize
 from karma_dmapf.protocol import keys
-from karma_dmapf.protocol.transport import zenoh_config, zenoh_error
 
 log = logging.getLogger("karma-coordinator")
 

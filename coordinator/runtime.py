@@ -16,7 +16,7 @@ from karma_dmapf.protocol import keys
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.checks import World
 from karma_dmapf.protocol.codec import encode, encode_record, record_line
-from karma_dmapf.protocol.transport import Link
+from karma_dmapf.protocol.link import Link
 
 log = logging.getLogger(__name__)
 

@@ -1,5 +1,5 @@
 """The fuzzer: mutated messages into brains taken from the middle of a run, through exactly the
-admission a process applies (:class:`protocol.transport.Gate`), counting what comes out.
+admission a process applies (:class:`protocol.gate.Gate`), counting what comes out.
 
 A world is run over the in-memory bus with one view per agent (as processes have) and the
 coordinator auditing; at the chosen moment every brain is copied, and every message each
@@ -28,8 +28,8 @@ from karma_dmapf.protocol import keys
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.checks import Refusals, World
 from karma_dmapf.protocol.codec import encode
+from karma_dmapf.protocol.gate import Counters, Gate
 from karma_dmapf.protocol.messages import ALL, COORDINATOR
-from karma_dmapf.protocol.transport import Counters, Gate
 from karma_dmapf.sim.bus import Bus
 
 WORLD = "fuzz"

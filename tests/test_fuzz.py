@@ -44,13 +44,13 @@ def test_the_coordinator_survives_mutated_messages(phase, kinds):
 
 def test_the_fuzzer_finds_what_the_checks_stop():
     # without the wire checks the same mutations do crash a brain: the test above can fail
-    import karma_dmapf.protocol.transport as transport
+    import karma_dmapf.protocol.gate as gate
 
-    checks = transport.problem
-    transport.problem = lambda *a, **k: None
+    checks = gate.problem
+    gate.problem = lambda *a, **k: None
     try:
         snap = snapshot(SimConfig(policy="karma", grid=5, agents=6, ticks=60, seed=3), 20)
         crashes = sum(len(fuzz(snap, aid, 3000, seed=aid).crashes) for aid in (1, 2, 3))
     finally:
-        transport.problem = checks
+        gate.problem = checks
     assert crashes > 0

@@ -11,7 +11,7 @@ import pytest
 from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 
-from karma_dmapf.protocol.transport import zenoh_config
+from karma_dmapf.cli.zenoh import zenoh_config
 from karma_dmapf.security.acl import access_control
 from karma_dmapf.security.cli import main as keystore_main
 from karma_dmapf.security.keystore import KeystoreError, create, load

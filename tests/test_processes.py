@@ -123,8 +123,8 @@ def _world_via_hub(cfg, tmp_path, world, port):
 def test_garbage_on_every_key_is_rejected_and_the_run_is_unchanged(tmp_path):
     import zenoh
 
+    from karma_dmapf.cli.zenoh import zenoh_config
     from karma_dmapf.protocol import keys
-    from karma_dmapf.protocol.transport import zenoh_config
 
     cfg = SimConfig(policy="karma", grid=5, agents=6, ticks=60, seed=9)
     port = free_port()

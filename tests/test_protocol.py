@@ -10,8 +10,8 @@ from karma_dmapf.protocol import keys
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.checks import Refusals
 from karma_dmapf.protocol.codec import ProtocolError, decode, encode
+from karma_dmapf.protocol.gate import Counters, Gate
 from karma_dmapf.protocol.messages import PROTOCOL_VERSION
-from karma_dmapf.protocol.transport import Counters, Gate
 
 SAMPLES = [
     m.Start(tick=0, sender=0, config={"grid": 5}, poses=[m.AgentPose(1, 2, 3, 1)]),
@@ -120,7 +120,7 @@ def test_the_gate_refuses_what_was_meant_for_another_unless_it_overhears_a_negot
 
 
 def test_the_duplicate_filter_forgets_the_oldest_beyond_its_window():
-    from karma_dmapf.protocol.transport import Dedup
+    from karma_dmapf.protocol.gate import Dedup
 
     d = Dedup(window=3)
     for seq in (1, 2, 3, 4):

@@ -9,9 +9,9 @@ import sys
 import time
 
 from karma_dmapf.cli.options import OneLineParser, add_viewer_arguments, add_zenoh_arguments, port, seconds
+from karma_dmapf.cli.zenoh import zenoh_config
 from karma_dmapf.protocol import keys
 from karma_dmapf.protocol.messages import VIEWER
-from karma_dmapf.protocol.transport import zenoh_config
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         p.error(str(exc))
     sink_mod = import_viz()
-    from karma_dmapf.protocol.transport import Link
+    from karma_dmapf.protocol.link import Link
 
     def stop(*_):
         raise KeyboardInterrupt

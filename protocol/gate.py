@@ -1,0 +1,120 @@
+"""What a process lets through to its brain: the admission every received message passes.
+
+No Zenoh here, so that the runtimes' link, the simulator's bus (``simulate(wire=True)``), the
+tests and the fuzzer all drive exactly the same admission.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.checks import ADDRESSED, Refusals, World, problem
+from karma_dmapf.protocol.codec import ProtocolError, decode
+from karma_dmapf.protocol.messages import Message
+
+
+@dataclass
+class Counters:
+    """What a runtime saw on the wire."""
+
+    received: int = 0
+    sent: int = 0
+    bytes_received: int = 0
+    bytes_sent: int = 0
+    rejected: int = 0  # turned away: undecodable, from the wrong key, not fitting the world (see Refusals)
+    foreign: int = 0  # of another run
+    duplicates: int = 0
+    echoes: int = 0  # own broadcasts heard back (Zenoh delivers them to the local subscriber)
+    by_type: dict[str, int] = field(default_factory=dict)
+
+    def totals(self) -> dict[str, int]:
+        """Every counter but the per-type table."""
+        return {k: v for k, v in vars(self).items() if k != "by_type"}
+
+
+class Dedup:
+    """Remembers the messages seen, as (sender, sequence, digest of the bytes). A sender's
+    messages on different keys may arrive in any order, so a duplicate is a message seen before,
+    not a number below the last one; and a message that merely reuses another's number, or jumps
+    far ahead, is no duplicate of anything (someone else's forgery cannot make real messages
+    look like repeats). The oldest entries are forgotten beyond ``window`` per sender."""
+
+    def __init__(self, window: int = 100_000) -> None:
+        self.window = window
+        self._seen: dict[int, dict[tuple[int, bytes], None]] = {}  # insertion-ordered
+
+    def first_time(self, sender: int, seq: int, data: bytes = b"") -> bool:
+        """True the first time a message is offered (sequence 0, unsequenced, always passes)."""
+        if seq <= 0:
+            return True
+        seen = self._seen.setdefault(sender, {})
+        key = (seq, hashlib.blake2b(data, digest_size=8).digest())
+        if key in seen:
+            return False
+        seen[key] = None
+        if len(seen) > self.window:
+            del seen[next(iter(seen))]
+        return True
+
+
+class Gate:
+    """What one process lets through to its brain (one gate per receiver: its duplicates, echoes
+    and counters are its own)."""
+
+    def __init__(self, world: str, me: int, counters: Counters, refusals: Refusals) -> None:
+        self.world, self.me, self.counters, self.refusals = world, me, counters, refusals
+        self.dims: World | None = None  # the run's dimensions, once known: messages must fit them
+        self.dedup = Dedup()
+        self.own: dict[bytes, None] = {}  # digests of what this process sent lately (its echoes)
+
+    def sent(self, data: bytes) -> None:
+        """Remember a message this process sent (its echo is no forgery)."""
+        self.own[hashlib.blake2b(data, digest_size=8).digest()] = None
+        if len(self.own) > 100_000:
+            del self.own[next(iter(self.own))]
+
+    def admit(self, key: str, data: bytes, run: str | None) -> Message | None:
+        """The message in ``data`` if it may reach the brain; None (counted, and logged once per
+        sender, kind and reason) if it is undecodable, of another run, from another sender than
+        the one its key names, in this process's name without being its own, a repeat, or does
+        not fit the run (:func:`protocol.checks.problem`)."""
+        c = self.counters
+        c.received += 1
+        c.bytes_received += len(data)
+        named = keys.sender_of(self.world, key)
+        try:
+            msg = decode(data)
+        except ProtocolError as exc:
+            return self.refuse("?", -1 if named is None else named, "decode", str(exc))
+        if run is not None and msg.run != run:
+            c.foreign += 1
+            return None
+        kind = type(msg).__name__
+        if named != msg.sender:
+            return self.refuse(kind, msg.sender, "key", f"it came on {key}")
+        if msg.sender == self.me:
+            if hashlib.blake2b(data, digest_size=8).digest() in self.own:
+                c.echoes += 1
+                return None
+            return self.refuse(kind, msg.sender, "impersonation", "a message in this process's name it never sent")
+        if not self.dedup.first_time(msg.sender, msg.seq, data):
+            c.duplicates += 1
+            return None
+        broadcast = None if key.endswith("/traj") or key.endswith("/start") else key.endswith("/all")
+        receiver = keys.receiver_of(self.world, key)
+        if receiver is not None and receiver != self.me and type(msg) not in ADDRESSED:
+            # only negotiations are overheard (by the coordinator): anything else on another's key is not for this one
+            return self.refuse(kind, msg.sender, "address", f"it came on {key}")
+        bad = problem(msg, self.dims, receiver, broadcast)
+        if bad is not None:
+            return self.refuse(kind, msg.sender, *bad)
+        c.by_type[kind] = c.by_type.get(kind, 0) + 1
+        return msg
+
+    def refuse(self, kind: str, sender: int, reason: str, detail: str = "") -> None:
+        """Turn a message away, counted."""
+        self.counters.rejected += 1
+        self.refusals.refuse(kind, sender, reason, detail)
+        return None
