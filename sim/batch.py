@@ -7,6 +7,7 @@ import sys
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
+from typing import Any
 
 from karma_dmapf.engine.astar import warm_kernels
 from karma_dmapf.engine.config import SimConfig
@@ -20,23 +21,14 @@ def expand(base: SimConfig, policies: Iterable[str], seeds: Iterable[int]) -> li
     return [replace(base, policy=p, seed=s) for p in policies for s in seeds]
 
 
-#: live recordings (served or streamed) are kept open until the process ends
-LIVE_RECORDINGS: list = []
+#: what makes a run's sink (see :func:`sim.run.simulate`) from its configuration and its view;
+#: the program passes it in, so that this module needs no viewer (nothing below a program imports viz)
+SinkFactory = Callable[[SimConfig, Any], Any]
 
 
 def _run_one(args: tuple) -> RunResult:
-    config, keep_records, view = args
-    sink = None
-    if view is not None:
-        from karma_dmapf.viz.sink import RerunSink, open_recording  # only with a recording: rerun is optional
-
-        kind, target = view
-        name = f"{config.policy}-seed{config.seed}"
-        rec = open_recording(name, record=target if kind == "record" else None, spawn=kind == "spawn",
-                             serve=kind == "serve", connect=target if kind == "connect" else None)
-        sink = RerunSink(rec, batch=kind == "record")
-        if kind != "record":
-            LIVE_RECORDINGS.append(rec)
+    config, keep_records, view, make_sink = args
+    sink = None if view is None else make_sink(config, view)
     result = simulate(config, sink=sink)
     if not keep_records:
         result.records = []
@@ -55,26 +47,29 @@ def progress_bar(total: int, enabled: bool | None = None, label: str = "runs"):
 def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bool = False,
              progress: bool | None = None,
              on_result: Callable[[RunResult], None] | None = None,
-             views: list | None = None) -> list[RunResult]:
+             views: list | None = None, make_sink: SinkFactory | None = None) -> list[RunResult]:
     """Run configurations, in parallel over ``jobs`` processes; results in input order.
 
-    ``views`` gives per run None or a Rerun target: ("record", path), ("spawn", None),
-    ("serve", None) or ("connect", url).
+    ``views`` gives per run None (no sink) or what ``make_sink(config, view)`` turns into that
+    run's sink (``karma-sim`` passes Rerun targets: ("record", path), ("spawn", None), ...). Over
+    several processes ``make_sink`` must be picklable: a module-level function.
     """
     jobs = jobs or os.cpu_count() or 1
     views = views or [None] * len(configs)
+    if make_sink is None and any(v is not None for v in views):
+        raise ValueError("views need a make_sink to turn them into sinks")
     bar = progress_bar(len(configs), progress)
     results: list[RunResult | None] = [None] * len(configs)
     if jobs <= 1 or len(configs) <= 1:
         for k, cfg in enumerate(configs):
-            results[k] = _run_one((cfg, keep_records, views[k]))
+            results[k] = _run_one((cfg, keep_records, views[k], make_sink))
             if on_result:
                 on_result(results[k])
             bar.update()
         bar.close()
         return results  # type: ignore[return-value]
     with ProcessPoolExecutor(max_workers=min(jobs, len(configs)), initializer=warm_kernels) as pool:
-        futures = {pool.submit(_run_one, (cfg, keep_records, views[k])): k for k, cfg in enumerate(configs)}
+        futures = {pool.submit(_run_one, (cfg, keep_records, views[k], make_sink)): k for k, cfg in enumerate(configs)}
         for fut in as_completed(futures):
             k = futures[fut]
             results[k] = fut.result()

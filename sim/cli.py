@@ -98,6 +98,23 @@ def _views(args: argparse.Namespace, configs: list[SimConfig], parser) -> list |
     return [("connect", args.connect_viewer)] * len(configs)
 
 
+#: live recordings (served or streamed) are kept open until the process ends
+LIVE_RECORDINGS: list = []
+
+
+def rerun_sink(config: SimConfig, view: tuple):
+    """A Rerun sink for one run, writing or streaming where ``view`` (from :func:`_views`) says."""
+    from karma_dmapf.viz.sink import RerunSink, open_recording  # only with a recording: rerun is optional
+
+    kind, target = view
+    name = f"{config.policy}-seed{config.seed}"
+    rec = open_recording(name, record=target if kind == "record" else None, spawn=kind == "spawn",
+                         serve=kind == "serve", connect=target if kind == "connect" else None)
+    if kind != "record":
+        LIVE_RECORDINGS.append(rec)
+    return RerunSink(rec, batch=kind == "record")
+
+
 def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int]]:
     if args.scenario:
         data, policies, seeds = load_scenario_file(args.scenario)
@@ -203,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         results = run_many(configs, jobs=args.jobs, keep_records=events_fh is not None,
-                           progress=args.progress, on_result=write_events, views=views)
+                           progress=args.progress, on_result=write_events, views=views, make_sink=rerun_sink)
     except KeyboardInterrupt:
         sys.stderr.write("karma-sim: interrupted\n")
         return 130
