@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: the project's packages, lowest layer first (DESIGN.md: imports only go down this list)
 LAYERS = ["engine", "protocol", "security", "cli", "agent", "coordinator", "sim", "viz", "experiments"]
 DATA = ["maps", "reference", "analyses"]
+RANK = {p: k for k, p in enumerate(LAYERS)}
 
 
 def modules() -> list[Path]:
@@ -37,6 +38,16 @@ def package_of(path: Path) -> str:
     if parts and parts[-1] == "__init__":
         parts = parts[:-1]
     return ".".join(parts)
+
+
+def rank_of(module: str) -> int | None:
+    """The layer a module belongs to (None: data, or not one of ours)."""
+    # A ``*.cli`` module is a program's entry point (karma-sim, karma-keystore, ...): it sits above
+    # every layer, free to import any of them and the shared options in cli/, wherever its folder
+    # ranks; and nothing may import it back.
+    if module.endswith(".cli"):
+        return len(LAYERS)
+    return RANK.get(module.split(".")[0])
 
 
 def sizes(tree: ast.Module) -> list[tuple[int, str]]:
@@ -89,11 +100,10 @@ def report(top: int) -> dict:
             if a in edges.get(b, ()) and a < b:
                 cycles.append((a, b))
     upward = []
-    rank = {p: k for k, p in enumerate(LAYERS)}
     for a, bs in edges.items():
-        ra = rank.get(a.split(".")[0])
+        ra = rank_of(a)
         for b in bs:
-            rb = rank.get(b.split(".")[0])
+            rb = rank_of(b)
             if ra is not None and rb is not None and rb > ra:
                 upward.append((a, b))
     largest.sort(reverse=True)
