@@ -1,8 +1,11 @@
 """An in-memory, first-in-first-out message bus between the brains of one run.
 
 Delivery order is deterministic: a broadcast goes to the agents in id order, then to the
-coordinator; a broadcast is not echoed to its sender. With ``wire=True`` every message makes a
-round trip through the protocol codec, so a run also proves the wire format. Two hooks serve
+coordinator; a broadcast is not echoed to its sender. With ``wire=True`` every message is
+encoded, published on the key its sender's runtime would use, and admitted by each receiver's own
+:class:`protocol.gate.Gate` (decoded, of the run, from the sender its key names, not a repeat,
+fitting the run), exactly as over Zenoh: a run also proves the wire format and the admission, and
+what a gate turns away never reaches a brain. Two hooks serve
 the crash tests, which replace the coordinator mid-run: :meth:`Bus.before_delivery` (called
 before each delivery when a subclass defines it) and :meth:`Bus.coordinator_said` (what the
 coordinator answered, before it is queued).
@@ -10,12 +13,20 @@ coordinator answered, before it is queued).
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections import Counter, deque
 
 from karma_dmapf.agent.brain import AgentBrain
 from karma_dmapf.coordinator.brain import CoordinatorBrain
-from karma_dmapf.protocol.codec import decode, encode
-from karma_dmapf.protocol.messages import ALL, COORDINATOR, Envelope, Trajectory
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.checks import Refusals, World
+from karma_dmapf.protocol.codec import encode
+from karma_dmapf.protocol.gate import Counters, Gate
+from karma_dmapf.protocol.messages import ALL, COORDINATOR, Envelope, Message, Start, Trajectory
+
+#: the world a simulated run's keys are built in (a process takes its own from ``--world``)
+WORLD = "sim"
 
 
 class Bus:
@@ -39,6 +50,28 @@ class Bus:
         # per agent and route (a quadratic cost in the fleet); it changes nothing they do.
         views = {id(a.view) for a in agents.values()}
         self.shared_view = next(iter(agents.values())).view if len(views) == 1 else None
+        #: with ``wire``, each receiver's admission, as its runtime's link holds it
+        self.gates: dict[int, Gate] = {}
+        #: the run each agent's gate admits: none until its Start names it, as in the agent runtime
+        self.runs: dict[int, str | None] = {}
+        if wire:
+            for pid in [COORDINATOR, *self.order]:
+                self.gates[pid] = Gate(WORLD, pid, Counters(), Refusals(keys.identity(pid)))
+                self.runs[pid] = None
+            self.gates[COORDINATOR].dims = World.of(coordinator.config)  # the coordinator knows its run
+
+    def admit(self, pid: int, key: str, data: bytes) -> Message | None:
+        """What process ``pid``'s gate lets through of ``data`` published on ``key`` (None: turned
+        away, and counted there), with the run id its runtime would hold."""
+        gate = self.gates[pid]
+        if pid == COORDINATOR:
+            return gate.admit(key, data, self.coordinator.run)
+        msg = gate.admit(key, data, self.runs[pid])
+        if type(msg) is Start and self.runs[pid] is None:
+            # as the agent runtime joins: from now on only this run, and messages must fit its world
+            self.runs[pid] = msg.run
+            gate.dims = World.of(SimConfig.from_dict(msg.config))
+        return msg
 
     def post(self, sender: int, envelopes: list[Envelope]) -> None:
         """Queue what a brain sent."""
@@ -63,8 +96,14 @@ class Bus:
         self.post(COORDINATOR, first)
         seen, seen_n = None, -1
         waiting = {a for a in order if agents[a]._waiting}  # agents holding messages back
+        gated, gates, admit = self.wire, self.gates, self.admit
+        key, data = "", b""  # under wire: what the message in hand was published as
 
         def deliver(aid: int, msg) -> None:
+            if gated:  # the receiver gets what its own gate decodes and lets through
+                msg = admit(aid, key, data)
+                if msg is None:
+                    return
             brain = agents[aid]
             for env in brain.handle(msg):
                 queue.append((aid, env))
@@ -90,10 +129,15 @@ class Bus:
             counts[type(msg).__name__] += 1
             if self.observer is not None:
                 self.observer(msg)
-            if self.wire:
+            if gated:
                 data = encode(msg)
                 self.bytes += len(data)
-                msg = decode(data)
+                key = keys.outbox(WORLD, sender, dest)
+                own = gates.get(sender)
+                if own is not None:  # as a link puts it: counted, and remembered (its echo is no forgery)
+                    own.counters.sent += 1
+                    own.counters.bytes_sent += len(data)
+                    own.sent(data)
             if dest == ALL:
                 # once the shared view has this route the others need it only to resume (with
                 # 1 000 robots every route looped over all of them)
@@ -105,6 +149,11 @@ class Bus:
                             known = self.shared_view.trajectories.get(msg.agent)
                             if known is not None and known.version >= msg.version:
                                 rest = sorted(a for a in waiting if a > aid)  # in id order, as the rest
+                                if gated:  # over Zenoh every agent's gate still sees the route
+                                    resume = set(rest)
+                                    for other in order[bisect_right(order, aid):]:
+                                        if other != sender and other not in stopped and other not in resume:
+                                            admit(other, key, data)
                                 break
                 for aid in rest:
                     if aid != sender and aid not in stopped:
@@ -115,6 +164,10 @@ class Bus:
                 if not (overhears and sender != COORDINATOR):
                     continue
             if dest == COORDINATOR or sender != COORDINATOR:  # (overheard, the agents' own messages)
+                if gated:
+                    msg = admit(COORDINATOR, key, data)
+                    if msg is None:
+                        continue
                 tick = self.coordinator.tick
                 out = self.coordinator.handle(msg)
                 if tapped:

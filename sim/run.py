@@ -11,6 +11,7 @@ from karma_dmapf.engine.grid import grid_for
 from karma_dmapf.engine.reservations import TrajectoryView
 from karma_dmapf.engine.results import RunResult
 from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.protocol.messages import COORDINATOR
 from karma_dmapf.sim.bus import Bus
 
 
@@ -22,7 +23,8 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     ``on_message`` and every tick's event record through its ``on_record``. ``stops`` injects
     faults: ``{tick: [agent, ...]}`` stop for good just before that tick, as killed processes would.
     ``audit`` has the coordinator check every agent's word, as it does over processes; ``agent``
-    makes the agent brains (a test may hand in a liar).
+    makes the agent brains (a test may hand in a liar). ``wire`` sends every message through the
+    codec and each receiver's admission gate, as between processes (:class:`sim.bus.Bus`).
     """
     t0 = time.perf_counter()
     # Over a synchronous bus every agent would hold an identical cache of the committed
@@ -49,5 +51,10 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     for brain in agents.values():  # what the agents turned away, beside what the coordinator did
         for key, n in brain.refusals.counts.items():
             result.rejected[f"agent {brain.id}: {key}"] = n
+    # and what their gates did (wire only), under the names the processes' results give it
+    for pid, gate in bus.gates.items():
+        who = "coordinator" if pid == COORDINATOR else f"agent {pid}"
+        for key, n in gate.refusals.counts.items():
+            result.rejected[f"{who}: {key}"] = result.rejected.get(f"{who}: {key}", 0) + n
     result.departures["rejected messages"] = sum(result.rejected.values())
     return result
