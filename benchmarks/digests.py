@@ -21,9 +21,10 @@ import msgspec
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.sim.run import simulate
 
+# the paper's profile under every map row: what a row runs is what it names, whatever a map's profile says
 WAREHOUSE = dict(map="warehouse-10-20-10-2-1", lanes="one-way", planning_horizon=10, make_way=True,
-                 strict_swaps=True)
-KIVA = dict(map="kiva", make_way=True, strict_swaps=True)
+                 strict_swaps=True, profile="paper")
+KIVA = dict(map="kiva", make_way=True, strict_swaps=True, profile="paper")
 
 #: (name, settings, simulate's keywords, quick): every setting explicit, so that map profiles or
 #: new defaults cannot move a row

@@ -40,11 +40,11 @@ LANES = {"kiva": "two-way", "warehouse-10-20-10-2-1": "one-way"}
 #: warehouse, whose one-cell corridors a 50-step route holds for far longer than it needs them
 #: (every route must end on a cell nobody crosses for the rest of the horizon).
 HORIZONS = {"kiva": 50, "warehouse-10-20-10-2-1": 10}
-#: The right of way each map runs with by default (engine/right_of_way.py; 0: none): on the
+#: The right of way each map runs with by default (engine/traffic/right_of_way.py; 0: none): on the
 #: MovingAI warehouse 50, beside its shelf cap. Without the cap, at 1 000 robots, claims cost
 #: throughput and leave more robots stuck (README, "A right of way").
 RIGHT_OF_WAY = {"kiva": 0, "warehouse-10-20-10-2-1": 50}
-#: The cap on robots in the shelf area each map runs with by default (engine/shelf_cap.py; 0:
+#: The cap on robots in the shelf area each map runs with by default (engine/traffic/shelf_cap.py; 0:
 #: none): 400 on the MovingAI warehouse, where from 600 robots on the aisles otherwise fill until
 #: robots starve at the turns (README, "A cap on the shelf area"); Kiva's aisles are wider.
 SHELF_CAP = {"kiva": 0, "warehouse-10-20-10-2-1": 400}

@@ -10,10 +10,10 @@ import math
 import re
 import sys
 import typing
-from dataclasses import fields
 
 from karma_dmapf.cli.files import InputFileError, map_spec
-from karma_dmapf.engine.config import FIELD_HELP, SimConfig
+from karma_dmapf.engine import profiles
+from karma_dmapf.engine.config import FIELD_HELP, SETTINGS, SimConfig
 from karma_dmapf.protocol.keys import check_world
 
 
@@ -127,21 +127,22 @@ def _map_option(value: str) -> str:
 
 
 def add_config_arguments(parser, skip: tuple[str, ...] = ()) -> None:
-    """One command-line option per SimConfig field (``--planning-horizon`` for planning_horizon);
+    """One command-line option per setting of SimConfig (``--planning-horizon`` for planning_horizon);
     settings with a fixed set of values offer exactly those."""
     hints = typing.get_type_hints(SimConfig)
-    for f in fields(SimConfig):
-        if f.name in skip:
+    for name in SETTINGS:
+        if name in skip:
             continue
-        choices = typing.get_args(hints[f.name]) if typing.get_origin(hints[f.name]) is typing.Literal else None
-        parser.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_option_type(f.name), default=None,
-                            choices=choices, help=FIELD_HELP.get(f.name, f.name))
+        choices = typing.get_args(hints[name]) if typing.get_origin(hints[name]) is typing.Literal else None
+        if name == "profile":
+            choices = ("auto", *profiles.load())
+        parser.add_argument("--" + name.replace("_", "-"), dest=name, type=_option_type(name), default=None,
+                            choices=choices, help=FIELD_HELP[name])
 
 
 def config_from_args(args) -> SimConfig:
     """The SimConfig of the options that were given (others keep their defaults)."""
-    given = {f.name: getattr(args, f.name) for f in fields(SimConfig)
-             if getattr(args, f.name, None) is not None}
+    given = {name: getattr(args, name) for name in SETTINGS if getattr(args, name, None) is not None}
     return SimConfig(**given)
 
 

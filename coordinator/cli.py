@@ -31,7 +31,8 @@ def _sigterm_is_interrupt() -> None:
 
 def write_result(path: str, result, wire: dict | None = None) -> None:
     """The same JSON as ``karma-sim --json`` for one run (plus what crossed the wire)."""
-    row = {"config": result.config.to_dict(), **result.row(), "wall_seconds": result.wall_seconds,
+    row = {"config": result.config.to_dict(), **result.config.profile_row(), **result.row(),
+           "wall_seconds": result.wall_seconds,
            "messages": result.message_counts, "wire": wire or {}}
     summary = {result.config.policy: {k: summarize([result.metrics[k]]) for k in METRIC_KEYS}}
     with open(path, "w", encoding="utf-8") as fh:
@@ -110,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(exc))
     from karma_dmapf.coordinator.runtime import CoordinatorRuntime, DuplicateIdentity, StuckError
 
+    if config.profile_line():
+        print(config.profile_line(), flush=True)
     _sigterm_is_interrupt()
     try:
         rt = CoordinatorRuntime(config, args.world, zconf, args.run_id or uuid.uuid4().hex[:12],

@@ -1,72 +1,45 @@
-"""The one validated configuration of a run (POGEMA-style: validate once at the boundary)."""
+"""The one validated configuration of a run (POGEMA-style: validate once at the boundary).
+
+Each setting is declared once, as a field of :class:`SimConfig` made by :func:`setting`: its
+type (the annotation), default, one line of help, whether the paper has it, its range and
+whether a map's profile may set it. The command-line options (``cli/options.py``), the TOML
+readers (``sim/scenario.py``, ``experiments/spec.py``), the checks below and :meth:`SimConfig.to_dict`
+are derived from that declaration: a new setting is one entry here plus the code that uses it.
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+import typing
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal, get_args
 
+from karma_dmapf.engine import profiles
 from karma_dmapf.engine.karma import PAYMENTS, PaymentName
-from karma_dmapf.engine.lanes import LaneRule
 from karma_dmapf.engine.maps import BUILTIN, Map, resolve, square
 from karma_dmapf.engine.policies import POLICIES, PolicyName
 from karma_dmapf.engine.steps import STEP_ORDERS, StepOrderName
 from karma_dmapf.engine.streams import StreamMode
+from karma_dmapf.engine.traffic.lanes import LaneRule
 from karma_dmapf.engine.types import ACTION_MODELS
 
 Loop = Literal["benchmark", "delay"]
 TaskModel = Literal["delivery", "lifelong"]
 PlannerMode = Literal["auto", "exact", "fast"]
 ActionModel = Literal["rotate", "4-connected"]
+if tuple(ACTION_MODELS) != get_args(ActionModel):  # one list of names, checked where it is written
+    raise RuntimeError("ActionModel and engine.types.ACTION_MODELS must name the same models in the same order")
 
-#: One line of help per field; the CLI and the TOML reader use the same text.
-FIELD_HELP = {
-    "policy": "negotiation policy: " + ", ".join(POLICIES),
-    "grid": "base grid side B (the simulated grid is B + 2, border included); ignored with a map",
-    "map": "the floor: '' for the paper's square, a built-in map (" + ", ".join(BUILTIN) + ") or a map file",
-    "agents": "number of robots",
-    "ticks": "number of simulated steps T",
-    "seed": "run seed",
-    "tau": "Karma influence τ",
-    "initial_karma": "initial Karma balance",
-    "payment": "Karma payment rule: " + ", ".join(PAYMENTS) + " (peer: Eq. 6; society: all others pay the yielder)",
-    "min_balance": "lowest Karma balance a payment may leave",
-    "max_balance": "highest Karma balance a payment may reach (none: unbounded)",
-    "delta_threshold": "Karma decision threshold δ",
-    "loop": "benchmark (n initial tasks) or delay (no initial tasks)",
-    "step_order": "; ".join(f"{o.name} ({o.summary})" for o in STEP_ORDERS.values()),
-    "streams": "keyed (named streams, as real processes use) or reference (one generator, bit-exact)",
-    "planner": "A* tie-breaking: auto (exact with reference streams, fast otherwise), exact or fast",
-    "planning_horizon": "A* planning horizon (actions)",
-    "horizon_buffer": "extra reservation depth beyond the horizon",
-    "max_iterations": "A* pop limit per search",
-    "alpha": "weight of a task's waiting time in the assignment cost",
-    "stuck_after": "K: a robot with a goal that has come no closer to it for K ticks is reported stuck",
-    "tasks": "delivery (pickup and delivery tasks, Hungarian assignment: the paper's) or lifelong (lifelong MAPF: "
-             "every robot always has a goal, a new random station as soon as it reaches one; no assignment)",
-    "delay_credit": "κ: Karma a robot earns per tick of delay, credited when its task is delivered (0: the "
-                    "paper's Karma, which only payments move)",
-    "actions": "rotate (turn left, turn right, forward, wait: the paper's robots) or 4-connected (one cell up, "
-               "down, left or right, or wait, no rotation: MovingAI's and POGEMA's)",
-    "make_way": "true: idle robots make way for everyone (token passing too) and look for a parking cell "
-                "beyond ±2 when none is free nearer (a fix of starvation at high density; not the paper's)",
-    "lanes": "two-way (every move between free neighbours: the paper's) or one-way (every corridor one cell wide "
-             "is driven in one direction, neighbouring corridors alternating; not the paper's)",
-    "right_of_way": "R: a robot with a goal that stands still and has come no closer to it for R ticks claims the "
-                    "next free cells of its way, which nobody else may then plan into until it drives (0: never; "
-                    "a fix of starvation where a stream of robots never leaves a gap; not the paper's)",
-    "shelf_cap": "N: an idle robot outside the shelf area gets a task only while fewer than N robots are in it "
-                 "or bound for it (0: no cap; the robots above it wait outside; not the paper's)",
-    "strict_swaps": "true: an alternative bid against a planner's path never swaps with it, also where that path "
-                    "shares a cell with a third robot (the paper's swap test misses those, and a bidder can then "
-                    "offer the same conflicting route until the negotiation's round cap; not the paper's)",
-}
 
-#: Settings added after the paper's; each appears in :meth:`SimConfig.to_dict` only when it is
-#: not its default, so that the paper's configurations, their digests and caches stay as they were.
-_LATER = {"map": "", "stuck_after": 100, "make_way": False, "tasks": "delivery", "actions": "rotate",
-          "delay_credit": 0.0, "strict_swaps": False, "lanes": "two-way", "right_of_way": 0,
-          "shelf_cap": 0}
+def setting(default: Any, help: str, *, paper: bool = True, lo: float | None = None, hi: float | None = None,
+            what: str = "", profiled: bool = False) -> Any:
+    """One setting: its default, help, whether the paper has it (``paper=False``: a later one, left out
+    of :meth:`SimConfig.to_dict` at its default so the paper's configurations keep their digests),
+    the range ``[lo, hi]`` a number must lie in, the name of its choices in errors (``what``), and
+    whether a map's profile may set it (then the field holds None until the profile is applied)."""
+    meta = {"help": help, "paper": paper, "lo": lo, "hi": hi, "what": what, "profiled": profiled,
+            "default": default}
+    return field(default=None if profiled else default, metadata=meta)
 
 
 @dataclass(frozen=True)
@@ -110,35 +83,69 @@ class Layout:
 class SimConfig:
     """Everything that determines one run; equal configs give equal runs."""
 
-    policy: PolicyName = "karma"
-    grid: int = 10
-    map: str = ""
-    agents: int = 30
-    ticks: int = 100
-    seed: int = 41
-    tau: float = 0.15
-    initial_karma: float = 20
-    payment: PaymentName = "peer"
-    min_balance: float = 0
-    max_balance: float | None = None
-    delta_threshold: float = 0.0
-    loop: Loop = "benchmark"
-    step_order: StepOrderName = "v2"
-    streams: StreamMode = "keyed"
-    planner: PlannerMode = "auto"
-    planning_horizon: int = 50
-    horizon_buffer: int = 20
-    max_iterations: int = 100_000
-    alpha: float = 0.2
-    stuck_after: int = 100
-    make_way: bool = False
-    strict_swaps: bool = False
-    tasks: TaskModel = "delivery"
-    actions: ActionModel = "rotate"
-    lanes: LaneRule = "two-way"
-    delay_credit: float = 0.0
-    right_of_way: int = 0
-    shelf_cap: int = 0
+    policy: PolicyName = setting("karma", "negotiation policy: " + ", ".join(POLICIES), what="policy")
+    grid: int = setting(10, "base grid side B (the simulated grid is B + 2, border included); ignored with a map",
+                        lo=1, hi=200)
+    map: str = setting("", "the floor: '' for the paper's square, a built-in map (" + ", ".join(BUILTIN)
+                       + ") or a map file", paper=False)
+    agents: int = setting(30, "number of robots", lo=1)
+    ticks: int = setting(100, "number of simulated steps T", lo=0)
+    seed: int = setting(41, "run seed", lo=0)
+    tau: float = setting(0.15, "Karma influence τ", lo=0)
+    initial_karma: float = setting(20, "initial Karma balance")
+    payment: PaymentName = setting("peer", "Karma payment rule: " + ", ".join(PAYMENTS)
+                                   + " (peer: Eq. 6; society: all others pay the yielder)", what="payment rule")
+    min_balance: float = setting(0, "lowest Karma balance a payment may leave")
+    max_balance: float | None = setting(None, "highest Karma balance a payment may reach (none: unbounded)")
+    delta_threshold: float = setting(0.0, "Karma decision threshold δ")
+    loop: Loop = setting("benchmark", "benchmark (n initial tasks) or delay (no initial tasks)", what="loop")
+    step_order: StepOrderName = setting("v2", "; ".join(f"{o.name} ({o.summary})" for o in STEP_ORDERS.values()),
+                                        what="step order")
+    streams: StreamMode = setting("keyed", "keyed (named streams, as real processes use) or reference (one "
+                                  "generator, bit-exact)", what="stream mode")
+    planner: PlannerMode = setting("auto", "A* tie-breaking: auto (exact with reference streams, fast otherwise), "
+                                   "exact or fast", what="planner")
+    planning_horizon: int = setting(50, "A* planning horizon (actions)", lo=1, hi=1000, profiled=True)
+    horizon_buffer: int = setting(20, "extra reservation depth beyond the horizon", lo=0, hi=1000)
+    max_iterations: int = setting(100_000, "A* pop limit per search", lo=1)
+    alpha: float = setting(0.2, "weight of a task's waiting time in the assignment cost", lo=0, hi=1)
+    stuck_after: int = setting(100, "K: a robot with a goal that has come no closer to it for K ticks is reported "
+                               "stuck", paper=False, lo=1, hi=1_000_000)
+    make_way: bool = setting(False, "true: idle robots make way for everyone (token passing too) and look for a "
+                             "parking cell beyond ±2 when none is free nearer (a fix of starvation at high "
+                             "density; not the paper's)", paper=False, profiled=True)
+    strict_swaps: bool = setting(False, "true: an alternative bid against a planner's path never swaps with it, "
+                                 "also where that path shares a cell with a third robot (the paper's swap test "
+                                 "misses those, and a bidder can then offer the same conflicting route until the "
+                                 "negotiation's round cap; not the paper's)", paper=False, profiled=True)
+    tasks: TaskModel = setting("delivery", "delivery (pickup and delivery tasks, Hungarian assignment: the "
+                               "paper's) or lifelong (lifelong MAPF: every robot always has a goal, a new random "
+                               "station as soon as it reaches one; no assignment)", paper=False, what="task model")
+    actions: ActionModel = setting("rotate", "rotate (turn left, turn right, forward, wait: the paper's robots) or "
+                                   "4-connected (one cell up, down, left or right, or wait, no rotation: "
+                                   "MovingAI's and POGEMA's)", paper=False, what="action model")
+    lanes: LaneRule = setting("two-way", "two-way (every move between free neighbours: the paper's) or one-way "
+                              "(every corridor one cell wide is driven in one direction, neighbouring corridors "
+                              "alternating; not the paper's)", paper=False, what="lane rule", profiled=True)
+    delay_credit: float = setting(0.0, "κ: Karma a robot earns per tick of delay, credited when its task is "
+                                  "delivered (0: the paper's Karma, which only payments move)", paper=False,
+                                  lo=0, hi=1000)
+    right_of_way: int = setting(0, "R: a robot with a goal that stands still and has come no closer to it for R "
+                                "ticks claims the next free cells of its way, which nobody else may then plan "
+                                "into until it drives (0: never; a fix of starvation where a stream of robots "
+                                "never leaves a gap; not the paper's)", paper=False, lo=0, hi=1_000_000,
+                                profiled=True)
+    shelf_cap: int = setting(0, "N: an idle robot outside the shelf area gets a task only while fewer than N robots "
+                             "are in it or bound for it (0: no cap; the robots above it wait outside; not the "
+                             "paper's)", paper=False, lo=0, hi=1_000_000, profiled=True)
+    profile: str = setting("auto", "the settings that come with the floor (maps/profiles.toml): auto (the map's "
+                           "own: paper on the square, a built-in map's, warehouse on a map with shelves, open "
+                           "without), or a profile's name; a setting given explicitly always wins", paper=False,
+                           what="profile")
+    #: The settings the profile gave, as (name, value): what a run reports as coming from its map.
+    #: Not a setting (never compared, never in :meth:`to_dict`); ``dataclasses.replace`` carries it,
+    #: so that a value the profile gave is given again by the new configuration's profile.
+    from_profile: tuple[tuple[str, Any], ...] = field(default=(), compare=False, repr=False)
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -146,58 +153,56 @@ class SimConfig:
                 raise ValueError(msg)
 
         for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name in ("grid", "agents", "ticks", "seed", "planning_horizon", "horizon_buffer",
-                          "max_iterations", "stuck_after", "right_of_way", "shelf_cap"):
-                need(isinstance(v, int) and not isinstance(v, bool),
-                     f"{f.name} must be an integer, got {v!r}")
-            elif f.name in ("tau", "initial_karma", "min_balance", "delta_threshold", "alpha", "delay_credit"):
-                need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
-                     f"{f.name} must be a finite number, got {v!r}")
-        need(self.policy in POLICIES, f"unknown policy {self.policy!r} (choose {', '.join(POLICIES)})")
-        need(1 <= self.grid <= 200, f"grid must be between 1 and 200, got {self.grid}")
+            if f.name not in SETTINGS or f.name in PROFILED:
+                continue
+            check_setting(f.name, getattr(self, f.name))
         need(isinstance(self.map, str), f"map must be a map name or a map's text, got {self.map!r}")
-        need(self.agents >= 1, f"agents must be at least 1, got {self.agents}")
         floor = self.world_map  # raises MapError (a ValueError) naming what is wrong
+        self._apply_profile()
         need(self.agents <= floor.free,
              f"{self.agents} agents do not fit on the {floor.free} free cells of {floor.name}")
-        need(self.ticks >= 0, f"ticks must not be negative, got {self.ticks}")
-        need(self.seed >= 0, f"seed must not be negative, got {self.seed}")
-        need(self.tau >= 0, f"tau must not be negative, got {self.tau}")
-        need(0 <= self.delay_credit <= 1000, f"delay_credit must lie in [0, 1000], got {self.delay_credit}")
-        need(self.payment in PAYMENTS, f"unknown payment rule {self.payment!r} (choose {', '.join(PAYMENTS)})")
         need(self.max_balance is None or (isinstance(self.max_balance, (int, float))
-                                          and not isinstance(self.max_balance, bool)),
+                                          and not isinstance(self.max_balance, bool)
+                                          and not math.isnan(self.max_balance)),
              f"max_balance must be a number or none, got {self.max_balance!r}")
         need(self.max_balance is None or self.max_balance >= self.min_balance,
              "max_balance must not be below min_balance")
         need(self.min_balance <= self.initial_karma and
              (self.max_balance is None or self.initial_karma <= self.max_balance),
              "initial_karma must lie within [min_balance, max_balance]")
-        for name, kind, what in (("loop", Loop, "loop"), ("tasks", TaskModel, "task model"),
-                                 ("lanes", LaneRule, "lane rule"),
-                                 ("step_order", StepOrderName, "step order"),
-                                 ("streams", StreamMode, "stream mode"), ("planner", PlannerMode, "planner")):
-            choices = get_args(kind)
-            need(getattr(self, name) in choices,
-                 f"unknown {what} {getattr(self, name)!r} (choose {', '.join(choices[:-1])} or {choices[-1]})")
-        need(1 <= self.planning_horizon <= 1000, "planning_horizon must be between 1 and 1000")
-        need(0 <= self.horizon_buffer <= 1000, "horizon_buffer must be between 0 and 1000")
-        need(self.max_iterations >= 1, "max_iterations must be at least 1")
-        need(0 <= self.alpha <= 1, f"alpha must lie in [0, 1], got {self.alpha}")
         need(self.tasks == "delivery" or self.streams == "keyed",
              "lifelong tasks need keyed streams (reference streams reproduce the paper's pickup-and-delivery runs)")
-        need(self.actions in ACTION_MODELS,
-             f"unknown action model {self.actions!r} (choose {' or '.join(ACTION_MODELS)})")
         need(self.actions == "rotate" or not self.exact_planner,
              "4-connected moves need the fast planner (the exact planner and reference streams reproduce the "
              "paper's rotating robots)")
-        need(isinstance(self.make_way, bool), f"make_way must be true or false, got {self.make_way!r}")
-        need(isinstance(self.strict_swaps, bool), f"strict_swaps must be true or false, got {self.strict_swaps!r}")
-        need(0 <= self.right_of_way <= 1_000_000,
-             f"right_of_way must be between 0 and 1000000, got {self.right_of_way}")
-        need(0 <= self.shelf_cap <= 1_000_000, f"shelf_cap must be between 0 and 1000000, got {self.shelf_cap}")
-        need(1 <= self.stuck_after <= 1_000_000, f"stuck_after must be between 1 and 1000000, got {self.stuck_after}")
+
+    def _apply_profile(self) -> None:
+        """Fill the profiled settings left unset (or set by an earlier profile) from the floor's profile."""
+        known = profiles.load()
+        if not isinstance(self.profile, str) or (self.profile != "auto" and self.profile not in known):
+            raise ValueError(f"unknown profile {self.profile!r} (choose auto or {', '.join(known)})")
+        given = self._profile_values()
+        earlier = dict(self.from_profile)
+        applied = []
+        for name in PROFILED:
+            value = getattr(self, name)
+            if value is None or (name in earlier and earlier[name] == value):
+                value = given.get(name, _DEFAULTS[name])
+                object.__setattr__(self, name, value)
+                if name in given:
+                    applied.append((name, value))
+            check_setting(name, value)
+        object.__setattr__(self, "from_profile", tuple(applied))
+
+    def _profile_values(self) -> typing.Mapping[str, Any]:
+        return profiles.load()[self.profile_name]
+
+    @property
+    def profile_name(self) -> str:
+        """The profile the run uses (``auto`` resolved to the floor's own)."""
+        if self.profile != "auto":
+            return self.profile
+        return profiles.profile_for(self.map, resolve(self.map)) if self.map else profiles.PAPER
 
     @property
     def size(self) -> int:
@@ -229,19 +234,89 @@ class SimConfig:
         """Whether A* reproduces the reference code's heap order (slower)."""
         return self.planner == "exact" or (self.planner == "auto" and self.streams == "reference")
 
+    def profile_line(self) -> str:
+        """One line saying which settings came from the floor's profile (empty when none did)."""
+        if not self.from_profile:
+            return "" if self.profile == "auto" else f"settings from profile {self.profile}: none"
+        shown = " ".join(f"{k}={_show(v)}" for k, v in self.from_profile)
+        return f"settings from profile {self.profile_name}: {shown}"
+
+    def profile_row(self) -> dict[str, Any]:
+        """What a result file says of the profile: its name and the settings it gave."""
+        return {"profile": self.profile_name, "from_profile": dict(self.from_profile)}
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain mapping of every field (a later setting only when it is not its default)."""
+        """Plain mapping of every setting that :meth:`from_dict` needs to give this config back: a later
+        setting is left out at its paper default unless the profile would give it another value."""
         d = asdict(self)
-        for k, default in _LATER.items():
-            if d[k] == default:
-                del d[k]
+        del d["from_profile"]
+        given = self._profile_values()
+        for name, meta in _META.items():
+            if not meta["paper"] and d[name] == meta["default"] and given.get(name, meta["default"]) == d[name]:
+                del d[name]
         return d
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SimConfig:
         """Validated config from a mapping; unknown keys are an error."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(set(data) - set(SETTINGS))
         if unknown:
-            raise ValueError(f"unknown setting(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+            raise ValueError(f"unknown setting(s): {', '.join(unknown)} (known: {', '.join(sorted(SETTINGS))})")
         return cls(**data)
+
+
+def _show(value: Any) -> str:
+    """A value as a user writes it: true/false, 1000000 (not 1e+06)."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
+
+
+def check_setting(name: str, v: Any) -> None:
+    """Raise ValueError unless ``v`` fits the setting's declared type, choices and range."""
+    hint, meta = _hints()[name], _META[name]
+    if typing.get_origin(hint) is Literal:
+        choices = get_args(hint)
+        if v not in choices:
+            listed = f"{', '.join(choices[:-1])} or {choices[-1]}" if len(choices) > 1 else choices[0]
+            raise ValueError(f"unknown {meta['what'] or name} {v!r} (choose {listed})")
+        return
+    if hint is bool:
+        if not isinstance(v, bool):
+            raise ValueError(f"{name} must be true or false, got {v!r}")
+        return
+    if hint is int:
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise ValueError(f"{name} must be an integer, got {v!r}")
+    elif hint is float:
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise ValueError(f"{name} must be a finite number, got {v!r}")
+    else:
+        return
+    lo, hi = meta["lo"], meta["hi"]
+    if lo is not None and hi is not None and not lo <= v <= hi:
+        raise ValueError(f"{name} must be between {_show(lo)} and {_show(hi)}, got {v}")
+    if lo is not None and hi is None and v < lo:
+        raise ValueError(f"{name} must not be negative, got {v}" if lo == 0 else
+                         f"{name} must be at least {_show(lo)}, got {v}")
+
+
+_HINTS: dict[str, Any] = {}
+
+
+def _hints() -> dict[str, Any]:
+    if not _HINTS:
+        _HINTS.update(typing.get_type_hints(SimConfig))
+    return _HINTS
+
+
+#: The settings, in declaration order (every field but :attr:`SimConfig.from_profile`).
+SETTINGS: tuple[str, ...] = tuple(f.name for f in fields(SimConfig) if f.metadata)
+_META = {f.name: f.metadata for f in fields(SimConfig) if f.metadata}
+_DEFAULTS = {name: meta["default"] for name, meta in _META.items()}
+#: The settings a map's profile may set, in declaration order.
+PROFILED: tuple[str, ...] = tuple(name for name, meta in _META.items() if meta["profiled"])
+#: One line of help per setting; the CLI and the TOML reader use the same text.
+FIELD_HELP = {name: meta["help"] for name, meta in _META.items()}

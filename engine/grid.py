@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from karma_dmapf.engine.lanes import LANES, forbidden_moves, junctions, lane_cells
 from karma_dmapf.engine.maps import Map, square
+from karma_dmapf.engine.traffic.lanes import LANES, forbidden_moves, junctions, lane_cells
 from karma_dmapf.engine.types import ACTION_CODES, ACTION_MODELS, DIRS, Action, turned
 
 #: Entries per state in :attr:`Grid.succ`: one per action code of every model, so that a route's
@@ -20,7 +20,7 @@ STRIDE = len(Action)
 
 class Grid:
     """A W×H floor and how robots move on it (an action model of :data:`ACTION_MODELS`, a lane
-    rule of :mod:`engine.lanes`); cells are ``x * H + y``, states ``cell * 4 + heading``;
+    rule of :mod:`engine.traffic.lanes`); cells are ``x * H + y``, states ``cell * 4 + heading``;
     obstacles are never entered."""
 
     __slots__ = ("map", "actions", "codes", "four", "key", "width", "height", "size", "cells", "xs",
@@ -60,7 +60,7 @@ class Grid:
         # the cell a move along h comes from to end on c (-1: none), which on one-way lanes is
         # not the cell a move back would reach.
         blocked = floor.blocked
-        #: the moves the lane rule forbids (codes cell * 4 + direction; :mod:`engine.lanes`)
+        #: the moves the lane rule forbids (codes cell * 4 + direction; :mod:`engine.traffic.lanes`)
         self.against = against = forbidden_moves(floor, lanes)
         #: the corridor cells driven one way (robots queue there; see engine.planning)
         self.lane_cells = lane_cells(floor, against)

@@ -123,7 +123,7 @@ def _stations(cells: dict[int, str], free: list[int], width: int, height: int, r
     else:
         walls = _outer_wall(cells, width, height)
         shelf = {c for c, k in cells.items() if k == "blocked" and c not in walls}
-        pickups = sorted(c for c in free if any(n in shelf for n in _around(c, width, height)))
+        pickups = sorted(c for c in free if any(n in shelf for n in around(c, width, height)))
         if not pickups:
             raise MapError(f"{name}: no free cell lies beside a shelf, so there is nowhere to pick up or deliver")
         homes = []
@@ -189,7 +189,8 @@ def _rows(rows: list[str], width: int, height: int, name: str, first_line: int) 
     return rows
 
 
-def _around(c: int, width: int, height: int):
+def around(c: int, width: int, height: int):
+    """The four neighbours of a cell that lie on the map."""
     x, y = divmod(c, height)
     if x > 0:
         yield c - height
@@ -205,56 +206,21 @@ def _component(start: int, free: set[int], width: int, height: int) -> set[int]:
     seen, queue = {start}, deque([start])
     while queue:
         c = queue.popleft()
-        for n in _around(c, width, height):
+        for n in around(c, width, height):
             if n in free and n not in seen:
                 seen.add(n)
                 queue.append(n)
     return seen
 
 
-def _on_edge(c: int, width: int, height: int) -> bool:
+def on_outer_edge(c: int, width: int, height: int) -> bool:
     """Whether a cell lies on the map's outermost rows and columns."""
     return c // height in (0, width - 1) or c % height in (0, height - 1)
 
 
 def _outer_wall(cells: dict[int, str], width: int, height: int) -> set[int]:
     """Obstacles on the map's outermost rows and columns: the outer wall, not a shelf."""
-    return {c for c, k in cells.items() if k == "blocked" and _on_edge(c, width, height)}
-
-
-@lru_cache(maxsize=16)
-def shelf_area(floor: Map) -> frozenset[int]:
-    """The free cells with a shelf (an obstacle off the outer wall) among their eight neighbours:
-    the aisles, their crossings and the cells in front of the shelf blocks' ends (empty on the
-    paper's square). See :mod:`engine.shelf_cap`."""
-    w, h, blocked = floor.width, floor.height, floor.blocked
-    out = set()
-    for c in blocked:
-        if _on_edge(c, w, h):
-            continue
-        x, y = divmod(c, h)
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                n = (x + dx) * h + y + dy
-                if 0 <= x + dx < w and 0 <= y + dy < h and n not in blocked:
-                    out.add(n)
-    return frozenset(out)
-
-
-@lru_cache(maxsize=16)
-def steps_to_shelf_area(floor: Map) -> dict[int, int]:
-    """Each free cell's distance (moves between free neighbours) to the nearest cell of the shelf area."""
-    w, h, blocked = floor.width, floor.height, floor.blocked
-    area = shelf_area(floor)
-    dist = dict.fromkeys(area, 0)
-    queue = deque(area)
-    while queue:
-        c = queue.popleft()
-        for n in _around(c, w, h):
-            if n not in blocked and n not in dist:
-                dist[n] = dist[c] + 1
-                queue.append(n)
-    return dist
+    return {c for c, k in cells.items() if k == "blocked" and on_outer_edge(c, width, height)}
 
 
 @lru_cache(maxsize=16)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from karma_dmapf.engine.astar import distances_to_goal, min_time, search_exact, search_fast
 from karma_dmapf.engine.grid import STRIDE, Grid
 from karma_dmapf.engine.reservations import Table, TrajectoryView
+from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.types import INF, Action
 
 #: Searches a wider parking ring may cost before the next one is tried.
@@ -60,16 +61,17 @@ class Planner:
     """A robot's own A* with its call counter (the paper's "A* calls")."""
 
     def __init__(self, grid: Grid, horizon: int, max_iterations: int, exact: bool,
-                 wide_parking: bool = False, strict_swaps: bool = False) -> None:
+                 traffic: Traffic | None = None) -> None:
+        traffic = traffic or Traffic(grid.lanes)  # none given: the paper's rules on the grid's lanes
+        if traffic.lanes != grid.lanes:
+            raise ValueError(f"the traffic rules drive {traffic.lanes} lanes, the grid is built {grid.lanes}")
         self.grid = grid
         # a path avoided in a table written into free cells only also bans the swaps with it
         # that the swap rule misses there (see Table.forbid_swaps; the paper's leaves them open)
-        self.strict_swaps = strict_swaps
-        # parking ranges tried in turn: the paper's ±2, and with make_way wider rings after it
-        self.reaches = (2, 4, 8) if wide_parking else (2,)
-        # with make_way, a robot that finds no route to a goal beyond half the horizon tries the
-        # cell half-way along before it steps aside (see token_passing)
-        self.partway = wide_parking
+        self.strict_swaps = traffic.strict_swaps
+        self.reaches = traffic.parking_reaches
+        self.partway = traffic.tries_partway  # see token_passing
+        self.waits_in_lane = traffic.waits_in_lane  # see may_wait
         self.horizon = horizon
         self.max_iterations = max_iterations
         self.search = search_exact if exact else search_fast
@@ -268,12 +270,12 @@ class Planner:
         full floor the step aside that ends the wait is what carries a turning robot past its
         turn, again and again (255 of the 257 such misses of the robots stuck at the end of one
         run); waiting longer, without bound or only for such robots, blocked the aisle behind
-        them and left more stuck (README, "Known limits").
+        them and left more stuck (docs/warehouse.md has the figures).
 
-        A robot with the right of way (``claimant``, :mod:`engine.right_of_way`) waits a horizon
+        A robot with the right of way (``claimant``, :mod:`engine.traffic.right_of_way`) waits a horizon
         longer: its claim clears the way within one, and stepping aside would give it up."""
         bound = self.horizon // 2 + (self.horizon if claimant else 0)
-        return (self.partway and self.grid.lanes == "one-way" and self.waited < bound
+        return (self.waits_in_lane and self.waited < bound
                 and self._free_to_rest(table.occ, cell))
 
     def _free_to_rest(self, occ, cell: int) -> bool:

@@ -14,11 +14,7 @@ from contextlib import contextmanager
 from functools import lru_cache
 
 from karma_dmapf.engine.grid import Grid
-
-#: Claims of the right of way (:meth:`TrajectoryView.set_claims`) stand in the tables under the
-#: claimant's id plus this: above every agent id, so that every check for a free entry sees
-#: them, and told apart from agents wherever a conflict is looked for.
-CLAIM = 1 << 24
+from karma_dmapf.engine.traffic.claims import ClaimOverlay
 
 
 def filled(value: int, k: int) -> array:
@@ -225,11 +221,9 @@ class TrajectoryView:
         self._versions_stale: set[int] = set()
         # Agents that stopped for good (a crash, a lost link): cells they block forever.
         self.ghosts: dict[int, tuple[int, ...]] = {}
-        # The right of way of this tick (set_claims): claimant -> cells, and cell -> claim id.
-        # Every entry of a claimed cell that no committed route holds shows the claim.
-        self.claims: dict[int, tuple[int, ...]] = {}
-        self._claim_at: dict[int, int] = {}
-        self._claim_runs: dict[int, array] = {}  # claimant -> its id through the depth
+        # The right of way of this tick (set_claims): every entry of a claimed cell that no
+        # committed route holds shows the claim. The overlay is consulted where the table changes.
+        self.overlay = ClaimOverlay(grid.cells, depth)
         self.claims_from: object = None  # what the claims were read from (the reader's to use)
         self._scratch: Table | None = None  # an empty table to lend (:meth:`of_agents`)
 
@@ -259,50 +253,23 @@ class TrajectoryView:
         for aid, cells in self.ghosts.items():
             for c in cells:
                 self._add(aid, (c,))
-        self._fill_claims(self._claimed_indices())
+        self.overlay.fill(self.overlay.indices(), self.occ, self.masks)
+
+    @property
+    def claims(self) -> dict[int, tuple[int, ...]]:
+        """This tick's right of way: claimant -> cells (read only)."""
+        return self.overlay.claims
 
     def set_claims(self, claims: dict[int, tuple[int, ...]]) -> None:
-        """This tick's right of way (:mod:`engine.right_of_way`): no route but the claimant's
-        may enter a claimed cell where no committed route holds it already. Claims give way to
-        every committed route (a route written over one takes the entry), and take back what a
-        route gives up."""
-        if claims == self.claims:
-            return  # every agent of the simulator's shared view sets the same claims
-        self._unclaim(self.occ, self.masks, tuple(self.claims))
-        self.claims = dict(claims)
-        self._claim_at = {c: CLAIM + a for a, cells in self.claims.items() for c in cells}
-        self._claim_runs = {a: filled(CLAIM + a, self.depth + 1) for a in self.claims}
-        self._fill_claims(self._claimed_indices())
-        self.stamp += 1
-
-    def _claimed_indices(self):
-        """Every entry of every claimed cell."""
-        n = self.grid.cells
-        return (c + t * n for c in self._claim_at for t in range(self.depth + 1))
-
-    def _fill_claims(self, indices, occ: array | None = None, masks: list[int] | None = None,
-                     skip: tuple[int, ...] = ()) -> None:
-        """Write the claims (but those of ``skip``) into the free entries among ``indices`` (of
-        this view's table, or of ``occ`` and ``masks``)."""
-        at = self._claim_at
-        if not at:
-            return
-        if occ is None:
-            occ, masks = self.occ, self.masks
-        n = self.grid.cells
-        for i in indices:
-            cid = at.get(i % n)
-            if cid is not None and occ[i] == -1 and cid - CLAIM not in skip:
-                occ[i] = cid
-                masks[i // n] |= 1 << (i % n)
+        """This tick's right of way (:mod:`engine.traffic.right_of_way`): no route but the claimant's
+        may enter a claimed cell where no committed route holds it already (:mod:`engine.traffic.claims`)."""
+        if self.overlay.set(claims, self.occ, self.masks):
+            self.stamp += 1
 
     def _yield_claims(self, cells) -> None:
         """Free the claimed entries a path is about to take (it writes them next)."""
-        if self._claim_at:
-            occ = self.occ
-            for i in self._indices(cells):
-                if occ[i] >= CLAIM:
-                    occ[i] = -1
+        if self.overlay.at:
+            self.overlay.give_way(self._indices(cells), self.occ)
 
     def make_ghost(self, aid: int, cells) -> None:
         """An agent that stopped: it leaves the list of agents and its cells stay blocked."""
@@ -322,8 +289,8 @@ class TrajectoryView:
             return
         if len(traj.actions) > self.depth:
             raise ValueError(f"trajectory of agent {traj.agent} is longer than the table depth {self.depth}")
-        if traj.agent in self.claims and any(traj.actions):
-            self._drop_claim(traj.agent)  # the claimant is on its way: its route holds what it needs
+        if traj.agent in self.overlay.claims and any(traj.actions):
+            self.overlay.drop(traj.agent, self.occ, self.masks)  # the claimant is on its way
         if old is not None:
             self._remove(old.agent, old.cells_from(self.tick))
         else:
@@ -345,13 +312,6 @@ class TrajectoryView:
         self.ids.remove(aid)
         self._versions_stale.add(aid)
         self.stamp += 1
-
-    def _drop_claim(self, aid: int) -> None:
-        """Take one claimant's claim out for the rest of the tick."""
-        self._unclaim(self.occ, self.masks, (aid,))
-        for c in self.claims.pop(aid):
-            del self._claim_at[c]
-        del self._claim_runs[aid]
 
     def _indices(self, cells) -> list[int]:
         n, depth = self.grid.cells, self.depth
@@ -394,8 +354,8 @@ class TrajectoryView:
             _clear_path(self.occ, self.masks, self.grid.cells, self.depth, cells, aid)
         else:
             self._erase(self.occ, self.masks, aid, cells, (aid,), keep_overlap=False)
-        if self._claim_at:
-            self._fill_claims(self._indices(cells))
+        if self.overlay.at:
+            self.overlay.fill(self._indices(cells), self.occ, self.masks)
 
     def _erase(self, occ: array, masks: list[int], aid: int, cells, excluded: tuple[int, ...],
                keep_overlap: bool) -> None:
@@ -483,28 +443,13 @@ class TrajectoryView:
                 _clear_path(occ, masks, n, depth, cells, aid)
                 continue
             self._erase(occ, masks, aid, cells, excluded, keep_overlap=True)
-        self._unclaim(occ, masks, excluded)
-        for aid in excluded:
-            if aid in self.trajectories:
-                self._fill_claims(self._indices(self.cells_now(aid)), occ, masks, excluded)
+        overlay = self.overlay
+        overlay.lift(occ, masks, excluded)
+        if overlay.at:
+            for aid in excluded:
+                if aid in self.trajectories:
+                    overlay.fill(self._indices(self.cells_now(aid)), occ, masks, excluded)
         return Table(occ, masks, n)
-
-    def _unclaim(self, occ: array, masks: list[int], excluded: tuple[int, ...]) -> list[int]:
-        """Take the claims of ``excluded`` agents out of a table (a claimant's own claim is no
-        obstacle to it); the entries freed."""
-        freed = []
-        if not self.claims:
-            return freed
-        n = self.grid.cells
-        for aid in excluded:
-            for c in self.claims.get(aid, ()):
-                bit = ~(1 << c)
-                for t in range(self.depth + 1):
-                    if occ[t * n + c] == CLAIM + aid:
-                        occ[t * n + c] = -1
-                        masks[t] &= bit
-                        freed.append(t * n + c)
-        return freed
 
     @contextmanager
     def excluding(self, excluded: tuple[int, ...]):
@@ -521,10 +466,11 @@ class TrajectoryView:
         saved = masks.copy()
         for aid, cells in gone:
             _clear_path(occ, masks, n, depth, cells, aid)
-        unclaimed = self._unclaim(occ, masks, excluded)
-        if self._claim_at:  # the entries the excluded held are free: claimed, where claimed
+        overlay = self.overlay
+        unclaimed = overlay.lift(occ, masks, excluded)
+        if overlay.at:  # the entries the excluded held are free: claimed, where claimed
             for _, cells in gone:
-                self._fill_claims(self._indices(cells), skip=excluded)
+                overlay.fill(self._indices(cells), occ, masks, skip=excluded)
         table = Table(occ, masks, n)
         table.log = []
         try:
@@ -536,8 +482,7 @@ class TrajectoryView:
                 _unwrite(occ, n, depth, cells, aid)
             for aid, cells in gone:
                 _put_back(occ, n, depth, cells, aid)
-            for i in unclaimed:
-                occ[i] = self._claim_at[i % n]
+            overlay.restore(unclaimed, occ)
             masks[:] = saved
 
     @contextmanager
@@ -553,11 +498,7 @@ class TrajectoryView:
             n, depth, occ = self.grid.cells, self.depth, table.occ
             for cells, aid in table.log:
                 _unwrite(occ, n, depth, cells, aid)
-            free = _free_run(depth + 1)
-            for aid, cells in self.claims.items():
-                if aid != me:
-                    for c in cells:
-                        occ[c::n] = free
+            self.overlay.erase_whole(occ, me, _free_run(depth + 1))
             table.masks[:] = [0] * len(table.masks)
             table.log = table.bans = None
             self._scratch = table
@@ -571,17 +512,7 @@ class TrajectoryView:
         for aid, cells in self.ghosts.items():  # a stopped robot is an obstacle for every plan
             for c in cells:
                 table.write_path((c,), aid, only_free=False)
-        if self.claims:  # and so is a claim, but to its claimant (written whole: a tick's claims are many)
-            occ, n, bits = table.occ, self.grid.cells, 0
-            for aid, cells in self.claims.items():
-                if aid != me:
-                    run = self._claim_runs[aid]
-                    for c in cells:
-                        occ[c::n] = run
-                        bits |= 1 << c
-            masks = table.masks
-            for t in range(len(masks)):
-                masks[t] |= bits
+        self.overlay.write_whole(table.occ, table.masks, me)  # and so is a claim, but to its claimant
         for aid in agents:
             table.write_path(self.cells_now(aid), aid, only_free=False)
         return table
@@ -629,6 +560,4 @@ class TrajectoryView:
                         found.add(k)
         found.discard(me)
         found.difference_update(self.ghosts)
-        if self.claims:
-            return sorted(a for a in found if a < CLAIM)
-        return sorted(found)
+        return self.overlay.agents_only(found)

@@ -42,7 +42,7 @@ def spawn_agents(grid: Grid, n: int, rng: np.random.Generator, cap: int = 0,
                  area: frozenset[int] = frozenset()) -> list[tuple[int, int]]:
     """(cell, heading) of n agents: a free cell, then a heading, one agent after the other; on a
     map with enough home cells, a home cell. With a cap on the robots in an ``area`` (the shelf
-    area, :mod:`engine.shelf_cap`), once ``cap`` robots stand in it the rest spawn outside it if
+    area, :mod:`engine.traffic.shelf_cap`), once ``cap`` robots stand in it the rest spawn outside it if
     they all fit there (else anywhere, as without a cap): a floor starts within its cap."""
     homes = grid.map.homes
     free = list(homes) if homes and n <= len(homes) else list(grid.spawn_cells)

@@ -22,18 +22,18 @@ import itertools
 import json
 import os
 import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from karma_dmapf.cli.files import InputFileError, map_spec, read_text
-from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.config import SETTINGS, SimConfig
 from karma_dmapf.engine.policies import POLICIES
 from karma_dmapf.sim.scenario import ScenarioError, parse_policies, parse_seeds
 
 KINDS = ("efficiency", "distribution", "tau", "fairness", "throughput")
 KARMA_FIELDS = ("tau", "initial_karma", "payment", "min_balance", "max_balance", "delta_threshold", "delay_credit")
-_CONFIG_FIELDS = {f.name for f in fields(SimConfig)} - {"policy", "seed"}
+_CONFIG_FIELDS = set(SETTINGS) - {"policy", "seed"}
 
 
 class ExperimentError(ValueError):

@@ -19,7 +19,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from karma_dmapf.engine.config import SimConfig
-from karma_dmapf.engine.right_of_way import REACH
+from karma_dmapf.engine.traffic.right_of_way import REACH
 from karma_dmapf.engine.types import ACTION_CODES
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.messages import ALL, COORDINATOR

@@ -58,7 +58,7 @@ class Start(Message, tag=True):
 
 
 class Claim(msgspec.Struct, frozen=True, array_like=True):
-    """A robot's right of way for one tick (:mod:`engine.right_of_way`): cells nobody else may
+    """A robot's right of way for one tick (:mod:`engine.traffic.right_of_way`): cells nobody else may
     plan into where no committed route holds them."""
 
     agent: int

@@ -7,10 +7,9 @@ import json
 import math
 import sys
 import time
-from dataclasses import fields
 
 from karma_dmapf.cli.options import OneLineParser, add_config_arguments, add_viewer_arguments, positive_int
-from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.config import SETTINGS, SimConfig
 from karma_dmapf.engine.policies import POLICIES
 from karma_dmapf.protocol.codec import record_line
 from karma_dmapf.sim.batch import expand, run_many, summary_by_policy
@@ -124,8 +123,7 @@ def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int]
                for k in ("grid", "agents", "ticks", "policies", "seeds")):
             data = {}  # an explicit experiment starts from the model's defaults
             policies, seeds = ["karma"], [41]
-    overrides = {f.name: getattr(args, f.name) for f in fields(SimConfig)
-                 if hasattr(args, f.name) and getattr(args, f.name) is not None}
+    overrides = {name: getattr(args, name) for name in SETTINGS if getattr(args, name, None) is not None}
     data.update(overrides)
     if args.policies is not None:
         policies = parse_policies(args.policies)
@@ -190,7 +188,8 @@ def _writable(parser, path: str | None, mode: str = "a"):
 
 def write_json(path: str, results, summary) -> None:
     """Every run's row and the summary per policy, as ``--json`` writes them."""
-    doc = {"runs": [{"config": r.config.to_dict(), **r.row(), "wall_seconds": r.wall_seconds} for r in results],
+    doc = {"runs": [{"config": r.config.to_dict(), **r.config.profile_row(), **r.row(),
+                     "wall_seconds": r.wall_seconds} for r in results],
            "summary": summary}
     with open(path, "w", encoding="utf-8") as fh:
         json.dump(doc, fh, indent=1, allow_nan=True)
@@ -205,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         parser.error(str(exc))
     configs = expand(base, policies, seeds)
+    if base.profile_line() and not args.quiet:
+        print(base.profile_line(), flush=True)
     views = _views(args, configs, parser)
     events_fh = _writable(parser, args.events, "w")
     json_fh = _writable(parser, args.json)  # checked now: a long batch must not fail at its end

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import os
 import tomllib
-from dataclasses import fields
 from typing import Any
 
 from karma_dmapf.cli.files import InputFileError, map_spec, read_text
-from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.config import SETTINGS, SimConfig
 from karma_dmapf.engine.policies import POLICIES
 
 #: The scenario ``karma-sim`` runs with no arguments: the paper's middle warehouse.
@@ -76,7 +75,7 @@ def load_scenario(text: str, origin: str = "scenario",
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{origin}: not valid TOML: {exc}") from None
-    known = {f.name for f in fields(SimConfig)} - {"policy", "seed"}
+    known = set(SETTINGS) - {"policy", "seed"}
     policies = parse_policies(data.pop("policies", data.pop("policy", ["karma"])))
     seeds = parse_seeds(data.pop("seeds", data.pop("seed", [41])))
     unknown = sorted(set(data) - known)

@@ -20,9 +20,10 @@ from karma_dmapf.engine import kernels
 from karma_dmapf.engine.astar import hopeless, layered, min_time, search_exact, search_fast
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.grid import Grid, grid_of
-from karma_dmapf.engine.lanes import forbidden_moves
 from karma_dmapf.engine.maps import MapError, parse, resolve, square
 from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.engine.traffic.lanes import forbidden_moves
+from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.types import DIRS, Action, turned
 from karma_dmapf.sim.run import simulate
 
@@ -285,7 +286,7 @@ def test_a_robot_without_a_route_tries_ever_shorter_legs_on_one_way_lanes(lanes)
     from karma_dmapf.engine.planning import Planner
 
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", lanes)
-    planner = Planner(grid, 50, 1000, exact=False, wide_parking=True)
+    planner = Planner(grid, 50, 1000, exact=False, traffic=Traffic(grid.lanes, make_way=True))
     start, goal = grid.cell(30, 61), grid.cell(70, 61)  # the top aisle, driven east
     asked = []
 
@@ -314,7 +315,7 @@ def test_a_robot_without_a_route_tries_ever_shorter_legs_on_one_way_lanes(lanes)
     # stands on was no route (it held still for good, and the queue behind it); they run on to
     # the first cell it drives to
     if lanes == "one-way":
-        planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)
+        planner = Planner(grid, 10, 1000, exact=False, traffic=Traffic(grid.lanes, make_way=True))
         planner.around_everyone = around_everyone
         asked.clear()
         View.pose = lambda self, me: (start, 3)
@@ -332,7 +333,7 @@ def test_a_robot_steps_aside_to_the_nearest_cell_it_can_drive_to_not_a_loop_away
     floor = resolve("warehouse-10-20-10-2-1")
     for lanes in ("one-way", "two-way"):
         grid = grid_of(floor, "rotate", lanes)
-        planner = Planner(grid, 50, 1000, exact=False, wide_parking=True)
+        planner = Planner(grid, 50, 1000, exact=False, traffic=Traffic(grid.lanes, make_way=True))
         table = Table.empty(grid.cells, 70)
         start = grid.cell(40, floor.height - 2)  # the top aisle, driven east, heading east
         route = planner.parking(table, start, 1)
@@ -358,7 +359,7 @@ def test_a_robot_without_a_route_waits_where_nobody_needs_its_cell_on_one_way_la
 
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", lanes)
     horizon = 10
-    planner = Planner(grid, horizon, 1000, exact=False, wide_parking=True)
+    planner = Planner(grid, horizon, 1000, exact=False, traffic=Traffic(grid.lanes, make_way=True))
     planner.around_everyone = lambda view, me, target: None  # no route, whatever the goal
     view = TrajectoryView(grid, 20)
     # one cell before a crossing where its way turns south down a gap
@@ -401,7 +402,7 @@ def test_a_route_to_a_waypoint_may_not_rest_past_it_the_wrong_way_on_one_way_lan
     start, crossing, target = (110, 37), (113, 37), (113, 30)  # heading east; the way turns at x = 113
     for lanes in ("one-way", "two-way"):
         grid = grid_of(floor, "rotate", lanes)
-        planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)
+        planner = Planner(grid, 10, 1000, exact=False, traffic=Traffic(grid.lanes, make_way=True))
         s0, goal = grid.cell(*start), grid.cell(*crossing)
         assert planner.aim(s0, 1, grid.cell(*target)) != grid.cell(*target)  # planned to by waypoints
         dist = distances_to_goal(grid, grid.cell(*target))
@@ -421,7 +422,7 @@ def test_a_busy_robot_steps_aside_towards_its_target_not_past_its_turn():
     from karma_dmapf.engine.reservations import Table
 
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", "one-way")
-    planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)
+    planner = Planner(grid, 10, 1000, exact=False, traffic=Traffic(grid.lanes, make_way=True))
     crossing, target = grid.cell(113, 37), grid.cell(113, 30)
     table = Table.empty(grid.cells, 20)
     ends = {}

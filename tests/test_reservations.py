@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from karma_dmapf.engine.grid import Grid
-from karma_dmapf.engine.reservations import CLAIM, Table, Trajectory, TrajectoryView
+from karma_dmapf.engine.reservations import Table, Trajectory, TrajectoryView
+from karma_dmapf.engine.traffic.claims import CLAIM
 from karma_dmapf.engine.types import Action
 
 

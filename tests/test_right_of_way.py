@@ -1,4 +1,4 @@
-"""The right of way (engine/right_of_way.py): who claims which cells, what a claim does to the
+"""The right of way (engine/traffic/right_of_way.py): who claims which cells, what a claim does to the
 others' plans and the claimant's, and that it travels in the Tick (processes equal the simulator)."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ from karma_dmapf.engine.grid import Grid, grid_of
 from karma_dmapf.engine.maps import resolve
 from karma_dmapf.engine.planning import Planner
 from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
-from karma_dmapf.engine.right_of_way import REACH, claims
+from karma_dmapf.engine.traffic.right_of_way import REACH, claims
+from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.sim.run import simulate
 
 EAST = 1  # DIRS[1] = (1, 0)
@@ -74,7 +75,7 @@ def test_a_claimant_waits_for_its_gap_a_horizon_longer():
     """On one-way lanes a robot without a route waits half a horizon of turns before it steps
     aside; a claimant waits a horizon longer (stepping aside would give its claim up)."""
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), "rotate", "one-way")
-    planner = Planner(grid, 10, 1000, exact=False, wide_parking=True)
+    planner = Planner(grid, 10, 1000, exact=False, traffic=Traffic(grid.lanes, make_way=True))
     table = TrajectoryView(grid, 30).table_excluding(())
     cell = grid.cell(30, 61)  # the top aisle
     for waited, plain, claimant in ((4, True, True), (5, False, True), (14, False, True), (15, False, False)):

@@ -1,4 +1,4 @@
-"""The cap on the shelf area (engine/shelf_cap.py): which cells it is, who is let in, and that
+"""The cap on the shelf area (engine/traffic/shelf_cap.py): which cells it is, who is let in, and that
 a run keeps to the cap (in the simulator and over processes)."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import pytest
 
 from karma_dmapf.engine.config import Layout, SimConfig
 from karma_dmapf.engine.grid import grid_of
-from karma_dmapf.engine.maps import parse, resolve, shelf_area, square, steps_to_shelf_area
-from karma_dmapf.engine.shelf_cap import may_work
+from karma_dmapf.engine.maps import parse, resolve, square
 from karma_dmapf.engine.tasks import spawn_agents
+from karma_dmapf.engine.traffic.shelf_cap import may_work, shelf_area, steps_to_shelf_area
 from karma_dmapf.engine.types import Status
 from karma_dmapf.sim.run import simulate
 

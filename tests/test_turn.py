@@ -12,6 +12,7 @@ from karma_dmapf.engine.grid import Grid
 from karma_dmapf.engine.planning import Planner
 from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
 from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.turn import SILENT, Ask, Bid, Rules, Settled, plan_turn
 from karma_dmapf.engine.types import Action
 
@@ -127,7 +128,7 @@ def test_with_make_way_a_robot_that_cannot_reach_a_far_goal_drives_half_the_hori
         view = TrajectoryView(grid, 20)
         view.update(Trajectory.build(grid, 1, 1, 0, grid.cell(0, 1), 1, ()))
         view.update(Trajectory.build(grid, 2, 1, 0, goal, 3, ()))
-        planner = Planner(grid, 20, 100_000, exact=False, wide_parking=make_way)
+        planner = Planner(grid, 20, 100_000, exact=False, traffic=Traffic(make_way=make_way))
         route = planner.token_passing(view, 1, goal, step_aside=True)
         return grid.replay(grid.cell(0, 1), 1, route)[0][-1] if route else None
 
@@ -154,7 +155,7 @@ def test_with_strict_swaps_a_bid_never_swaps_with_the_planners_path_where_a_thir
     view.update(Trajectory.build(grid, 2, 1, 0, grid.cell(4, 1), 3, (F, F, F, F)))
     view.update(Trajectory.build(grid, 3, 1, 0, grid.cell(3, 2), 2, (W, F)))
     pi = (F, F, F, F)
-    planner = Planner(grid, 20, 100_000, exact=False, strict_swaps=strict)
+    planner = Planner(grid, 20, 100_000, exact=False, traffic=Traffic(strict_swaps=strict))
     bid = bid_for(view, planner, 2, grid.cell(0, 1), 1, pi, False, 20.0)
     path = grid.replay(grid.cell(1, 1), 1, pi)[0]
     assert bid.alternative is not None
