@@ -4,10 +4,9 @@ policy, one core per run (each run in its own process, so that its peak memory i
 The issue's matrix (pickup-and-delivery, T = 500): the Kiva map at 50/100/200/300 robots and
 warehouse-10-20-10-2-1 at 100/300/600/1000. Targets: Karma at >= 10 ticks/s with 200 robots
 on Kiva and >= 2 ticks/s with 1000 robots on the MovingAI warehouse; 0 violations, 0 robots
-stuck for good. make_way and strict_swaps are on, and each map has its lane rule (:data:`LANES`:
-one-way on the MovingAI warehouse), planning horizon (:data:`HORIZONS`: 10 there), right of way
-(:data:`RIGHT_OF_WAY`: 50 there) and shelf cap (:data:`SHELF_CAP`: 400 there); the options below
-change each. "worked" counts the robots that delivered a task (under a shelf cap the others
+stuck for good. Each map runs with the settings of its profile (maps/profiles.toml: make_way and
+strict_swaps on both; on the MovingAI warehouse one-way lanes, horizon 10, right of way 50 and a
+shelf cap of 400), as karma-sim does; the options below override one. "worked" counts the robots that delivered a task (under a shelf cap the others
 waited outside the shelf area).
 
     python benchmarks/warehouse.py                                  # the whole matrix (hours)
@@ -33,21 +32,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 MATRIX = {"kiva": (50, 100, 200, 300), "warehouse-10-20-10-2-1": (100, 300, 600, 1000)}
 POLICIES = ("token_passing", "egoistic", "utilitarian", "karma", "trip_karma")
-#: The lane rule each map runs with by default: one-way where corridors one cell wide are where
-#: robots meet head-on and stall (the MovingAI warehouse's aisles); Kiva's aisles are wider.
-LANES = {"kiva": "two-way", "warehouse-10-20-10-2-1": "one-way"}
-#: The planning horizon each map runs with by default: the paper's 50 on Kiva; 10 on the MovingAI
-#: warehouse, whose one-cell corridors a 50-step route holds for far longer than it needs them
-#: (every route must end on a cell nobody crosses for the rest of the horizon).
-HORIZONS = {"kiva": 50, "warehouse-10-20-10-2-1": 10}
-#: The right of way each map runs with by default (engine/traffic/right_of_way.py; 0: none): on the
-#: MovingAI warehouse 50, beside its shelf cap. Without the cap, at 1 000 robots, claims cost
-#: throughput and leave more robots stuck (README, "A right of way").
-RIGHT_OF_WAY = {"kiva": 0, "warehouse-10-20-10-2-1": 50}
-#: The cap on robots in the shelf area each map runs with by default (engine/traffic/shelf_cap.py; 0:
-#: none): 400 on the MovingAI warehouse, where from 600 robots on the aisles otherwise fill until
-#: robots starve at the turns (README, "A cap on the shelf area"); Kiva's aisles are wider.
-SHELF_CAP = {"kiva": 0, "warehouse-10-20-10-2-1": 400}
 TARGETS = {("kiva", 200): 10.0, ("warehouse-10-20-10-2-1", 1000): 2.0}  # Karma ticks/s
 PUBLISHED = ("POGEMA on wfi_warehouse (lifelong, 4-connected, T = 256): RHCR 3.49 at 128, 1.57 at 192; "
              "Follower 3.94 at 192")
@@ -100,28 +84,27 @@ def run_one(policy: str, floor: str, agents: int, ticks: int, seed: int, setting
     return run_child(CHILD, [policy, floor, str(agents), str(ticks), str(seed), json.dumps(settings)])
 
 
-def per_map(chosen: str, defaults: dict, floor: str) -> str:
-    """A setting of a map's runs: the command line's, or (``map``) the map's own from ``defaults``."""
-    return str(defaults[floor]) if chosen == "map" else chosen
+def fixes(args) -> dict:
+    """The settings the command line overrides (``map``: the map's profile gives it)."""
+    out: dict = {}
+    for flag, name, kind in (("make_way", "make_way", "onoff"), ("strict_swaps", "strict_swaps", "onoff"),
+                             ("lanes", "lanes", str), ("horizon", "planning_horizon", int),
+                             ("right_of_way", "right_of_way", int), ("shelf_cap", "shelf_cap", int)):
+        chosen = getattr(args, flag)
+        if chosen != "map":
+            out[name] = chosen == "on" if kind == "onoff" else kind(chosen)
+    return out
 
 
-def fixes(args, floor: str) -> dict:
-    """The settings that are not the paper's, as the command line chose them."""
-    return {"make_way": args.make_way == "on", "strict_swaps": args.strict_swaps == "on",
-            "lanes": per_map(args.lanes, LANES, floor),
-            "planning_horizon": int(per_map(args.horizon, HORIZONS, floor)),
-            "right_of_way": int(per_map(args.right_of_way, RIGHT_OF_WAY, floor)),
-            "shelf_cap": int(per_map(args.shelf_cap, SHELF_CAP, floor))}
+def fixes_text(args, floors: list[str]) -> str:
+    """The settings of each map's runs as the tables' headers print them: its profile's, and the overrides."""
+    from karma_dmapf.engine.config import SimConfig
 
-
-def fixes_text(args) -> str:
-    """The same settings as the tables' headers print them."""
-    def shown(chosen: str, defaults: dict) -> str:
-        return ", ".join(f"{f} {v}" for f, v in defaults.items()) if chosen == "map" else chosen
-
-    return (f"make_way {args.make_way}, strict_swaps {args.strict_swaps}, lanes: {shown(args.lanes, LANES)}, "
-            f"horizon: {shown(args.horizon, HORIZONS)}, right of way: {shown(args.right_of_way, RIGHT_OF_WAY)}, "
-            f"shelf cap: {shown(args.shelf_cap, SHELF_CAP)}")
+    given = fixes(args)
+    lines = [SimConfig(map=f, agents=1, **given).profile_line() or f"{f}: no profile settings" for f in floors]
+    if given:
+        lines.append("given: " + " ".join(f"{k}={v}" for k, v in given.items()))
+    return "; ".join(lines)
 
 
 def main() -> int:
@@ -134,23 +117,23 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=1, help="runs at a time (each on its own core)")
     ap.add_argument("--lifelong", action=argparse.BooleanOptionalAction, default=True,
                     help="also POGEMA's lifelong setting on Kiva, with POGEMA's own metric (needs pogema)")
-    ap.add_argument("--make-way", choices=("on", "off"), default="on",
-                    help="idle robots make way and park farther when they must (default on: the fix of starvation)")
-    ap.add_argument("--strict-swaps", choices=("on", "off"), default="on",
-                    help="a bid's alternative never swaps with the planner's path (default on: without it a "
-                         "bidder can offer the same conflicting route until the round cap)")
+    ap.add_argument("--make-way", choices=("map", "on", "off"), default="map",
+                    help="idle robots make way and park farther when they must (default: the map's profile, on)")
+    ap.add_argument("--strict-swaps", choices=("map", "on", "off"), default="map",
+                    help="a bid's alternative never swaps with the planner's path (default: the map's profile, on; "
+                         "without it a bidder can offer the same conflicting route until the round cap)")
     ap.add_argument("--lanes", choices=("map", "one-way", "two-way"), default="map",
-                    help="corridors one cell wide driven one way or not (default: each map's own, one-way on "
+                    help="corridors one cell wide driven one way or not (default: the map's profile, one-way on "
                          "the MovingAI warehouse, whose aisles are such corridors, two-way on Kiva)")
     ap.add_argument("--horizon", default="map",
-                    help="planning horizon (default: each map's own, 50 on Kiva, 10 on the MovingAI warehouse)")
+                    help="planning horizon (default: the map's profile, 50 on Kiva, 10 on the MovingAI warehouse)")
     ap.add_argument("--right-of-way", default="map",
                     help="R: a robot standing still that has come no closer to its goal for R ticks claims the "
-                         "next cells of its way (default: each map's own, none on Kiva, 50 on the MovingAI warehouse; "
+                         "next cells of its way (default: the map's profile, none on Kiva, 50 on the MovingAI warehouse; "
                          "0: none)")
     ap.add_argument("--shelf-cap", default="map",
                     help="N: at most N robots in the shelf area or bound for it, the others wait outside "
-                         "(default: each map's own, none on Kiva, 400 on the MovingAI warehouse; 0: none)")
+                         "(default: the map's profile, none on Kiva, 400 on the MovingAI warehouse; 0: none)")
     ap.add_argument("--lifelong-actions", choices=("4-connected", "rotate"), default="4-connected",
                     help="the robots of the lifelong section (default: POGEMA's 4-connected moves)")
     args = ap.parse_args()
@@ -161,16 +144,17 @@ def main() -> int:
     if args.shelf_cap != "map" and not (args.shelf_cap.isdigit() and int(args.shelf_cap) <= 1_000_000):
         ap.error(f"--shelf-cap must be 'map' or a number of robots from 0 to 1000000, got {args.shelf_cap!r}")
     cases = []
-    for floor in args.maps.split(","):
+    floors = args.maps.split(",")
+    for floor in floors:
         if floor not in MATRIX:
             ap.error(f"unknown map {floor!r} (choose {', '.join(MATRIX)})")
         counts = [int(a) for a in args.agents.split(",")] if args.agents else MATRIX[floor]
         cases += [(p, floor, n) for n in counts for p in args.policies.split(",")]
-    print(f"pickup-and-delivery, T = {args.ticks}, seed {args.seed}, {fixes_text(args)}, one core per run")
+    print(f"pickup-and-delivery, T = {args.ticks}, seed {args.seed}, {fixes_text(args, floors)}, one core per run")
     print(f"{'map':24} {'robots':>6} {'policy':13} {'tasks/tick':>10} {'ticks/s':>8} {'A*/tick':>8} "
           f"{'stuck':>5} {'at end':>6} {'longest':>7} {'viol.':>5} {'peak MiB':>8} {'worked':>6}")
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, fixes(args, case[1]))) for case in cases]
+        futures = [(case, pool.submit(run_one, *case, args.ticks, args.seed, fixes(args))) for case in cases]
         for (policy, floor, n), fut in futures:
             r = fut.result()
             if "error" in r:
@@ -193,13 +177,13 @@ def lifelong(args) -> None:
     draws itself) beside POGEMA's own metric for our planner in POGEMA's world (POGEMA's goals)."""
     ticks = 256
     acts = args.lifelong_actions
-    print(f"\nlifelong MAPF on kiva, T = {ticks}, seed {args.seed}, {fixes_text(args)}, {acts} moves"
+    print(f"\nlifelong MAPF on kiva, T = {ticks}, seed {args.seed}, {fixes_text(args, ['kiva'])}, {acts} moves"
           + (" (our robots turn before they move; POGEMA's move in 4 directions)" if acts == "rotate" else ""))
     print(f"{'robots':>6} {'policy':13} {'ours goals/tick':>15} {'POGEMA goals/step':>17} {'ticks/s':>8} "
           f"{'stuck':>5} {'viol.':>5}")
     for n in LIFELONG:
         for policy in args.policies.split(","):
-            settings = {**fixes(args, "kiva"), "actions": acts}
+            settings = {**fixes(args), "actions": acts}
             ours = run_one(policy, "kiva", n, ticks, args.seed, {**settings, "tasks": "lifelong"})
             pog = run_child(POGEMA_CHILD, [policy, str(n), str(ticks), str(args.seed), json.dumps(settings)])
             if "error" in ours or "error" in pog:

@@ -143,9 +143,12 @@ class SimConfig:
                            "without), or a profile's name; a setting given explicitly always wins", paper=False,
                            what="profile")
     #: The settings the profile gave, as (name, value): what a run reports as coming from its map.
-    #: Not a setting (never compared, never in :meth:`to_dict`); ``dataclasses.replace`` carries it,
-    #: so that a value the profile gave is given again by the new configuration's profile.
+    #: Neither this nor :attr:`filled` is a setting (never compared, never in :meth:`to_dict`);
+    #: ``dataclasses.replace`` carries both, so that what was left unset is filled by the new
+    #: configuration's profile while what was given stays.
     from_profile: tuple[tuple[str, Any], ...] = field(default=(), compare=False, repr=False)
+    #: Every profiled setting that was left unset, as (name, value filled in): what a replace may fill anew.
+    filled: tuple[tuple[str, Any], ...] = field(default=(), compare=False, repr=False)
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -182,17 +185,19 @@ class SimConfig:
         if not isinstance(self.profile, str) or (self.profile != "auto" and self.profile not in known):
             raise ValueError(f"unknown profile {self.profile!r} (choose auto or {', '.join(known)})")
         given = self._profile_values()
-        earlier = dict(self.from_profile)
-        applied = []
+        earlier = dict(self.filled)
+        applied, filled = [], []
         for name in PROFILED:
             value = getattr(self, name)
             if value is None or (name in earlier and earlier[name] == value):
                 value = given.get(name, _DEFAULTS[name])
                 object.__setattr__(self, name, value)
+                filled.append((name, value))
                 if name in given:
                     applied.append((name, value))
             check_setting(name, value)
         object.__setattr__(self, "from_profile", tuple(applied))
+        object.__setattr__(self, "filled", tuple(filled))
 
     def _profile_values(self) -> typing.Mapping[str, Any]:
         return profiles.load()[self.profile_name]
@@ -249,7 +254,7 @@ class SimConfig:
         """Plain mapping of every setting that :meth:`from_dict` needs to give this config back: a later
         setting is left out at its paper default unless the profile would give it another value."""
         d = asdict(self)
-        del d["from_profile"]
+        del d["from_profile"], d["filled"]
         given = self._profile_values()
         for name, meta in _META.items():
             if not meta["paper"] and d[name] == meta["default"] and given.get(name, meta["default"]) == d[name]:

@@ -19,8 +19,9 @@ def test_a_tiny_run_prints_its_row_with_the_maps_own_settings():
                  "--no-lifelong")
     assert proc.returncode == 0, proc.stderr
     head, _, row = proc.stdout.splitlines()[:3]
-    assert "right of way: kiva 0, warehouse-10-20-10-2-1 50" in head
-    assert "shelf cap: kiva 0, warehouse-10-20-10-2-1 400" in head
+    # no flag given: the map's profile's settings, said in the header
+    assert "settings from profile warehouse-10-20-10-2-1:" in head
+    assert "right_of_way=50" in head and "shelf_cap=400" in head and "lanes=one-way" in head
     cells = row.split()
     assert cells[:3] == ["warehouse-10-20-10-2-1", "6", "karma"] and "failed" not in row
     # stuck, stuck at the end, violations; the robots that worked
