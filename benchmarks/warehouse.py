@@ -6,8 +6,8 @@ warehouse-10-20-10-2-1 at 100/300/600/1000. Targets: Karma at >= 10 ticks/s with
 on Kiva and >= 2 ticks/s with 1000 robots on the MovingAI warehouse; 0 violations, 0 robots
 stuck for good. Each map runs with the settings of its profile (maps/profiles.toml: make_way and
 strict_swaps on both; on the MovingAI warehouse one-way lanes, horizon 10, right of way 50 and a
-shelf cap of 400), as karma-sim does; the options below override one. "worked" counts the robots that delivered a task (under a shelf cap the others
-waited outside the shelf area).
+shelf cap of 400), as karma-sim does; the options below override one. "worked" counts the
+robots that delivered a task (under a shelf cap the others waited outside the shelf area).
 
     python benchmarks/warehouse.py                                  # the whole matrix (hours)
     python benchmarks/warehouse.py --maps kiva --agents 50,100 --ticks 100 --policies karma
@@ -129,8 +129,8 @@ def main() -> int:
                     help="planning horizon (default: the map's profile, 50 on Kiva, 10 on the MovingAI warehouse)")
     ap.add_argument("--right-of-way", default="map",
                     help="R: a robot standing still that has come no closer to its goal for R ticks claims the "
-                         "next cells of its way (default: the map's profile, none on Kiva, 50 on the MovingAI warehouse; "
-                         "0: none)")
+                         "next cells of its way (default: the map's profile, none on Kiva, 50 on the MovingAI "
+                         "warehouse; 0: none)")
     ap.add_argument("--shelf-cap", default="map",
                     help="N: at most N robots in the shelf area or bound for it, the others wait outside "
                          "(default: the map's profile, none on Kiva, 400 on the MovingAI warehouse; 0: none)")
