@@ -81,6 +81,42 @@ def imports(tree: ast.Module, me: str) -> set[str]:
     return out
 
 
+def strongly_connected(edges: dict[str, set[str]]) -> list[tuple[str, ...]]:
+    """Every group of modules that import each other round a cycle (Tarjan's algorithm), sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[tuple[str, ...]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                out.append(tuple(sorted(group)))
+
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10_000))
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
 def report(top: int) -> dict:
     """Everything the script prints, as data (tests/test_shape.py checks it)."""
     mods, lines, largest, graph = {}, {}, [], {}
@@ -94,11 +130,7 @@ def report(top: int) -> dict:
         graph[name] = imports(tree, name if p.name == "__init__.py" else name)
     known = set(mods)
     edges = {a: {b if b in known else b.rsplit(".", 1)[0] for b in bs} & known - {a} for a, bs in graph.items()}
-    cycles = []
-    for a, bs in edges.items():
-        for b in bs:
-            if a in edges.get(b, ()) and a < b:
-                cycles.append((a, b))
+    cycles = strongly_connected(edges)
     upward = []
     for a, bs in edges.items():
         ra = rank_of(a)
@@ -128,7 +160,7 @@ def main() -> int:
     print(f"\nthe {args.top} largest classes and functions:")
     for n, what in r["largest"]:
         print(f"  {n:5d}  {what}")
-    print("\nimport cycles between modules:", ", ".join(f"{a} <-> {b}" for a, b in r["cycles"]) or "none")
+    print("\nimport cycles between modules:", ", ".join(" <-> ".join(c) for c in r["cycles"]) or "none")
     print("upward imports (against DESIGN.md's layers):",
           ", ".join(f"{a} -> {b}" for a, b in r["upward"]) or "none")
     return 0

@@ -12,8 +12,7 @@ import sys
 import typing
 
 from karma_dmapf.cli.files import InputFileError, map_spec
-from karma_dmapf.engine import profiles
-from karma_dmapf.engine.config import FIELD_HELP, SETTINGS, SimConfig
+from karma_dmapf.engine.config import FIELD_HELP, SETTINGS, SimConfig, known_profiles
 from karma_dmapf.protocol.keys import check_world
 
 
@@ -135,7 +134,7 @@ def add_config_arguments(parser, skip: tuple[str, ...] = ()) -> None:
             continue
         choices = typing.get_args(hints[name]) if typing.get_origin(hints[name]) is typing.Literal else None
         if name == "profile":
-            choices = ("auto", *profiles.load())
+            choices = ("auto", *known_profiles())
         parser.add_argument("--" + name.replace("_", "-"), dest=name, type=_option_type(name), default=None,
                             choices=choices, help=FIELD_HELP[name])
 

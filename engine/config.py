@@ -181,7 +181,7 @@ class SimConfig:
 
     def _apply_profile(self) -> None:
         """Fill the profiled settings left unset (or set by an earlier profile) from the floor's profile."""
-        known = profiles.load()
+        known = known_profiles()
         if not isinstance(self.profile, str) or (self.profile != "auto" and self.profile not in known):
             raise ValueError(f"unknown profile {self.profile!r} (choose auto or {', '.join(known)})")
         given = self._profile_values()
@@ -200,14 +200,16 @@ class SimConfig:
         object.__setattr__(self, "filled", tuple(filled))
 
     def _profile_values(self) -> typing.Mapping[str, Any]:
-        return profiles.load()[self.profile_name]
+        return known_profiles()[self.profile_name]
 
     @property
     def profile_name(self) -> str:
         """The profile the run uses (``auto`` resolved to the floor's own)."""
         if self.profile != "auto":
             return self.profile
-        return profiles.profile_for(self.map, resolve(self.map)) if self.map else profiles.PAPER
+        if not self.map:
+            return profiles.PAPER
+        return profiles.profile_for(self.map, resolve(self.map), known_profiles())
 
     @property
     def size(self) -> int:
@@ -325,3 +327,8 @@ _DEFAULTS = {name: meta["default"] for name, meta in _META.items()}
 PROFILED: tuple[str, ...] = tuple(name for name, meta in _META.items() if meta["profiled"])
 #: One line of help per setting; the CLI and the TOML reader use the same text.
 FIELD_HELP = {name: meta["help"] for name, meta in _META.items()}
+
+
+def known_profiles():
+    """The shipped profiles by name (maps/profiles.toml), checked against these settings."""
+    return profiles.load(frozenset(PROFILED), check_setting)

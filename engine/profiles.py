@@ -58,33 +58,25 @@ def parse(text: str, allowed: frozenset[str], origin: str = "profiles.toml") -> 
 
 
 @lru_cache(maxsize=1)
-def load() -> MappingProxyType:
-    """The shipped profiles, by name (read once)."""
-    # the settings a profile may name and their checks are SimConfig's (imported here: it imports us)
-    from karma_dmapf.engine.config import PROFILED, check_setting
-
+def load(allowed: frozenset[str], check) -> MappingProxyType:
+    """The shipped profiles, by name (read once); ``allowed`` and ``check``: the settings a profile
+    may set and their check, SimConfig's (:func:`engine.config.known_profiles`)."""
     text = resources.files("karma_dmapf.maps").joinpath("profiles.toml").read_text(encoding="utf-8")
-    found = parse(text, frozenset(PROFILED))
+    found = parse(text, allowed)
     for name, values in found.items():
         for key, value in values.items():
             try:
-                check_setting(key, value)
+                check(key, value)
             except ValueError as exc:
                 raise ProfileError(f"profiles.toml: profile {name!r}: {exc}") from None
     return MappingProxyType({k: MappingProxyType(v) for k, v in found.items()})
 
 
-def about(name: str) -> str:
-    """The one-line description of a profile."""
-    text = resources.files("karma_dmapf.maps").joinpath("profiles.toml").read_text(encoding="utf-8")
-    return str(tomllib.loads(text).get(name, {}).get("about", ""))
-
-
-def profile_for(map_spec: str, floor: Map) -> str:
-    """The profile a floor gets: the paper's square ``paper``, a built-in map its own, any other
-    map ``warehouse`` when it has shelves and ``open`` when it has none."""
+def profile_for(map_spec: str, floor: Map, known) -> str:
+    """The profile a floor gets among ``known``: the paper's square ``paper``, a built-in map its own,
+    any other map ``warehouse`` when it has shelves and ``open`` when it has none."""
     if not map_spec:
         return PAPER
-    if map_spec in BUILTIN and map_spec in load():
+    if map_spec in BUILTIN and map_spec in known:
         return map_spec
     return "warehouse" if shelf_area(floor) else "open"
