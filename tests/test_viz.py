@@ -155,7 +155,7 @@ def test_one_way_lanes_are_drawn_once_as_arrows_along_them(tmp_path):
     drawn = rows(path, "/world/lanes", "Arrows2D:vectors")
     assert list(drawn) == [None] and len(drawn[None][0]) == one_way > 2000
     plain = tmp_path / "plain.rrd"
-    simulate(SimConfig(policy="karma", map=cfg.map, agents=20, ticks=2, seed=2),
+    simulate(SimConfig(policy="karma", map=cfg.map, agents=20, ticks=2, seed=2, lanes="two-way"),
              sink=RerunSink(open_recording("test", record=str(plain))))
     assert "/world/lanes" not in entities(plain)
 
