@@ -1,8 +1,8 @@
 """The agent brain: messages in, messages out, no sockets (DESIGN.md layer 3).
 
 It alone owns its pose, route, task and Karma balance, and it dispatches every message: what
-comes too early waits, what the coordinator asks twice is answered as before
-(:mod:`agent.requests`). The rest is in parts it holds, each with one job: the planner's side
+comes too early waits (:mod:`agent.waiting`), what the coordinator asks twice is answered as
+before (:mod:`agent.requests`). The rest is in parts it holds, each with one job: the planner's side
 (:mod:`agent.planner_side`) drives the agent's turn, the engine's Algorithm 1, over messages; the
 partner's side (:mod:`agent.partner_side`) answers other planners' Offers and settles their
 Decisions; :mod:`agent.others` keeps the routes of the other robots. None of them writes the
@@ -20,6 +20,7 @@ from karma_dmapf.agent.others import Others
 from karma_dmapf.agent.partner_side import PartnerSide
 from karma_dmapf.agent.planner_side import PlannerSide
 from karma_dmapf.agent.requests import Requests
+from karma_dmapf.agent.waiting import WaitingRoom
 from karma_dmapf.engine import karma
 from karma_dmapf.engine.astar import min_time
 from karma_dmapf.engine.config import SimConfig
@@ -63,10 +64,6 @@ class AgentBrain:
         self.seq = 0
         self.finished = False  # the coordinator has the result: the agent may leave
         self.wire_stats: dict[str, int] = {}  # transport counters for the final Report (runtime)
-        # A Turn or an Offer that needs trajectories or orders this agent has not seen yet waits
-        # here until they arrive (over a network nothing orders messages of different senders).
-        self._waiting: list[m.Message] = []
-        self._got: Counter[int] = Counter()  # per tick: counted messages received
         self.requests = Requests()
         if config.tasks == "lifelong":  # a goal is any free cell (a host may give any)
             self._stations = (frozenset(self.grid.spawn_cells),) * 2
@@ -75,6 +72,7 @@ class AgentBrain:
         #: messages this brain turned away because they contradict what it knows
         self.refusals = Refusals(f"agent {agent_id}")
         self.others = Others(agent_id, config.agents, self.grid, self.view, self.refusals)
+        self.waiting = WaitingRoom(agent_id, self.others)
         self.planner_side = PlannerSide(agent_id, self, self.view, self.planner, self.rules, self.streams,
                                         self.requests, config.agents)
         self.partner_side = PartnerSide(agent_id, self.view, self.planner, self.rules, self.streams,
@@ -145,7 +143,7 @@ class AgentBrain:
         kind = type(msg)
         if kind is m.Trajectory:
             self.others.take(msg)
-            return self._resume_waiting() if self._waiting else []
+            return self._resume_waiting() if self.waiting.held else []
         handler = self._HANDLERS.get(kind)
         if handler is None:
             return []
@@ -164,12 +162,12 @@ class AgentBrain:
         if key is not None:
             self.requests.taken(msg.tick, key)
         if kind in COUNTED and msg.sender != self.id:
-            self._got[msg.tick] += 1
-        if not self._ready(msg):
-            self._waiting.append(msg)
+            self.waiting.count(msg)
+        if not self.waiting.ready(msg):
+            self.waiting.hold(msg)
             return []
         out = handler(self, msg)
-        if self._waiting and kind in COUNTED:
+        if self.waiting.held and kind in COUNTED:
             out.extend(self._resume_waiting())
         return out
 
@@ -186,21 +184,6 @@ class AgentBrain:
             out.append((dest, msgspec.structs.replace(msg, seq=self.seq)))
         return out
 
-    def _ready(self, msg: m.Message) -> bool:
-        kind = type(msg)
-        if kind is m.Turn:
-            return not self.missing(msg.versions) and self._got[msg.tick] >= self._owed(msg)
-        if kind is m.Offer:
-            return not self.missing(msg.versions) and self._got[msg.tick] >= msg.expect
-        if kind is m.Tick:
-            return self._got[msg.tick - 1] >= self._owed(msg)
-        if kind is m.End:
-            return self._got[msg.tick] >= self._owed(msg)
-        return True
-
-    def _owed(self, msg: m.Tick | m.End | m.Turn) -> int:
-        return m.entry(msg.expect, self.id)
-
     def missing(self, versions: list[int]) -> list[int]:
         """Agents whose trajectory this agent holds in an older version than the fleet vector
         ``versions`` says."""
@@ -208,23 +191,12 @@ class AgentBrain:
 
     def wanted(self) -> list[int]:
         """Agents whose newer trajectory a waiting Turn or Offer needs (for the runtime to fetch)."""
-        out: set[int] = set()
-        for msg in self._waiting:
-            if type(msg) is m.Turn or type(msg) is m.Offer:
-                out.update(self.missing(msg.versions))
-        return sorted(out)
+        return self.waiting.wanted()
 
     def _resume_waiting(self) -> list[Envelope]:
         out: list[Envelope] = []
-        progress = True
-        while progress and self._waiting:
-            progress = False
-            for msg in list(self._waiting):
-                if self._ready(msg):
-                    self._waiting.remove(msg)
-                    out.extend(self._HANDLERS[type(msg)](self, msg))
-                    progress = True
-                    break  # handling one may make or break the readiness of others
+        while (msg := self.waiting.next_ready()) is not None:
+            out.extend(self._HANDLERS[type(msg)](self, msg))
         return out
 
     def latest_trajectory(self) -> m.Trajectory | None:
@@ -300,7 +272,7 @@ class AgentBrain:
         asking = self.planner_side.asking
         if asking is not None and asking[0] == msg.agent:
             out.extend(self.bid_timed_out())
-        if self._waiting:
+        if self.waiting.held:
             out.extend(self._resume_waiting())
         return out
 

@@ -95,7 +95,7 @@ class Bus:
         overhears = self.coordinator.auditor is not None
         self.post(COORDINATOR, first)
         seen, seen_n = None, -1
-        waiting = {a for a in order if agents[a]._waiting}  # agents holding messages back
+        waiting = {a for a in order if agents[a].waiting.held}  # agents holding messages back
         gated, gates, admit = self.wire, self.gates, self.admit
         key, data = "", b""  # under wire: what the message in hand was published as
 
@@ -107,7 +107,7 @@ class Bus:
             brain = agents[aid]
             for env in brain.handle(msg):
                 queue.append((aid, env))
-            if brain._waiting:
+            if brain.waiting.held:
                 waiting.add(aid)
             else:
                 waiting.discard(aid)
