@@ -19,7 +19,7 @@ COPY analyses ./analyses
 COPY reference ./reference
 COPY maps ./maps
 RUN pip install --no-cache-dir . && useradd --create-home karma && mkdir /keystore /keys /results /numba-cache && \
-    cd / && python -m karma_dmapf.engine.kernels && chown karma /keystore /keys /results && chown -R karma /numba-cache
+    cd / && python -m karma_dmapf.engine.search && chown karma /keystore /keys /results && chown -R karma /numba-cache
 USER karma
 CMD ["karma-sim"]
 

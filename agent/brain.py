@@ -22,12 +22,12 @@ from karma_dmapf.agent.planner_side import PlannerSide
 from karma_dmapf.agent.requests import Requests
 from karma_dmapf.agent.waiting import WaitingRoom
 from karma_dmapf.engine import karma
-from karma_dmapf.engine.astar import min_time
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.grid import grid_for
 from karma_dmapf.engine.planning import Planner
 from karma_dmapf.engine.reservations import Trajectory as Traj
 from karma_dmapf.engine.reservations import TrajectoryView
+from karma_dmapf.engine.search import min_time
 from karma_dmapf.engine.steps import STEP_ORDERS
 from karma_dmapf.engine.streams import make_streams
 from karma_dmapf.engine.traffic.rules import Traffic

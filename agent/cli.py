@@ -44,7 +44,7 @@ def run(p: OneLineParser, args, runtime=None) -> int:
     except ValueError as exc:
         p.error(str(exc))
     from karma_dmapf.agent.runtime import AgentRuntime, DuplicateIdentity  # zenoh starts only after the checks
-    from karma_dmapf.engine.astar import use_compiled, warm_kernels
+    from karma_dmapf.engine.search import use_compiled, warm_kernels
 
     use_compiled(args.compiled_search)
     if args.compiled_search:

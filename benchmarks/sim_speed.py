@@ -17,8 +17,8 @@ import io
 import pstats
 import time
 
-from karma_dmapf.engine.astar import warm_kernels
 from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.engine.search import warm_kernels
 from karma_dmapf.sim.run import simulate
 
 SCENARIOS = {5: (10, 400), 10: (30, 100), 15: (80, 100)}

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from karma_dmapf.engine import karma
-from karma_dmapf.engine.astar import min_time
 from karma_dmapf.engine.grid import Grid
 from karma_dmapf.engine.reservations import Trajectory
+from karma_dmapf.engine.search import min_time
 from karma_dmapf.engine.steps import StepOrder
 from karma_dmapf.engine.tasks import TaskRecord
 from karma_dmapf.engine.turn import Bid, Rules, decide

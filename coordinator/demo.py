@@ -119,7 +119,7 @@ def run_world(config_args: list[str], agents: int, world: str = "demo", hub: boo
     world is secured: mutual TLS, through a hub that enforces the world's access control.
     """
     if "--compiled-search" in (extra_agent_args or []):
-        from karma_dmapf.engine.astar import warm_kernels
+        from karma_dmapf.engine.search import warm_kernels
 
         # compiled here once, so that the agents load the search kernels rather than each compile them
         warm_kernels()

@@ -6,9 +6,9 @@ costs; none of them changes anything. Counted A* calls are tallied on the :class
 
 from __future__ import annotations
 
-from karma_dmapf.engine.astar import distances_to_goal, min_time, search_exact, search_fast
 from karma_dmapf.engine.grid import STRIDE, Grid
 from karma_dmapf.engine.reservations import Table, TrajectoryView
+from karma_dmapf.engine.search import distances_to_goal, min_time, search_exact, search_fast
 from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.types import INF, Action
 

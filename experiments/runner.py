@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from karma_dmapf.engine.astar import warm_kernels
+from karma_dmapf.engine.search import warm_kernels
 from karma_dmapf.engine.steps import STEP_ORDERS
 from karma_dmapf.experiments.spec import Experiment, Run
 from karma_dmapf.sim.batch import progress_bar

@@ -9,10 +9,10 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from typing import Any
 
-from karma_dmapf.engine.astar import warm_kernels
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.metrics import METRIC_KEYS, summarize
 from karma_dmapf.engine.results import RunResult
+from karma_dmapf.engine.search import warm_kernels
 from karma_dmapf.sim.run import simulate
 
 

@@ -187,7 +187,7 @@ def avoiding_case(seed: int, size: int, depth: int, walkers: int, actions: str, 
 def avoiding_cases(seed: int, actions: str, sizes: list[int], depths: range, tries: int = 20000):
     """Up to ``tries`` random :func:`avoiding_case` arguments, each with whether the search on the
     paper's table (no bans) swaps with the avoided path: a swap its swap rule let through."""
-    from karma_dmapf.engine.astar import search_fast
+    from karma_dmapf.engine.search import search_fast
 
     rng = random.Random(seed)
     for _ in range(tries):

@@ -18,8 +18,8 @@ from helpers import (
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from karma_dmapf.engine.astar import hopeless, min_time, search_exact, search_fast
 from karma_dmapf.engine.grid import Grid
+from karma_dmapf.engine.search import hopeless, min_time, search_exact, search_fast
 
 instances = st.builds(
     lambda seed, size, depth, walkers: (seed, size, depth, walkers),
@@ -97,7 +97,7 @@ def test_a_goal_held_for_the_whole_horizon_has_no_route():
 @settings(max_examples=300, deadline=None)
 @given(instances)
 def test_layered_search_is_exact(params):
-    from karma_dmapf.engine.astar import layered
+    from karma_dmapf.engine.search import layered
     grid, table, start, heading, goal, horizon = _case(params)
     eff = min(horizon, table.depth)
     want = exhaustive_length(grid, start, heading, goal, table, horizon)
@@ -111,15 +111,15 @@ def test_layered_search_is_exact(params):
 @settings(max_examples=200, deadline=None)
 @given(instances)
 def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
-    import karma_dmapf.engine.astar as astar
+    from karma_dmapf.engine.search import limits
     grid, table, start, heading, goal, horizon = _case(params)
-    saved = astar.PROOF_AFTER, astar.LAYERED_AFTER
+    saved = limits.PROOF_AFTER, limits.LAYERED_AFTER
     try:
-        astar.PROOF_AFTER, astar.LAYERED_AFTER = 1, 2
+        limits.PROOF_AFTER, limits.LAYERED_AFTER = 1, 2
         fast = search_fast(grid, start, heading, goal, table, horizon)
         exact = search_exact(grid, start, heading, goal, table, horizon)
     finally:
-        astar.PROOF_AFTER, astar.LAYERED_AFTER = saved
+        limits.PROOF_AFTER, limits.LAYERED_AFTER = saved
     want = exhaustive_length(grid, start, heading, goal, table, horizon)
     assert (fast is None) == (want is None) and (fast is None or len(fast) == want)
     lit = literal_reference_astar(grid, start, heading, goal, table, horizon)
@@ -130,18 +130,18 @@ def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
 def test_min_time_without_a_table_is_the_tables_number(floor, model):
     # min_time answers from the goal's distance table when one is cached, else by a
     # point-to-point search: both must give the same number for every pose
-    import karma_dmapf.engine.astar as astar
     from karma_dmapf.engine.grid import grid_of
     from karma_dmapf.engine.maps import resolve
+    from karma_dmapf.engine.search import distances
 
     grid = grid_of(resolve(floor) if isinstance(floor, str) else floor, model)
     rng = random.Random(5)
     for _ in range(200):
         a, b, h = rng.choice(grid.spawn_cells), rng.choice(grid.spawn_cells), rng.randrange(4)
-        astar._DIST_CACHE.pop((grid.key, b), None)
+        distances._DIST_CACHE.pop((grid.key, b), None)
         without = min_time(grid, a, h, b)
-        assert (grid.key, b) not in astar._DIST_CACHE  # the question built no table
-        assert without == astar.distances_to_goal(grid, b)[a * 4 + h] == min_time(grid, a, h, b)
+        assert (grid.key, b) not in distances._DIST_CACHE  # the question built no table
+        assert without == distances.distances_to_goal(grid, b)[a * 4 + h] == min_time(grid, a, h, b)
 
 
 @pytest.mark.parametrize("actions", ["rotate", "4-connected"])

@@ -103,15 +103,15 @@ def image(tmp_path_factory) -> Path:
     pips = [r for r in runs if r.startswith("pip ")]
     assert pips, "the Dockerfile installs the project with pip"
     for r in runs:  # the image's user and folders are the container's business, not this machine's
-        assert r.startswith(("pip ", "useradd ", "mkdir ", "chown ", "cd /", "python -m karma_dmapf.engine.kernels")), r
+        assert r.startswith(("pip ", "useradd ", "mkdir ", "chown ", "cd /", "python -m karma_dmapf.engine.search")), r
     for r in pips:
         subprocess.run([str(env_dir / "bin" / "python"), "-m", *shlex.split(r)], cwd=app, check=True,
                        stdout=subprocess.DEVNULL)
     # the image compiles its search kernels into the cache its containers load (NUMBA_CACHE_DIR)
-    assert "python -m karma_dmapf.engine.kernels" in runs
+    assert "python -m karma_dmapf.engine.search" in runs
     assert "NUMBA_CACHE_DIR=/numba-cache" in (ROOT / "Dockerfile").read_text()
     cache = app.parent / "numba-cache"
-    warm = subprocess.run([str(env_dir / "bin" / "python"), "-m", "karma_dmapf.engine.kernels"], cwd=app.parent,
+    warm = subprocess.run([str(env_dir / "bin" / "python"), "-m", "karma_dmapf.engine.search"], cwd=app.parent,
                           check=True, capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
     assert "compiled and cached" in warm.stdout and any(cache.rglob("*.nbi"))
     return env_dir / "bin"

@@ -14,12 +14,11 @@ from helpers import assert_valid_route, exhaustive_length, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import karma_dmapf.engine.astar as astar
-from karma_dmapf.engine.astar import hopeless, layered, min_time, search_exact, search_fast
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.grid import Grid, grid_for
 from karma_dmapf.engine.maps import parse
 from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.engine.search import hopeless, layered, limits, min_time, search_exact, search_fast
 from karma_dmapf.engine.types import Action
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.checks import World, problem
@@ -81,12 +80,12 @@ def test_both_searches_are_optimal_against_exhaustive_search(params, search):
 def test_early_proofs_and_the_layered_hand_over_change_no_answer(params):
     grid, table, start, heading, goal, horizon = _case(params)
     want = search_fast(grid, start, heading, goal, table, horizon)
-    saved = astar.PROOF_AFTER, astar.LAYERED_AFTER
+    saved = limits.PROOF_AFTER, limits.LAYERED_AFTER
     try:
-        astar.PROOF_AFTER, astar.LAYERED_AFTER = 1, 2
+        limits.PROOF_AFTER, limits.LAYERED_AFTER = 1, 2
         early = search_fast(grid, start, heading, goal, table, horizon)
     finally:
-        astar.PROOF_AFTER, astar.LAYERED_AFTER = saved
+        limits.PROOF_AFTER, limits.LAYERED_AFTER = saved
     assert (early is None) == (want is None)
     if want is not None:
         assert len(early) == len(want)

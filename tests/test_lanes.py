@@ -15,13 +15,22 @@ from helpers import assert_valid_route, exhaustive_length, table_from
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import karma_dmapf.engine.astar as astar
-from karma_dmapf.engine import kernels
-from karma_dmapf.engine.astar import hopeless, layered, min_time, search_exact, search_fast
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.grid import Grid, grid_of
 from karma_dmapf.engine.maps import MapError, parse, resolve, square
 from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.engine.search import (
+    bitset_kernels,
+    compiled,
+    distances,
+    hopeless,
+    kernels,
+    layered,
+    limits,
+    min_time,
+    search_exact,
+    search_fast,
+)
 from karma_dmapf.engine.traffic.lanes import forbidden_moves
 from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.types import DIRS, Action, turned
@@ -127,7 +136,7 @@ def test_every_free_cell_reaches_every_other_on_one_way_lanes(name):
     assert reach(grid, some) == free and reach(grid, some, backwards=True) == free
     # the distance table agrees: every pose reaches a far station, and never faster than two-way
     far = grid.pickup_cells[-1]
-    one, two = astar.distances_to_goal(grid, far), astar.distances_to_goal(grid_of(resolve(name)), far)
+    one, two = distances.distances_to_goal(grid, far), distances.distances_to_goal(grid_of(resolve(name)), far)
     assert all(int(a) >= int(b) >= 0 for a, b, s in zip(one, two, range(len(one))) if s >> 2 in free)
 
 
@@ -191,15 +200,15 @@ def test_searches_on_one_way_lanes_are_optimal_and_never_drive_against_one(param
 @pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 @pytest.mark.parametrize("actions", ["rotate", "4-connected"])
 def test_compiled_searches_on_one_way_lanes_return_the_python_routes(actions, monkeypatch):
-    monkeypatch.setattr(astar, "_kernels", kernels)
+    monkeypatch.setattr(compiled, "_choice", True)
     phases = {"layered": 0}
-    real = kernels.layered
+    real = bitset_kernels.layered
 
     def counted(*args):
         phases["layered"] += 1
         return real(*args)
 
-    monkeypatch.setattr(kernels, "layered", counted)
+    monkeypatch.setattr(bitset_kernels, "layered", counted)
     rng = random.Random(f"lanes {actions}")
     grid = grid_of(resolve("warehouse-10-20-10-2-1"), actions, "one-way")
     routes = 0
@@ -209,16 +218,16 @@ def test_compiled_searches_on_one_way_lanes_return_the_python_routes(actions, mo
         start = rng.choice(grid.spawn_cells)
         near = [c for c in grid.spawn_cells if grid.manhattan(c, start) < 25]
         goal = rng.choice(near)
-        for after in (astar.LAYERED_AFTER, 1):
-            monkeypatch.setattr(astar, "LAYERED_AFTER", after)
-            compiled = search_fast(grid, start, 1, goal, table, 30)
-            astar.use_compiled(False)
+        for after in (limits.LAYERED_AFTER, 1):
+            monkeypatch.setattr(limits, "LAYERED_AFTER", after)
+            fast = search_fast(grid, start, 1, goal, table, 30)
+            compiled.use_compiled(False)
             python = search_fast(grid, start, 1, goal, table, 30)
-            astar.use_compiled(True)
-            assert compiled == python, f"search {i}: {start}->{goal}"
-            if compiled is not None:
+            compiled.use_compiled(True)
+            assert fast == python, f"search {i}: {start}->{goal}"
+            if fast is not None:
                 routes += 1
-                assert not _against_lanes(grid, start, 1, compiled)
+                assert not _against_lanes(grid, start, 1, fast)
         if routes >= 40 and phases["layered"] >= 40:
             break
     assert routes >= 40 and phases["layered"] >= 40, (routes, phases)
@@ -395,8 +404,8 @@ def test_a_route_to_a_waypoint_may_not_rest_past_it_the_wrong_way_on_one_way_lan
     shelf block the wrong way: on one-way lanes such a route counts as none. Resting on the
     waypoint, or past it on the way, stays; so does every route to the target itself, and every
     route on two-way floors."""
-    from karma_dmapf.engine.astar import distances_to_goal
     from karma_dmapf.engine.planning import Planner
+    from karma_dmapf.engine.search import distances_to_goal
 
     floor = resolve("warehouse-10-20-10-2-1")
     start, crossing, target = (110, 37), (113, 37), (113, 30)  # heading east; the way turns at x = 113

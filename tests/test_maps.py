@@ -10,11 +10,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from karma_dmapf.engine.astar import min_time
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.grid import Grid, grid_for
 from karma_dmapf.engine.maps import MapError, parse, resolve
 from karma_dmapf.engine.safety import check_tick
+from karma_dmapf.engine.search import min_time
 from karma_dmapf.engine.tasks import spawn_agents
 from karma_dmapf.sim.run import simulate
 
@@ -174,9 +174,9 @@ def test_a_far_goal_is_driven_to_leg_by_leg_through_waypoints_that_stay_put(acti
     unobstructed route, the same cell while its robot drives that route (one distance table per
     leg, not one per tick), never beyond the horizon; a goal within the horizon is its own. On
     one-way lanes the same from half the horizon on."""
-    from karma_dmapf.engine.astar import distances_to_goal
     from karma_dmapf.engine.grid import STRIDE
     from karma_dmapf.engine.planning import waypoint
+    from karma_dmapf.engine.search import distances_to_goal
 
     grid = Grid(resolve("warehouse-10-20-10-2-1"), actions, lanes)
     horizon, free = 50, [c for c in range(grid.cells) if c not in grid.blocked]

@@ -22,8 +22,8 @@ claimed once.
 
 from __future__ import annotations
 
-from karma_dmapf.engine.astar import distances_to_goal
 from karma_dmapf.engine.grid import STRIDE, Grid
+from karma_dmapf.engine.search import distances_to_goal
 
 #: The most cells one robot claims: a corridor's mouth, the corridor cell and the one after it.
 REACH = 3
