@@ -1,15 +1,26 @@
-"""The coordinator's state between two ticks: one struct that the brain runs on, that a journal
-entry checkpoints and that a restarted coordinator resumes from.
+"""The coordinator's state: what it knows between two ticks, where it is in the run, and what
+the tick under way collects.
 
-It holds only what is open (tasks in the pool, poses, statuses, the latest committed
-trajectories), so a checkpoint grows with the fleet, not with the run. Tasks already delivered
-or lost live in the journal's entries, and the keyed random streams need no saved state.
+:class:`CoordinatorState` is the one struct that the brain and its rooms (the task desk, the
+planning turns, the fault handler, the recovery, the outcome) run on, that a journal entry
+checkpoints and that a restarted coordinator resumes from. It holds only what is open (tasks in
+the pool, poses, statuses, the latest committed trajectories), so a checkpoint grows with the
+fleet, not with the run. Tasks already delivered or lost live in the journal's entries (and in
+:class:`RunBooks` while the run goes on), and the keyed random streams need no saved state.
+
+The rooms keep a reference to each of these objects for the whole run, so a new tick or a
+resumed checkpoint changes them in place instead of replacing them.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, fields
+from enum import Enum
+
 import msgspec
 
+from karma_dmapf.engine.results import AgentRecord, NegotiationRecord, TaskEvent, TickRecord, ViolationRecord
+from karma_dmapf.engine.steps import Stage
 from karma_dmapf.engine.tasks import TaskRecord
 from karma_dmapf.protocol import messages as m
 
@@ -41,6 +52,79 @@ class CoordinatorState(msgspec.Struct):
         """An independent copy (a checkpoint: later ticks change none of its parts)."""
         return _decoder.decode(_encoder.encode(self))
 
+    def take(self, checkpoint: CoordinatorState) -> None:
+        """Become an independent copy of ``checkpoint``, in place (the rooms keep this object)."""
+        fresh = checkpoint.copy()
+        for name in self.__struct_fields__:
+            setattr(self, name, getattr(fresh, name))
+
+    def routes_behind_states(self) -> list[int]:
+        """Agents whose State names a route the coordinator has not heard yet (the State waits for it)."""
+        # An agent publishes its route and then its State under different keys, which a network may
+        # reorder (after a Freeze nothing else makes the tick wait for the route): the State is
+        # judged when its route is here, or the agent is stopped when the phase times out.
+        return [a for a in sorted(self.live) if a in self.states and a in self.trajectories
+                and self.states[a].version > self.trajectories[a].version]
+
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(CoordinatorState)
+
+
+class Phase(Enum):
+    """Where the coordinator is in the run."""
+
+    NEW = "new"  # nothing sent yet
+    STARTING = "starting"  # Start sent; waiting for every agent's start trajectory
+    STATES = "states"  # Tick sent; waiting for every State
+    ACKS = "acks"  # tasks handed out; waiting for every AssignAck
+    PLANNING = "planning"  # one planning turn after the other; waiting for its PlanDone
+    ROUTES = "routes"  # the tick is over; waiting for the routes it committed before the next Tick
+    ENDING = "ending"  # End sent; waiting for every Report
+    DONE = "done"  # the result is in
+    RESUMED = "resumed"  # rebuilt from a journal; the next call starts the tick again
+
+
+@dataclass
+class TickScratch:
+    """What one tick collects on its way (never journaled: a resumed tick starts it afresh)."""
+
+    stages: list[Stage] = field(default_factory=list)  # stages still to run after the current one
+    assigned: list[int] = field(default_factory=list)  # tasks handed out, awaiting their AssignAcks
+    acks: dict[int, m.AssignAck] = field(default_factory=dict)
+    order: list[int] = field(default_factory=list)  # the planners, in turn order
+    turn: int = 0  # turns handed out so far
+    events: list[TaskEvent] = field(default_factory=list)
+    negotiations: list[NegotiationRecord] = field(default_factory=list)
+    restores: list[tuple[int, int]] = field(default_factory=list)
+    violations: list[ViolationRecord] = field(default_factory=list)
+    delivered: list[TaskRecord] = field(default_factory=list)
+    lost: list[TaskRecord] = field(default_factory=list)
+    task_rng: object = None
+    done: m.PlanDone | None = None  # a turn's end, held until what it sent has been overheard
+
+    def record(self, tick: int, states: dict[int, m.State]) -> TickRecord:
+        """The tick's event record, with every agent's State of ``states`` in id order."""
+        agents = [AgentRecord(a, st.x, st.y, st.heading, st.status, st.task, st.version, st.remaining,
+                              st.balance, st.astar_calls)
+                  for a, st in sorted(states.items())]
+        return TickRecord(tick, list(self.order), agents, self.events, self.negotiations, self.restores,
+                          self.violations)
+
+    def restart(self, events: list[TaskEvent]) -> None:
+        """Empty, for a new tick, but for ``events`` (what the new tick reports already)."""
+        # every part a new object: a finished tick's record keeps its own lists
+        fresh = TickScratch(events=events)
+        for f in fields(self):
+            setattr(self, f.name, getattr(fresh, f.name))
+
+
+@dataclass
+class RunBooks:
+    """The run's books beyond the open state: tasks by id, delivered, lost; violations; tick records."""
+
+    by_id: dict[int, TaskRecord] = field(default_factory=dict)
+    completed: dict[int, list[TaskRecord]] = field(default_factory=dict)  # agent -> the tasks it delivered
+    lost: list[TaskRecord] = field(default_factory=list)
+    violations: list[ViolationRecord] = field(default_factory=list)
+    records: list[TickRecord] = field(default_factory=list)
