@@ -53,7 +53,7 @@ class CoordinatorRuntime:
             self.brain = CoordinatorBrain(config, run=run_id, audit=True)
         else:
             self.brain = CoordinatorBrain.resume(config, run_id, resume.entries, resume.epoch, audit=True)
-        self.brain.journaling = journal_path is not None
+        self.brain.recovery.journaling = journal_path is not None
         self._journal_file: JournalWriter | None = None
         if journal_path is not None:
             self._journal_file = (JournalWriter.begin(journal_path, Header(run_id, world, config.to_dict()))
@@ -122,7 +122,7 @@ class CoordinatorRuntime:
         self.link.send_all(out)
 
     def _journal(self, out) -> None:
-        for entry in self.brain.take_entries(out):
+        for entry in self.brain.recovery.take_entries(out):
             if self._journal_file is not None:
                 self._journal_file.write(entry)
         # the event record, one line per finished tick, written as the run goes
@@ -229,7 +229,7 @@ class CoordinatorRuntime:
     def _turn_overdue(self) -> bool:
         """Stop a planner that never finishes its turn where it stands; give up on states, acks,
         routes, bids and reports that never come (each phase may wait ``turn_timeout``)."""
-        phase = (self.brain.phase, self.brain.tick, len(self.brain.s.states), len(self.brain.x.acks))
+        phase = (self.brain.phase, self.brain.tick, len(self.brain.state.states), len(self.brain.this_tick.acks))
         if self.brain.phase in (Phase.ROUTES, Phase.STATES, Phase.ACKS):
             if self._routes_since is None or self._waited_for != phase:
                 self._routes_since, self._waited_for = time.monotonic(), phase

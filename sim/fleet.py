@@ -70,7 +70,7 @@ class Fleet:
         view = TrajectoryView(self.grid, self.config.depth)
         streams = make_streams(self.config.streams, self.config.seed)
         self._coordinator = CoordinatorBrain(self.config, streams=streams, layout=layout)
-        self._coordinator.goal_source = self._goal_of
+        self._coordinator.desk.goal_source = self._goal_of
         self._agents = {a: AgentBrain(a, self.config, view=view, streams=streams) for a in self._coordinator.ids}
         self._view = view
         self._bus = _SteppingBus(self._coordinator, self._agents)

@@ -72,7 +72,7 @@ def snapshot(config: SimConfig, tick: int, phase: Phase = Phase.PLANNING, turns:
     agents = {a: AgentBrain(a, config, view=TrajectoryView(grid, config.depth), run=run) for a in coord.ids}
 
     def stop(c: CoordinatorBrain) -> bool:
-        return c.tick >= tick and c.phase is phase and (phase is not Phase.PLANNING or c.x.turn >= turns)
+        return c.tick >= tick and c.phase is phase and (phase is not Phase.PLANNING or c.this_tick.turn >= turns)
 
     bus = _Recorder(coord, agents, stop)
     bus.run(coord.start())

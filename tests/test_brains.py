@@ -203,7 +203,7 @@ def test_a_state_that_overtakes_its_route_waits_for_it():
     assert c.handle(state(1, 1, 1, 1, version=2)) == []
     assert c.handle(state(2, 3, 3, 0)) == [] and c.phase is Phase.STATES  # route 2 of agent 1 not here yet
     out = c.handle(msg(m.Trajectory, sender=1, tick=1, agent=1, version=2, t0=1, x=1, y=1, heading=1, actions=[]))
-    assert kinds(out) == [(1, "Assign")] and c.faults == [] and c.phase is Phase.ACKS
+    assert kinds(out) == [(1, "Assign")] and c.fault_handler.faults == [] and c.phase is Phase.ACKS
 
 
 def test_a_state_whose_route_never_comes_stops_its_agent_when_the_phase_times_out():
@@ -211,7 +211,8 @@ def test_a_state_whose_route_never_comes_stops_its_agent_when_the_phase_times_ou
     c.handle(state(1, 1, 1, 1, version=2))
     c.handle(state(2, 3, 3, 0))
     out = c.overdue()
-    assert (ALL, "Gone") in kinds(out) and c.s.live == {2} and c.stalls == 1 and c.phase is not Phase.STATES
+    assert (ALL, "Gone") in kinds(out) and c.state.live == {2} and c.fault_handler.stalls == 1
+    assert c.phase is not Phase.STATES
 
 
 def test_a_gone_that_disagrees_with_the_view_still_takes_the_robot_out():

@@ -98,6 +98,6 @@ def test_a_watchdog_that_forgets_gone_agents_keeps_the_credits_of_live_ones():
     c.auditor.credit(2, 5)
     c.auditor.credit(4, 3)
     c.auditor.log.append(m.Levy(tick=1, sender=4, round=1, yielder=4, delta=2))
-    c.s.live = {1, 2, 3}
+    c.state.live = {1, 2, 3}
     c.routes_overdue()
     assert c.auditor.log == [Credit(2, 5)]

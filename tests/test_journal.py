@@ -32,7 +32,7 @@ class CrashingBus(Bus):
         streams = make_streams(cfg.streams, cfg.seed)
         coord = CoordinatorBrain(cfg, streams=streams, audit=audit)
         self.audit = audit
-        coord.journaling = True
+        coord.recovery.journaling = True
         coord.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
         super().__init__(coord, {a: AgentBrain(a, cfg, view=view, streams=streams) for a in coord.ids})
         self.cfg, self.pending, self.journal, self.epoch = cfg, list(crashes), journal, 0
@@ -40,7 +40,8 @@ class CrashingBus(Bus):
 
     def coordinator_said(self, tick, out) -> None:
         self.handled[tick] += 1
-        self.journal.extend(self.coordinator.take_entries(out))  # journaled before anything it made possible goes out
+        # journaled before anything it made possible goes out
+        self.journal.extend(self.coordinator.recovery.take_entries(out))
 
     def _crash_now(self, t, n) -> bool:
         coord = self.coordinator
@@ -62,7 +63,7 @@ class CrashingBus(Bus):
         # the new incarnation: the entries decoded back, as a restarted process reads them
         entries = [msgspec.json.decode(msgspec.json.encode(e), type=Entry) for e in self.journal]
         coord = self.coordinator = CoordinatorBrain.resume(self.cfg, "", entries, self.epoch, audit=self.audit)
-        coord.journaling = True
+        coord.recovery.journaling = True
         self.handled.clear()
         # as the runtime asks the agents' queryables for the routes committed meanwhile
         coord.adopt_routes([b.latest_trajectory() for a, b in sorted(self.agents.items()) if a not in self.stopped])
@@ -141,7 +142,7 @@ def _write(path, *items):
 def test_journal_round_trip_and_a_torn_last_line(tmp_path):
     cfg = SimConfig(policy="karma", grid=5, agents=4, ticks=5, seed=1)
     coord = CoordinatorBrain(cfg)
-    coord.journaling = True
+    coord.recovery.journaling = True
     path = tmp_path / "j.jsonl"
     w = JournalWriter(str(path))
     w.write(Header("r1", "w", cfg.to_dict()))
