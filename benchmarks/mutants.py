@@ -39,10 +39,10 @@ class Mutant(NamedTuple):
 
 MUTANTS = [
     Mutant("carried-returned", "a carried task of a stopped agent reported as returned instead of lost",
-           "coordinator/brain.py", (("            if task.picked is None:\n                task.agent, task.assigned",
+           "coordinator/faults.py", (("            if task.picked is None:\n                task.agent, task.assigned",
                                      "            if True:\n                task.agent, task.assigned"),)),
     Mutant("next-cell", "a stopped robot's next route cell not blocked",
-           "coordinator/brain.py", (("                cells.append(tr.cells[k + 1])", "                pass"),)),
+           "coordinator/faults.py", (("                cells.append(tr.cells[k + 1])", "                pass"),)),
     Mutant("ghost-collision", "a collision with a stopped robot no longer reported",
            "engine/safety.py", (("        if stopped and (x, y) in stopped:", "        if False:"),)),
     Mutant("bound", "the safety bound off by one (< size → <= size)",
