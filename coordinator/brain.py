@@ -34,6 +34,7 @@ from karma_dmapf.engine.policies import POLICIES
 from karma_dmapf.engine.results import RunResult
 from karma_dmapf.engine.steps import STEP_ORDERS, Stage
 from karma_dmapf.engine.streams import make_streams
+from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.turn import Rules
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.messages import ALL, Envelope
@@ -73,7 +74,7 @@ class CoordinatorBrain:
         self.auditor = Auditor(self.grid, self.order, Rules.of(config), self.streams, config.initial_karma,
                                self.state.ledger, Routes(self.grid)) if audit else None
         shared = (self.state, self.this_tick, self.books, self.outbox, self.auditor)
-        self.desk = TaskDesk(config, layout, self.grid, self.order, self.streams, *shared)
+        self.desk = TaskDesk(config, layout, self.grid, Traffic.of(config), self.order, self.streams, *shared)
         self.turns = PlanningTurns(self.policy.negotiates, self.streams, self.state, self.this_tick, self.outbox)
         self.fault_handler = FaultHandler(self.grid, *shared)
         self.recovery = Recovery(config, *shared)

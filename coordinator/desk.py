@@ -21,8 +21,7 @@ from karma_dmapf.engine.results import TaskEvent
 from karma_dmapf.engine.search import min_time
 from karma_dmapf.engine.steps import StepOrder
 from karma_dmapf.engine.tasks import TaskRecord, spawn_agents, spawn_task
-from karma_dmapf.engine.traffic.right_of_way import claims as claims_of
-from karma_dmapf.engine.traffic.shelf_cap import may_work, shelf_area
+from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.types import Status
 from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.messages import Envelope
@@ -33,10 +32,11 @@ log = logging.getLogger(__name__)
 class TaskDesk:
     """The task pool of one run and the robots' part in it."""
 
-    def __init__(self, config: SimConfig, layout: Layout | None, grid: Grid, order: StepOrder, streams,
-                 state: CoordinatorState, this_tick: TickScratch, books: RunBooks, outbox: Outbox,
+    def __init__(self, config: SimConfig, layout: Layout | None, grid: Grid, traffic: Traffic, order: StepOrder,
+                 streams, state: CoordinatorState, this_tick: TickScratch, books: RunBooks, outbox: Outbox,
                  auditor: Auditor | None) -> None:
         self.config, self.layout, self.grid, self.order, self.streams = config, layout, grid, order, streams
+        self.traffic = traffic  # the right of way and the shelf cap
         self.ids = list(range(1, config.agents + 1))
         self.state, self.this_tick, self.books, self.outbox, self.auditor = state, this_tick, books, outbox, auditor
         #: lifelong goals from outside: agent -> goal cell (None: draw them; see sim/fleet.py)
@@ -49,8 +49,8 @@ class TaskDesk:
         if self.layout is not None:
             spawned = [(self.grid.cell(x, y), h) for x, y, h in self.layout.agents]
         else:
-            spawned = spawn_agents(self.grid, cfg.agents, self.streams.agent_spawn(), cfg.shelf_cap,
-                                   shelf_area(self.grid.map) if cfg.shelf_cap else frozenset())
+            spawned = spawn_agents(self.grid, cfg.agents, self.streams.agent_spawn(), self.traffic.shelf_cap,
+                                   self.traffic.shelf_area(self.grid.map))
         poses = []
         for aid, (cell, heading) in zip(self.ids, spawned):
             x, y = self.grid.xy(cell)
@@ -133,8 +133,8 @@ class TaskDesk:
 
     def claims(self, t: int) -> list[m.Claim]:
         """The right of way of tick ``t`` (:mod:`engine.traffic.right_of_way`) from the last tick's books."""
-        state, grid, after = self.state, self.grid, self.config.right_of_way
-        if after <= 0 or t < 2:
+        state, grid = self.state, self.grid
+        if self.traffic.right_of_way <= 0 or t < 2:
             return []
         poses = {a: (grid.cell(x, y), h) for a, (x, y, h) in state.poses.items()}  # the stopped block too
         goals = {task.agent: task.delivery if task.picked is not None else task.pickup
@@ -146,7 +146,7 @@ class TaskDesk:
             if tr is not None and any(tr.actions[max(0, t - 1 - tr.t0):]):
                 moving.add(a)
         return [m.Claim(a, [grid.xy(c) for c in cells])
-                for a, cells in claims_of(grid, poses, goals, since, moving, t - 1, after).items()]
+                for a, cells in self.traffic.claims(grid, poses, goals, since, moving, t - 1).items()]
 
     # ------------------------------------------------------------------ the stages
     def close(self) -> list[Envelope]:
@@ -184,7 +184,7 @@ class TaskDesk:
             return self._hand_out(self._goals())
         cands = []
         idle = [a for a in sorted(state.live) if state.status[a] == Status.IDLE]
-        allowed = self._may_work(idle) if self.config.shelf_cap else set(idle)
+        allowed = self._may_work(idle) if self.traffic.shelf_cap else set(idle)
         for a in sorted(state.live):
             st = state.status[a]
             if (st == Status.IDLE and a in allowed) or st == Status.CARRY:
@@ -215,7 +215,7 @@ class TaskDesk:
                     self._add_task(goal, goal, state.tick)
                     pairs.append((a, state.last_task_id))
             return pairs
-        if self.config.shelf_cap:
+        if self.traffic.shelf_cap:
             idle = sorted(self._may_work(idle))
         rng = self.streams.task_spawn(state.tick)
         taken = {grid.cell(px, py) for a, (px, py, _) in state.poses.items() if a in state.live}
@@ -237,7 +237,7 @@ class TaskDesk:
         state, grid = self.state, self.grid
         where = {a: grid.cell(*state.poses[a][:2]) for a in state.live}
         busy = [(a, where[a]) for a in sorted(state.live) if state.status[a] != Status.IDLE]
-        return may_work(grid.map, self.config.shelf_cap, [(a, where[a]) for a in idle], busy)
+        return self.traffic.may_work(grid.map, [(a, where[a]) for a in idle], busy)
 
     def _hand_out(self, pairs: list[tuple[int, int]]) -> list[Envelope]:
         """Send each (agent, task) its Assign."""

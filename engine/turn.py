@@ -21,6 +21,7 @@ from karma_dmapf.engine.policies import POLICIES, Policy, Sides, Terms, Verdict
 from karma_dmapf.engine.reservations import Trajectory, TrajectoryView
 from karma_dmapf.engine.results import NegotiationRecord
 from karma_dmapf.engine.streams import toss
+from karma_dmapf.engine.traffic.rules import Traffic
 from karma_dmapf.engine.types import INF
 
 
@@ -33,7 +34,7 @@ class Rules:
     payment: str
     limits: karma.Limits
     n_agents: int
-    make_way: bool = False
+    idle_yields: bool = False  # make way's: engine.traffic.rules.Traffic.idle_yields
     delay_credit: float = 0.0  # Karma per tick of a delivered task's delay (Karma policies only)
 
     @classmethod
@@ -41,7 +42,8 @@ class Rules:
         """The rules of a run."""
         policy = POLICIES[config.policy]
         return cls(policy, Terms(config.tau, config.delta_threshold), config.payment,
-                   karma.Limits(config.min_balance, config.max_balance), config.agents, config.make_way,
+                   karma.Limits(config.min_balance, config.max_balance), config.agents,
+                   Traffic.of(config).idle_yields,
                    config.delay_credit if policy.uses_karma else 0.0)
 
     def credited(self, balance: float, delay: int) -> float:
@@ -54,7 +56,7 @@ class Rules:
     def rule(self):
         """The decision rule of a negotiation (None: planners never negotiate). With make_way an
         idle robot that has somewhere to park always makes way, and token passing asks too."""
-        return making_way(self.policy.rule) if self.make_way else self.policy.rule
+        return making_way(self.policy.rule) if self.idle_yields else self.policy.rule
 
 
 def making_way(rule):
