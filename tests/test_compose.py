@@ -117,6 +117,7 @@ def image(tmp_path_factory) -> Path:
     return env_dir / "bin"
 
 
+@pytest.mark.processes
 def test_every_service_runs_from_the_image_install_secured(image, tmp_path, monkeypatch):
     # the image's ENV: its processes load the kernels its build compiled
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(image.parent.parent / "numba-cache"))
@@ -168,6 +169,7 @@ def test_every_service_runs_from_the_image_install_secured(image, tmp_path, monk
     assert sys.prefix not in str(image)
 
 
+@pytest.mark.processes
 def test_the_image_carries_the_built_in_maps(image, tmp_path):
     done = subprocess.run([str(image / "karma-sim"), "--map", "kiva", "--agents", "8", "--ticks", "5", "--seeds", "1",
                            "--policy", "karma", "--jobs", "1"], cwd=tmp_path, capture_output=True, text=True,

@@ -75,6 +75,7 @@ def test_every_mechanism_is_named_in_the_registry():
         assert settings["payment"] in karma.PAYMENTS and SimConfig(policy="karma", **settings)
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("name,order", [("delay_credit", "v2"), ("delay_credit_peer", "v1")])
 def test_every_mechanism_over_zenoh_equals_the_simulator(name, order, tmp_path):
     # the ledger books each credit in the order of the tick's negotiations (v1 closes deliveries

@@ -145,6 +145,7 @@ def _result(js: Path, ev: Path):
     return run, records
 
 
+@pytest.mark.processes
 def test_an_agent_killed_with_sigkill_around_tick_30(tmp_path):
     cfg = SimConfig(policy="karma", grid=5, agents=10, ticks=100, seed=41)
     # a paced run: a kill lands mostly between ticks, where the coordinator sees it before anyone moves
@@ -175,6 +176,7 @@ def test_an_agent_killed_with_sigkill_around_tick_30(tmp_path):
         or all(e[2] != victim for r in records for e in r["tasks"] if e[0] == "assigned" and r["tick"] > 25)
 
 
+@pytest.mark.processes
 def test_an_agent_that_never_answers_is_an_obstacle_for_the_decision(tmp_path):
     cfg = SimConfig(policy="utilitarian", grid=5, agents=8, ticks=60, seed=7)
     w, coord, agents, js, ev = _start_world(tmp_path, cfg, "mute",
@@ -191,6 +193,7 @@ def test_an_agent_that_never_answers_is_an_obstacle_for_the_decision(tmp_path):
     assert any(n[5] for r in records for n in r["negotiations"] if n[1] != 4)
 
 
+@pytest.mark.processes
 def test_a_planner_that_never_finishes_is_stopped_and_the_run_goes_on(tmp_path):
     cfg = SimConfig(policy="karma", grid=5, agents=8, ticks=60, seed=8)
     w, coord, agents, js, ev = _start_world(tmp_path, cfg, "hang", coord_extra=["--turn-timeout", "1"],
@@ -206,6 +209,7 @@ def test_a_planner_that_never_finishes_is_stopped_and_the_run_goes_on(tmp_path):
     assert any(e[0] == "delivered" for r in records[-20:] for e in r["tasks"])
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("policy", ["egoistic", "karma"])
 def test_the_coordinator_killed_and_restarted_resumes_from_its_journal(tmp_path, policy):
     from tests.test_processes import assert_same

@@ -167,6 +167,7 @@ def test_karma_sim_runs_four_connected_robots_and_refuses_a_bad_model():
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.processes
 def test_four_connected_agents_over_zenoh_equal_the_simulator(tmp_path):
     from tests.test_processes import assert_same, processes
 

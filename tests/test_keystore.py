@@ -53,6 +53,7 @@ def _args(keystore, world="demo", **kw):
     return argparse.Namespace(**(base | kw))
 
 
+@pytest.mark.processes
 def test_a_process_secures_its_session_with_its_enclave_or_says_why_not(store):
     conf = zenoh_config(_args(store.root / "enclaves" / "agent-1"), identity="agent-1")
     tls = json.loads(conf.get_json("transport/link/tls"))

@@ -275,6 +275,7 @@ def test_a_run_on_one_way_lanes_keeps_to_them(actions):
     assert moves > 1000
 
 
+@pytest.mark.processes
 def test_one_way_lanes_over_zenoh_equal_the_simulator(tmp_path):
     """The lane rule travels in the Start message: the agents' runs are the simulator's with it,
     which differ from the runs without it."""

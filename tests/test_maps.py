@@ -146,6 +146,7 @@ def test_a_run_on_the_kiva_map(policy):
     assert r.throughput == r.metrics["Completed Tasks"] / 60
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("compiled", [False, True])
 def test_agents_over_zenoh_on_the_kiva_map_equal_the_simulator(compiled, tmp_path):
     """The map travels in the Start message: the agents are started with nothing but their id
@@ -158,6 +159,7 @@ def test_agents_over_zenoh_on_the_kiva_map_equal_the_simulator(compiled, tmp_pat
     assert_same(run, records, cfg)
 
 
+@pytest.mark.processes
 @pytest.mark.heavy
 def test_a_hundred_agent_processes_on_the_kiva_map_equal_the_simulator(tmp_path):
     from tests.test_processes import assert_same, processes
@@ -222,6 +224,7 @@ def test_stuck_robots_that_get_going_again_are_reported_with_the_tick():
     assert r.stuck_at_end == 0
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("policy", ["token_passing", "egoistic"])
 def test_make_way_over_zenoh_equals_the_simulator(policy, tmp_path):
     from tests.test_processes import assert_same, processes
@@ -234,6 +237,7 @@ def test_make_way_over_zenoh_equals_the_simulator(policy, tmp_path):
         assert any(n[idle] and n[yields] for r in records for n in r["negotiations"])
 
 
+@pytest.mark.processes
 def test_strict_swaps_over_zenoh_equal_the_simulator(tmp_path):
     """The setting travels in the Start message: the agents' runs are the simulator's with it,
     which differ from the runs without it."""
@@ -261,6 +265,7 @@ def test_lifelong_mapf_gives_every_robot_a_new_goal_as_it_reaches_one():
     assert r.throughput == r.metrics["Completed Tasks"] / cfg.ticks > 0.5
 
 
+@pytest.mark.processes
 def test_lifelong_mapf_over_zenoh_equals_the_simulator(tmp_path):
     from tests.test_processes import assert_same, processes
 
@@ -274,6 +279,7 @@ def test_lifelong_mapf_needs_keyed_streams():
         SimConfig(tasks="lifelong", streams="reference")
 
 
+@pytest.mark.processes
 def test_a_map_file_travels_in_the_start_message(tmp_path):
     """karma-demo --map FILE: the coordinator reads the file, the agents get it in the Start."""
     from pathlib import Path

@@ -22,8 +22,9 @@ from karma_dmapf.coordinator.demo import World, command
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.security.keystore import create
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
-                                reason="needs root and iproute2 for network namespaces")
+pytestmark = [pytest.mark.processes,
+              pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
+                                 reason="needs root and iproute2 for network namespaces")]
 
 
 def sh(*args: str) -> None:

@@ -18,6 +18,9 @@ from karma_dmapf.coordinator.demo import free_port, run_world
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.sim.run import simulate
 
+#: every test here starts OS processes (python3 dev.py test -m "not processes" skips them)
+pytestmark = pytest.mark.processes
+
 POLICIES = ["token_passing", "egoistic", "utilitarian", "karma", "trip_karma"]
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pytest
+
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.grid import Grid, grid_of
 from karma_dmapf.engine.maps import resolve
@@ -129,6 +131,7 @@ def test_claims_change_a_run_and_break_no_rule():
     assert with_claims.violations == [] and with_claims.departures_line() == ""
 
 
+@pytest.mark.processes
 def test_claims_over_zenoh_equal_the_simulator(tmp_path):
     """The claims travel in the Tick: the agents' runs are the simulator's with them."""
     from tests.test_processes import assert_same, processes

@@ -180,6 +180,7 @@ KINDS = ["Start", "Tick", "State", "Trajectory", "Release", "Assign", "AssignAck
          "Decision", "Restore", "Levy", "Gone", "Freeze", "End", "Report", "Finished"]
 
 
+@pytest.mark.processes
 def test_an_open_world_holds_against_every_forged_message_type(tmp_path):
     sim = simulate(CFG)
     with ThreadPoolExecutor(3) as pool:
@@ -201,6 +202,7 @@ def secured_world(tmp_path, world: str):
     return store, free_port()
 
 
+@pytest.mark.processes
 def test_a_secured_world_delivers_nothing_an_impostor_forges(tmp_path):
     store, port = secured_world(tmp_path, "fort")
     endpoint = f"tls/127.0.0.1:{port}"
@@ -253,6 +255,7 @@ def test_a_secured_world_delivers_nothing_an_impostor_forges(tmp_path):
         imp.close()
 
 
+@pytest.mark.processes
 def test_a_second_process_with_a_live_id_is_refused(tmp_path):
     import subprocess
 

@@ -114,6 +114,7 @@ def test_a_bad_cap_is_refused():
         Fleet("kiva", starts=[(1, 31)], shelf_cap=3)
 
 
+@pytest.mark.processes
 def test_the_cap_over_zenoh_equals_the_simulator(tmp_path):
     """The coordinator applies the cap; the agents' runs are the simulator's with the cap."""
     from tests.test_processes import assert_same, processes

@@ -98,6 +98,7 @@ def test_karma_sim_record_option(tmp_path, capsys):
     assert exc.value.code == 2
 
 
+@pytest.mark.processes
 def test_karma_viz_from_processes_equals_karma_sim(tmp_path):
     import subprocess
     import sys
