@@ -148,8 +148,9 @@ def config_from_args(args) -> SimConfig:
 def config_to_args(config: SimConfig, skip: tuple[str, ...] = ("agents",)) -> list[str]:
     """The command-line options that give ``config`` back (the inverse of config_from_args)."""
     out: list[str] = []
+    profiled = dict(config.from_profile)  # the receiver's profile gives them again, and says so
     for k, v in config.to_dict().items():
-        if k not in skip and v is not None:
+        if k not in skip and v is not None and k not in profiled:
             out += ["--" + k.replace("_", "-"), str(v)]
     return out
 

@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import pytest
 
-from karma_dmapf.cli.options import OneLineParser, add_config_arguments
+from karma_dmapf.cli.options import OneLineParser, add_config_arguments, config_from_args, config_to_args
 from karma_dmapf.engine import profiles
 from karma_dmapf.engine.config import FIELD_HELP, PROFILED, SETTINGS, SimConfig
 from karma_dmapf.sim.scenario import ScenarioError, load_scenario
@@ -98,6 +98,16 @@ def test_every_setting_is_an_option_and_a_scenario_key_from_one_declaration():
         load_scenario('profile = "nowhere"\n')
     with pytest.raises(ScenarioError, match="unknown key"):
         load_scenario('from_profile = []\n')  # a record of the run, not a setting
+
+
+def test_the_options_a_launcher_passes_on_leave_the_profiles_settings_to_the_profile():
+    cfg = SimConfig(map="kiva", agents=20, strict_swaps=False)
+    args = config_to_args(cfg, skip=())
+    assert "--make-way" not in args and args[args.index("--strict-swaps") + 1] == "False"
+    parser = OneLineParser()
+    add_config_arguments(parser)
+    back = config_from_args(parser.parse_args(args))
+    assert back == cfg and back.from_profile == (("make_way", True),)
 
 
 def test_bad_settings_name_the_setting():
