@@ -155,7 +155,7 @@ def delay_credit(balance: float, delay: int, rate: float, limits: Limits) -> flo
 
 
 #: The Karma mechanisms beyond the paper's, as settings of a Karma policy (``karma``): each is
-#: what the README's "A fairer Karma" describes, run by the fairness analysis, the safety sweep
+#: what docs/fairness.md describes, run by the fairness analysis, the safety sweep
 #: and the process-equality tests. τ of delay_credit is the one tuned on seeds 41-80
 #: (analyses/fairness.toml); delay_credit_peer was tried at τ 0.1 only.
 MECHANISMS: dict[str, dict[str, object]] = {

@@ -28,7 +28,7 @@ def waypoint(grid: Grid, cell: int, heading: int, goal: int, horizon: int) -> in
     ``horizon // 8`` at or beyond the half-way point, so that it stays put while its robot drives
     towards it (and is shared by robots on the same road): planning to a cell needs that cell's
     table of distances, and a waypoint that moved with its robot needed a new one at every turn
-    and every bid (8 000 tables in 20 ticks with 1 000 robots on a warehouse).
+    and every bid (thousands of tables on a crowded warehouse; docs/model.md, "Far goals").
 
     On one-way lanes a goal is planned to this way from half the horizon on: a robot held up in
     a corridor cannot make up the wait by a detour there, and a goal near the horizon left its
@@ -94,7 +94,7 @@ class Planner:
         if target is None:
             return None
         # asked for each Turn and each Offer from the same pose: walking the distance table
-        # there was 5 % of a crowded warehouse run
+        # each time showed in profiles of crowded warehouse runs (docs/benchmarks.md)
         if self._aimed[0] != (cell, heading, target):
             self._aimed = ((cell, heading, target), waypoint(self.grid, cell, heading, target, self.horizon))
         return self._aimed[1]
@@ -184,8 +184,7 @@ class Planner:
         elsewhere. On one-way lanes the cell one behind a robot is a whole loop round a shelf
         block away: ranked by distance on the floor, a robot stepping aside drove that loop,
         and came back to step aside again; ranked by travel alone, a robot at a crossing took
-        the cell straight on past its turn (Karma, 1 000 robots on the MovingAI warehouse: 131
-        robots stuck at the end instead of 197)."""
+        the cell straight on past its turn (docs/warehouse.md, "Lanes", has the runs)."""
         if self.grid.lanes != "one-way":
             return candidates
         onward = None if self.target is None else distances_to_goal(self.grid, self.target)
@@ -250,8 +249,8 @@ class Planner:
             near = partway(self.grid, cell, heading, goal, leg, steps)
             # A leg of turns alone ends where the robot stands, and a route there is no route at
             # all: a robot that faced the wrong way along a corridor held still for good, and the
-            # queue behind it with it (600 robots on the MovingAI warehouse, from tick 2 on). The
-            # leg runs on to the first cell the robot drives to.
+            # queue behind it with it (seen on the MovingAI warehouse). The leg runs on to the
+            # first cell the robot drives to.
             while near == cell != goal:
                 steps += 1
                 near = partway(self.grid, cell, heading, goal, leg, steps)
@@ -263,14 +262,12 @@ class Planner:
         one-way lanes with make_way, while nobody's committed route needs the cell, for at most
         half a horizon of turns in a row. Every parking cell there is ahead along a one-way lane,
         and a robot whose way turns off at a crossing was carried past the turn and round a
-        block of shelves again and again (robots drove 100 cells and more without coming
-        closer). The bound breaks a cycle of robots that each wait for the other's cell; a whole
-        horizon kept crossings blocked for long enough that a crowded floor delivered less
-        (Karma, 1 000 robots on the MovingAI warehouse: 2.0 tasks a tick, 2.5 with half). On that
-        full floor the step aside that ends the wait is what carries a turning robot past its
-        turn, again and again (255 of the 257 such misses of the robots stuck at the end of one
-        run); waiting longer, without bound or only for such robots, blocked the aisle behind
-        them and left more stuck (docs/warehouse.md has the figures).
+        block of shelves again and again. The bound breaks a cycle of robots that each wait for
+        the other's cell; a whole horizon kept crossings blocked for long enough that a crowded
+        floor delivered less. On a full floor the step aside that ends the wait is what carries a
+        turning robot past its turn; waiting longer, without bound or only for such robots,
+        blocked the aisle behind them and left more stuck (docs/warehouse.md, "Lanes" and "What
+        still limits the MovingAI warehouse", has the figures).
 
         A robot with the right of way (``claimant``, :mod:`engine.traffic.right_of_way`) waits a horizon
         longer: its claim clears the way within one, and stepping aside would give it up."""

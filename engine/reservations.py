@@ -2,7 +2,7 @@
 
 A :class:`TrajectoryView` is one agent's picture of the world: the latest committed
 trajectory of every agent, and an incrementally maintained occupancy table over the planning
-depth. Tables handed to A* are flat lists (see :mod:`engine.astar`); they reproduce the
+depth. Tables handed to A* are flat lists (see :mod:`engine.search`); they reproduce the
 reference semantics exactly, including the rule that where two listed agents share a
 (t, cell) the later one in the list (the higher id, in the world's list) is the one seen.
 """
@@ -19,7 +19,7 @@ from karma_dmapf.engine.traffic.claims import ClaimOverlay
 
 def filled(value: int, k: int) -> array:
     """``k`` copies of ``value`` in the tables' storage: C ints, which the compiled search
-    kernels (:mod:`engine.kernels`) read in place, and which Python indexes like a list."""
+    kernels (:mod:`engine.search.kernels`) read in place, and which Python indexes like a list."""
     return array("i", (value,)) * k
 
 
@@ -179,7 +179,8 @@ def _clear_path(occ: array, masks: list[int], n: int, depth: int, cells, aid: in
 def _put_back(occ: array, n: int, depth: int, cells, aid: int) -> None:
     """Write back into the occupancy a path :func:`_clear_path` took out. Its caller restores
     the masks whole: redoing them (a ten-thousand-bit int per layer on the MovingAI warehouse)
-    was 4 % of a 1 000-robot run, and the restore threw them away."""
+    cost more than the copy (docs/benchmarks.md, "Where the time goes"), and the restore threw
+    them away."""
     last = len(cells) - 1
     for t in range(last):
         occ[t * n + cells[t]] = aid

@@ -8,9 +8,8 @@ receivers can drop duplicates, stale ticks and foreign runs. Infeasible costs tr
 
 A *fleet vector* (``versions`` of a Turn or an Offer, every ``expect`` but an Offer's) is a
 list with agent ``a``'s entry at index ``a - 1`` (an empty list: all zero). Dense, so that a
-message built each planning turn is a copy of one list, not n pairs to sort and compare: with
-1 000 robots on the MovingAI warehouse the pairs took 44 % of a run's time (1.29 → 2.30 ticks/s
-over its first 120 ticks).
+message built each planning turn is a copy of one list, not n pairs to sort and compare, which
+took a large share of a 1 000-robot run's time (docs/benchmarks.md, "Where the time goes").
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@
 ``one-way``: every corridor one cell wide is driven in one direction only. Two robots that meet
 head-on in such a corridor can only pass if one backs out of it, and a pairwise negotiation
 over a bounded horizon rarely finds that when the corridor is long and others queue behind:
-on the MovingAI warehouse (aisles one cell wide between shelves) that is where robots stall
-for good from 300 robots on. A corridor cell is a free cell whose two neighbours across the
+on the MovingAI warehouse (aisles one cell wide between shelves) that is where robots stalled
+for good (docs/warehouse.md, "Lanes"). A corridor cell is a free cell whose two neighbours across the
 corridor are both obstacles or off the floor; a move along a corridor is one-way when it
 leaves or enters a corridor cell. Neighbouring corridors alternate: the k-th row (from the
 bottom) that holds a horizontal corridor cell is driven east when k is even and west when odd,
@@ -82,9 +82,9 @@ def lane_cells(floor: Map, banned: frozenset[int]) -> frozenset[int]:
 def junctions(floor: Map, lanes: frozenset[int]) -> frozenset[int]:
     """The cells where a one-way corridor meets other traffic: free cells outside the corridors
     next to a corridor cell (crossings of an aisle with a cross aisle, an aisle's mouth on the
-    open floor). No route rests on them (:mod:`engine.astar`): a robot that waited on a crossing
+    open floor). No route rests on them (:mod:`engine.search`): a robot that waited on a crossing
     for the queue ahead blocked the cross traffic, whose queues blocked others in turn, until
-    whole blocks of aisles stood still (1 000 robots on the MovingAI warehouse)."""
+    whole blocks of aisles stood still (docs/warehouse.md, "Lanes")."""
     if not lanes:
         return frozenset()
     ahead = _ahead(floor)

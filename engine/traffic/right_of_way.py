@@ -3,8 +3,8 @@
 Negotiation settles conflicts between two robots' routes; it cannot make a stream of robots
 leave a gap. A robot waiting to merge into a corridor whose every cell is held by a committed
 route finds no route, and none of the stream can give way either: each one's follower holds a
-route into its cell. On the MovingAI warehouse with 1 000 robots such robots waited, stepped
-aside, looped round a block of shelves and missed the gap again, some for hundreds of ticks.
+route into its cell. On the crowded MovingAI warehouse such robots waited, stepped aside, looped
+round a block of shelves and missed the gap again (docs/warehouse.md, "A right of way").
 
 With ``right_of_way`` R, a robot with a goal that stands still (its committed route holds no
 move) and has come no closer to its goal for R ticks claims the first free cells of its
@@ -36,16 +36,11 @@ def claims(grid: Grid, poses: dict[int, tuple[int, int]], goals: dict[int, int],
     ``moving``: the robots whose committed route still holds a move (every other one stands still).
 
     A claim may end on a crossing (where nobody may stop): it then holds the cross traffic back
-    until the cell beyond frees. On the full MovingAI warehouse (Karma, 1 000 robots, T = 300, no
-    shelf cap) no form of claim helped much: cut short of a crossing, or passing the cells of
-    robots that drive on, they left 69 and 74 robots stuck against 73 without claims. Under a
-    shelf cap of 400 (T = 500, seed 1) a robot stuck at the end of a run with claims that
-    stopped at every occupied cell had claimed the crossing of its turn, lost the claim whenever
-    the cross traffic drove over it, and stepped aside past the turn; passing such cells, it and
-    the one of another run got through (over the ten runs of 600 and 1 000 robots under every
-    policy: one run left 2 robots stuck where the earlier rule left 1 in each of two; README,
-    "A cap on the shelf area"). Without the cap, at 1 000 robots (T = 500), such claims did
-    harm: 128 stuck at the end (Karma) against 110 with the earlier rule and 94 without claims."""
+    until the cell beyond frees. A claim passes the cells of robots that drive on: claims that
+    stopped at every occupied cell lost the crossing of a turn whenever the cross traffic drove
+    over it, and the claimant stepped aside past its turn. Under the shelf cap this rule leaves
+    fewer robots stuck; without the cap it does harm (docs/warehouse.md, "A right of way", has
+    the runs)."""
     if after <= 0:
         return {}
     occupied = {cell for a, (cell, _) in poses.items() if a not in moving}

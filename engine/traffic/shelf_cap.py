@@ -1,13 +1,11 @@
-"""A cap on the shelf area: at most N robots among the shelves, the rest wait outside
-(README, "A cap on the shelf area").
+"""A cap on the shelf area: at most N robots among the shelves, the rest wait outside.
 
 Negotiation and the right of way share out the room on a floor; they cannot make room where
 there is none. On the MovingAI warehouse every station is beside a shelf, so every robot with a
-task drives the aisles between them, one cell wide: with 1 000 robots 940 of them stood in its
-shelf area (35 % of its cells), more than half without a route in any tick, and robots waiting
-to turn into a full connector were carried past the turn again and again, round a block of
-shelves, some for hundreds of ticks (README, "Known limits"). An AGV fleet manager meters such
-an area: a robot is sent in only while the area holds fewer than its capacity.
+task drives the aisles between them, one cell wide: at high density the shelf area filled, and
+robots waiting to turn into a full connector were carried past the turn again and again, round
+a block of shelves. An AGV fleet manager meters such an area: a robot is sent in only while the
+area holds fewer than its capacity. The measurements: docs/warehouse.md, "A cap on the shelf area".
 
 With ``shelf_cap`` N, the coordinator hands a task (or, in lifelong runs, a goal) to an idle robot
 outside the shelf area only while fewer than N robots are *in* it, a robot counting as in it from
