@@ -59,7 +59,8 @@ def main(argv: list[str]) -> int:
         return subprocess.call([str(BIN / "karma-experiments"), *rest], cwd=ROOT)
     ensure("dev,viz,pogema")
     jobs = os.environ.get("KARMA_TEST_JOBS", str(max(1, min(os.cpu_count() or 1, 4))))
-    return subprocess.call([str(PY), "-m", "pytest", "-n", jobs, "-q", *rest], cwd=ROOT)
+    # loadgroup: tests that share one costly module fixture (a wheel, an image) run on one worker
+    return subprocess.call([str(PY), "-m", "pytest", "-n", jobs, "--dist", "loadgroup", "-q", *rest], cwd=ROOT)
 
 
 if __name__ == "__main__":

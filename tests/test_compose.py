@@ -118,6 +118,7 @@ def image(tmp_path_factory) -> Path:
 
 
 @pytest.mark.processes
+@pytest.mark.xdist_group("image")  # one worker builds the image once for both
 def test_every_service_runs_from_the_image_install_secured(image, tmp_path, monkeypatch):
     # the image's ENV: its processes load the kernels its build compiled
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(image.parent.parent / "numba-cache"))
@@ -170,6 +171,7 @@ def test_every_service_runs_from_the_image_install_secured(image, tmp_path, monk
 
 
 @pytest.mark.processes
+@pytest.mark.xdist_group("image")
 def test_the_image_carries_the_built_in_maps(image, tmp_path):
     done = subprocess.run([str(image / "karma-sim"), "--map", "kiva", "--agents", "8", "--ticks", "5", "--seeds", "1",
                            "--policy", "karma", "--jobs", "1"], cwd=tmp_path, capture_output=True, text=True,

@@ -15,6 +15,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+#: a venv and pip: OS processes; one worker builds the wheel once for all three tests
+pytestmark = [pytest.mark.processes, pytest.mark.xdist_group("wheel")]
 
 
 @pytest.fixture(scope="module")
