@@ -159,17 +159,20 @@ def test_compiled_point_distances_equal_the_python_search(actions):
     for _ in range(200):
         a, b, h = rng.choice(free), rng.choice(free), rng.randrange(4)
         want = distances.point_distance(grid, a, h, b)
-        assert kernels.point_distance(ga.fwd, ga.xs, ga.ys, a, h, b, grid.four) == want
+        assert kernels.point_distance(ga.fwd, ga.model, ga.n_stays, ga.xs, ga.ys, a, h, b) == want
 
 
 def test_warming_reaches_every_kernel_in_both_action_models(monkeypatch):
     seen = set()
-    for module, name, four_at in ((kernels, "astar_phase", 8), (bitset_kernels, "layered", 13),
-                                  (kernels, "point_distance", 6)):
+    # which model a call searched: layered's ``four``, else the stays per heading in the move table
+    # (three for rotating robots, a wait alone for 4-connected ones)
+    for module, name, four_of in ((kernels, "astar_phase", lambda a: a[5] == 1),
+                                  (bitset_kernels, "layered", lambda a: bool(a[13])),
+                                  (kernels, "point_distance", lambda a: a[2] == 1)):
         real = getattr(module, name)
 
-        def spy(*args, _real=real, _name=name, _at=four_at):
-            seen.add((_name, None if _at is None else bool(args[_at])))
+        def spy(*args, _real=real, _name=name, _four=four_of):
+            seen.add((_name, _four(args)))
             return _real(*args)
 
         monkeypatch.setattr(module, name, spy)

@@ -2,6 +2,12 @@
 
 The same sets as the Python's big ints, held in 64-bit words; see :mod:`.kernels` for how the
 kernels are loaded and cached.
+
+Unlike the A* phase, the layer step keeps a hand-written form per action model (``_advance``,
+``_advance_four``): driven by the move table instead (per set, the sets its stays come from and
+the directions of its moves), it took 3 to 10 % longer on searches recorded from runs (10x10,
+15x15, kiva 4-connected, the one-way warehouse, every search handed over at once), the whole
+compiled search 3 to 7 % longer.
 """
 
 from __future__ import annotations

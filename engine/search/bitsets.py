@@ -3,6 +3,11 @@ layer the set of reachable states, and a relaxation of it that proves a search h
 
 Python big ints here; :mod:`.bitset_kernels` holds the same sets in 64-bit words. A search hands
 over to these after :data:`.limits.PROOF_AFTER` and :data:`.limits.LAYERED_AFTER` pops.
+
+The layered search keeps a hand-written loop per action model (:func:`layered`,
+:func:`_layered_four`), unlike the A* loop: driven by the move table instead, one loop over the
+reachable sets took 20 to 43 % longer on searches recorded from runs, the whole Python fast search
+(which hands a few of them over) 5 to 10 % longer.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import karma_dmapf.engine.search.limits as limits
 from karma_dmapf.engine.grid import Grid
 from karma_dmapf.engine.reservations import Table
-from karma_dmapf.engine.search.tables import back, consts
+from karma_dmapf.engine.search.tables import back, consts, move_dirs, stays
 
 if TYPE_CHECKING:
     import numpy as np
@@ -80,14 +80,20 @@ def charge(seconds: float) -> None:
 
 
 class GridArrays:
-    """A floor's tables as the kernels take them: forward and backward moves, the reverse-move
-    lists (CSR) of the distance tables, and the bitsets of :func:`.tables.consts` in 64-bit words."""
+    """A floor's tables as the kernels take them: the move table of :mod:`.tables` (per heading the
+    headings of the stays, then the directions of the moves), forward and
+    backward moves, the reverse-move lists (CSR) of the distance tables, and the bitsets of
+    :func:`.tables.consts` in 64-bit words."""
 
-    __slots__ = ("fwd", "bwd", "xs", "ys", "back_start", "back", "words", "full", "moves", "restable", "no_rest")
+    __slots__ = ("model", "n_stays", "fwd", "bwd", "xs", "ys", "back_start", "back", "words", "full", "moves",
+                 "restable", "no_rest")
 
     def __init__(self, grid: Grid) -> None:
         import numpy as np
 
+        # one array a table, as each array a kernel takes costs its call ~0.3 µs to unbox
+        heads, dirs = stays(grid), move_dirs(grid)
+        self.model, self.n_stays = np.array([a + b for a, b in zip(heads, dirs)], np.int64), len(heads[0])
         self.fwd = np.array(grid.fwd, np.int32)
         self.bwd = np.array(grid.bwd, np.int32)
         self.xs, self.ys = np.array(grid.xs, np.int64), np.array(grid.ys, np.int64)
@@ -153,17 +159,17 @@ def search(kernels, grid: Grid, start: int, heading: int, goal: int, table: Tabl
     sc = _SCRATCH[0]
     np = kernels.np
     occ = np.frombuffer(table.occ, np.int32)
-    n_cells, four = grid.cells, grid.four
+    n_cells = grid.cells
     # No proof of hopelessness at PROOF_AFTER pops: it only ever answers "no route", which the
     # layered search, exact, answers as well; compiled, the layered search costs less than the
     # proof it would spare (the same answers, 10 % more ticks/s on the warehouse maps).
     bans = np.array(sorted(table.bans), np.int64) if table.bans else sc.no_bans
-    k = kernels.astar_phase(occ, n_cells, eff, ga.fwd, dist, sid0, h0, goal, four, max_iterations, layered_after,
-                            sbits, bans, ga.no_rest, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
+    k = kernels.astar_phase(occ, n_cells, eff, ga.fwd, ga.model, ga.n_stays, dist, sid0, h0, goal, max_iterations,
+                            layered_after, sbits, bans, ga.no_rest, sc.heap, sc.keys, sc.vals, sc.cells, sc.heads)
     if k == kernels.GO_LAYERED:
         masks = words(table.masks[: eff + 1], ga.words)
         k = _bitsets.layered(masks, occ, ga.fwd, ga.bwd, n_cells, ga.full, ga.restable, ga.moves, grid.height,
-                             start, heading, goal, eff, four, bans, sc.cells, sc.heads)
+                             start, heading, goal, eff, grid.four, bans, sc.cells, sc.heads)
     if k < 0:
         return None
     return grid.route(sc.cells[:k].tolist(), sc.heads[:k].tolist())

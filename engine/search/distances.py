@@ -28,13 +28,12 @@ def _table_bytes(dist: list[int] | np.ndarray) -> int:
     return 36 * len(dist) if isinstance(dist, list) else dist.nbytes
 
 
-def distance_entry(grid: Grid, goal: int) -> list[int] | np.ndarray:
-    """A goal's distance table: an array where the floor's searches run compiled, else a list
-    (both index alike)."""
+def distance_entry(grid: Grid, goal: int, kernels) -> list[int] | np.ndarray:
+    """A goal's distance table: an array where the floor's searches run compiled (``kernels``,
+    :func:`.compiled.kernels_for`), else a list (both index alike)."""
     global _dist_bytes
     key = (grid.key, goal)
     dist = _DIST_CACHE.get(key)
-    kernels = kernels_for(grid)
     if dist is None:
         if kernels:
             ga = arrays(grid)
@@ -63,7 +62,7 @@ def as_list(dist: list[int] | np.ndarray) -> list[int]:
 
 def distances_to_goal(grid: Grid, goal: int) -> list[int] | np.ndarray:
     """Actions from every state (cell * 4 + heading) to ``goal`` unobstructed (-1: never); shared, read only."""
-    return distance_entry(grid, goal)
+    return distance_entry(grid, goal, kernels_for(grid))
 
 
 def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
@@ -79,7 +78,7 @@ def min_time(grid: Grid, start: int, heading: int, goal: int) -> int:
     kernels = kernels_for(grid)
     if kernels and grid.cells * 4 < 1 << 21:
         ga = arrays(grid)
-        return int(kernels.point_distance(ga.fwd, ga.xs, ga.ys, start, heading, goal, grid.four))
+        return int(kernels.point_distance(ga.fwd, ga.model, ga.n_stays, ga.xs, ga.ys, start, heading, goal))
     return point_distance(grid, start, heading, goal)
 
 

@@ -18,8 +18,7 @@ from karma_dmapf.engine.grid import Grid
 from karma_dmapf.engine.reservations import Table
 from karma_dmapf.engine.search.bitsets import hopeless, layered
 from karma_dmapf.engine.search.distances import as_list, distance_entry
-from karma_dmapf.engine.search.tables import last_busy
-from karma_dmapf.engine.types import Action
+from karma_dmapf.engine.search.tables import ahead, last_busy, stays, steps
 
 
 def search_fast(
@@ -40,7 +39,7 @@ def search_fast(
         return None
     eff = min(horizon, depth)
     kernels = compiled.kernels_for(grid)
-    dist = distance_entry(grid, goal)
+    dist = distance_entry(grid, goal, kernels)
     h0 = int(dist[start * 4 + heading])
     if h0 > eff:
         return None
@@ -58,19 +57,20 @@ def search_fast(
         return compiled.search(kernels, grid, start, heading, goal, table, eff, max_iterations, sid0, h0, sbits,
                                dist)
     t0 = perf_counter()
-    search = _search_four if grid.four else _search_rotate
-    route = search(grid, goal, table, eff, max_iterations, as_list(dist), tt_span, sbits, sid0, h0)
+    route = _search_python(grid, goal, table, eff, max_iterations, as_list(dist), tt_span, sbits, sid0, h0)
     compiled.charge(perf_counter() - t0)
     return route
 
 
-def _search_rotate(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
+def _search_python(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
                    tt_span: int, sbits: int, sid0: int, h0: int) -> list[int] | None:
-    """:func:`search_fast` after its preamble for rotating robots, in Python (the reference for
-    :mod:`.kernels`)."""
+    """:func:`search_fast` after its preamble, in Python (the reference for :mod:`.kernels`), one
+    loop for every action model, driven by its move table (:mod:`.tables`). Against the hand-written
+    loop per model it replaced, on searches recorded from runs (5x5, 10x10, 15x15, kiva, kiva
+    4-connected): from 6 % faster to 4.5 % slower, the machine's noise."""
     n_cells = grid.cells
     occ = table.occ
-    fwd = grid.fwd
+    turns, moves = stays(grid), ahead(grid)
     smask = (1 << sbits) - 1
     start, heading = sid0 >> 3, (sid0 >> 1) & 3
     open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
@@ -110,111 +110,40 @@ def _search_rotate(grid: Grid, goal: int, table: Table, eff: int, max_iterations
         nq = q + n_cells
         low = tt_span - 1 - nt
         c4 = c * 4
-        if occ[nq] == -1:
-            # wait, turn left, turn right: same cell, next layer
+        here_next = occ[nq]
+        if here_next == -1:
+            # the stays (a wait, the turns): same cell, next layer
             if gr or c == goal:
                 sb = (nq << 3) | 1
                 kb = (nt * tt_span + low) << sbits
-                for nh in (hd, (hd - 1) & 3, (hd + 1) & 3):
+                for nh in turns[hd]:
                     s = sb | (nh << 1)
                     if s not in parent:
                         parent[s] = sid
                         push(open_list, kb | s)
             else:
                 sb = nq << 3
-                for nh in (hd, (hd - 1) & 3, (hd + 1) & 3):
+                for nh in turns[hd]:
                     f = nt + dist[c4 + nh]
                     if f <= eff:
                         s = sb | (nh << 1)
                         if s not in parent:
                             parent[s] = sid
                             push(open_list, ((f * tt_span + low) << sbits) | s)
-        nc = fwd[c4 + hd]
-        if nc >= 0:
-            ni = nq - c + nc
-            if occ[ni] == -1:
-                a = occ[q - c + nc]
-                if (a == -1 or a != occ[nq]) and not (bans and (q << 2 | hd) in bans):
-                    if gr or nc == goal:
-                        s = (ni << 3) | (hd << 1) | 1
-                        f = nt
-                    else:
-                        s = (ni << 3) | (hd << 1)
-                        f = nt + dist[nc * 4 + hd]
-                    if f <= eff and s not in parent:
-                        parent[s] = sid
-                        push(open_list, ((f * tt_span + low) << sbits) | s)
-    return None
-
-
-def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: int, dist: list[int],
-                 tt_span: int, sbits: int, sid0: int, h0: int) -> list[int] | None:
-    """:func:`search_fast` for 4-connected robots, from its start state ``sid0`` (the same state
-    ids and keys): a wait or a move to any of four neighbours, the heading never changing (so
-    one heading bit pattern throughout, and no turns)."""
-    n_cells = grid.cells
-    occ = table.occ
-    fwd = grid.fwd
-    smask = (1 << sbits) - 1
-    start, heading = sid0 >> 3, (sid0 >> 1) & 3
-    hbits = heading << 1
-    open_list = [((h0 * tt_span + tt_span - 1) << sbits) | sid0]
-    parent = {sid0: -1}
-    busy: dict[int, int] = {}
-    bans = table.bans or ()
-    no_rest = grid.no_rest
-    push, pop = heapq.heappush, heapq.heappop
-    proof_after, layered_after = limits.PROOF_AFTER, limits.LAYERED_AFTER
-    steps = 0
-    while open_list:
-        steps += 1
-        if steps > max_iterations:
-            return None
-        if steps == proof_after and hopeless(grid, start, goal, table, eff):
-            return None
-        if steps == layered_after:
-            return layered(grid, start, heading, goal, table, eff)
-        sid = pop(open_list) & smask
-        q = sid >> 3
-        t = q // n_cells
-        c = q - t * n_cells
-        gr = sid & 1
-        if gr and c not in no_rest:
-            lb = busy.get(c)
-            if lb is None:
-                lb = busy[c] = last_busy(occ, n_cells, c, eff)
-            if lb < t:
-                return _unwind_fast(grid, sid, parent)
-        nt = t + 1
-        if nt > eff:
-            continue
-        nq = q + n_cells
-        low = tt_span - 1 - nt
-        here_next = occ[nq]
-        if here_next == -1:  # wait
-            if gr or c == goal:
-                s, f = (nq << 3) | hbits | 1, nt
-            else:
-                s, f = (nq << 3) | hbits, nt + dist[c * 4 + heading]
-            if f <= eff and s not in parent:
-                parent[s] = sid
-                push(open_list, ((f * tt_span + low) << sbits) | s)
-        for m in range(4):
-            nc = fwd[c * 4 + m]
-            if nc < 0:
-                continue
+        hbits = hd << 1
+        for nc, d in moves[c4 + hd]:
             ni = nq - c + nc
             if occ[ni] != -1:
                 continue
             a = occ[q - c + nc]
             if a != -1 and a == here_next:
                 continue  # a swap with the robot coming the other way
-            if bans and (q << 2 | m) in bans:
+            if bans and (q << 2 | d) in bans:
                 continue
             if gr or nc == goal:
                 s, f = (ni << 3) | hbits | 1, nt
             else:
-                s, f = (ni << 3) | hbits, nt + dist[nc * 4 + heading]
+                s, f = (ni << 3) | hbits, nt + dist[nc * 4 + hd]
             if f <= eff and s not in parent:
                 parent[s] = sid
                 push(open_list, ((f * tt_span + low) << sbits) | s)
@@ -222,29 +151,26 @@ def _search_four(grid: Grid, goal: int, table: Table, eff: int, max_iterations: 
 
 
 def _descend(grid: Grid, start: int, heading: int, goal: int, dist: list[int]) -> list[int]:
-    """An optimal route on an empty table: follow the distance table down to the goal."""
+    """An optimal route on an empty table: follow the distance table down to the goal (the first
+    move, else the first turn, in the model's order, that gets a step closer)."""
+    turns, moves = steps(grid)
+    fwd = grid.fwd
     route = []
     c, h = start, heading
-    fwd = grid.fwd
-    if grid.four:
-        while c != goal:
-            d = dist[c * 4 + h]
-            m = next(m for m in range(4) if fwd[c * 4 + m] >= 0 and dist[fwd[c * 4 + m] * 4 + h] == d - 1)
-            route.append(Action.MOVE_N + m)
-            c = fwd[c * 4 + m]
-        return route
     while c != goal:
-        d = dist[c * 4 + h]
-        nc = fwd[c * 4 + h]
-        if nc >= 0 and dist[nc * 4 + h] == d - 1:
-            route.append(Action.FORWARD)
-            c = nc
-        elif dist[c * 4 + (h - 1) % 4] == d - 1:
-            route.append(Action.LEFT)
-            h = (h - 1) % 4
+        d = dist[c * 4 + h] - 1
+        for m, a in moves[h]:
+            nc = fwd[c * 4 + m]
+            if nc >= 0 and dist[nc * 4 + h] == d:
+                route.append(a)
+                c = nc
+                break
         else:
-            route.append(Action.RIGHT)
-            h = (h + 1) % 4
+            for nh, a in turns[h]:
+                if dist[c * 4 + nh] == d:
+                    route.append(a)
+                    h = nh
+                    break
     return route
 
 

@@ -104,9 +104,10 @@ def _relax(heap, n, best, ns, ng, xs, ys, gx, gy):
 
 
 @jit
-def point_distance(fwd, xs, ys, start, heading, goal, four):
+def point_distance(fwd, model, n_stays, xs, ys, start, heading, goal):
     """:func:`.distances.point_distance`: actions of the unobstructed time-optimal route from
-    a pose to a cell (-1: none), by A* with the Manhattan distance (states < 2**21)."""
+    a pose to a cell (-1: none), by A* with the Manhattan distance (states < 2**21), over the
+    move table as :func:`astar_phase` takes it."""
     if start == goal:
         return 0
     n_states = fwd.size
@@ -127,15 +128,11 @@ def point_distance(fwd, xs, ys, start, heading, goal, four):
         if c == goal:
             return g
         h = s & 3
-        if four:
-            for m in range(4):
-                nc = fwd[c * 4 + m]
-                if nc >= 0:
-                    n = _relax(heap, n, best, nc * 4 + h, g + 1, xs, ys, gx, gy)
-        else:
-            n = _relax(heap, n, best, c * 4 + ((h - 1) & 3), g + 1, xs, ys, gx, gy)
-            n = _relax(heap, n, best, c * 4 + ((h + 1) & 3), g + 1, xs, ys, gx, gy)
-            nc = fwd[c * 4 + h]
+        for j in range(n_stays):
+            if model[h, j] != h:
+                n = _relax(heap, n, best, c * 4 + model[h, j], g + 1, xs, ys, gx, gy)
+        for j in range(n_stays, model.shape[1]):
+            nc = fwd[c * 4 + model[h, j]]
             if nc >= 0:
                 n = _relax(heap, n, best, nc * 4 + h, g + 1, xs, ys, gx, gy)
     return -1
@@ -229,17 +226,19 @@ def _banned(bans, code):
 
 
 @jit
-def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iterations, layered_after, sbits,
+def astar_phase(occ, n_cells, eff, fwd, model, n_stays, dist, sid0, h0, goal, max_iterations, layered_after, sbits,
                 bans, no_rest, heap, keys, vals, out_cells, out_heads):
     """:func:`.fast.search_fast` from its first pop until it would hand over: a route's
     length in states (written to ``out_*``), NO_ROUTE, or GO_LAYERED (at ``layered_after`` pops).
-    It skips the Python's proof of hopelessness (see :func:`.compiled.search`)."""
+    One loop for every action model, driven by its move table ``model`` (:class:`.compiled.GridArrays`):
+    per heading, the headings after its stays (a wait, the turns), then the directions of its moves
+    (``fwd`` tells where they lead); as fast as the branch per model it replaced (-3 to +3 % on long
+    recorded searches). It skips the Python's proof of hopelessness (see :func:`.compiled.search`)."""
     mask = keys.size - 1
     keys[:] = -1
     tt_span = eff + 2
     smask = (np.int64(1) << sbits) - 1
-    hbits = sid0 & 6
-    heading = hbits >> 1
+    n_steps = model.shape[1]
     n = _offer(heap, 0, keys, vals, mask, sid0, -1, ((h0 * tt_span + tt_span - 1) << sbits) | sid0)
     steps = 0
     while n > 0:
@@ -262,59 +261,42 @@ def astar_phase(occ, n_cells, eff, fwd, dist, sid0, h0, goal, four, max_iteratio
             continue
         nq = q + n_cells
         low = tt_span - 1 - nt
-        if four:
-            here_next = occ[nq]
-            if here_next == -1:  # wait
-                if gr or c == goal:
-                    s, f = (nq << 3) | hbits | 1, nt
-                else:
-                    s, f = (nq << 3) | hbits, nt + dist[c * 4 + heading]
-                if f <= eff:
-                    n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
-            for m in range(4):
-                nc = fwd[c * 4 + m]
-                if nc < 0:
-                    continue
-                ni = nq - c + nc
-                if occ[ni] != -1:
-                    continue
-                a = occ[q - c + nc]
-                if a != -1 and a == here_next:
-                    continue
-                if bans.size and _banned(bans, (q << 2) | m):
-                    continue
-                if gr or nc == goal:
-                    s, f = (ni << 3) | hbits | 1, nt
-                else:
-                    s, f = (ni << 3) | hbits, nt + dist[nc * 4 + heading]
-                if f <= eff:
-                    n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
-            continue
         c4 = c * 4
-        if occ[nq] == -1:
-            # wait, turn left, turn right: same cell, next layer
-            for k in range(3):
-                nh = hd if k == 0 else ((hd - 1) & 3 if k == 1 else (hd + 1) & 3)
-                if gr or c == goal:
-                    s = (nq << 3) | (nh << 1) | 1
-                    n = _offer(heap, n, keys, vals, mask, s, sid, ((nt * tt_span + low) << sbits) | s)
-                else:
+        here_next = occ[nq]
+        if here_next == -1:
+            # the stays (a wait, the turns): same cell, next layer
+            if gr or c == goal:
+                sb = (nq << 3) | 1
+                kb = (nt * tt_span + low) << sbits
+                for j in range(n_stays):
+                    s = sb | (model[hd, j] << 1)
+                    n = _offer(heap, n, keys, vals, mask, s, sid, kb | s)
+            else:
+                sb = nq << 3
+                for j in range(n_stays):
+                    nh = model[hd, j]
                     f = nt + dist[c4 + nh]
                     if f <= eff:
-                        s = (nq << 3) | (nh << 1)
+                        s = sb | (nh << 1)
                         n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
-        nc = fwd[c4 + hd]
-        if nc >= 0:
+        hbits = hd << 1
+        for j in range(n_stays, n_steps):
+            d = model[hd, j]
+            nc = fwd[c4 + d]
+            if nc < 0:
+                continue
             ni = nq - c + nc
-            if occ[ni] == -1:
-                a = occ[q - c + nc]
-                if (a == -1 or a != occ[nq]) and not (bans.size and _banned(bans, (q << 2) | hd)):
-                    if gr or nc == goal:
-                        s = (ni << 3) | (hd << 1) | 1
-                        f = nt
-                    else:
-                        s = (ni << 3) | (hd << 1)
-                        f = nt + dist[nc * 4 + hd]
-                    if f <= eff:
-                        n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
+            if occ[ni] != -1:
+                continue
+            a = occ[q - c + nc]
+            if a != -1 and a == here_next:
+                continue
+            if bans.size and _banned(bans, (q << 2) | d):
+                continue
+            if gr or nc == goal:
+                s, f = (ni << 3) | hbits | 1, nt
+            else:
+                s, f = (ni << 3) | hbits, nt + dist[nc * 4 + hd]
+            if f <= eff:
+                n = _offer(heap, n, keys, vals, mask, s, sid, ((f * tt_span + low) << sbits) | s)
     return NO_ROUTE

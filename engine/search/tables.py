@@ -1,13 +1,25 @@
-"""Lookups the searches share: per floor the reverse moves, the bitset constants and the neighbours
-(built once per floor, keyed by :attr:`Grid.key`), per reservation table a cell's last busy layer."""
+"""Lookups the searches share: the action model's move table, and per floor the moves it allows, the
+reverse moves, the bitset constants and the neighbours (built once per floor, keyed by
+:attr:`Grid.key`); per reservation table, a cell's last busy layer.
+
+Every search expands a state the same way, whatever the model: the *stays* (a wait, and the turns
+of rotating robots) keep the cell and may change the heading; the *moves* (a forward move, or
+4-connected robots' four) change the cell and keep the heading. The tables here list both in the
+model's action order, so that one loop serves every model where that costs no speed (the A*
+loops, the descent on an empty table, the point distances; not the layered search, see
+:mod:`.bitsets`).
+"""
 
 from __future__ import annotations
 
 from karma_dmapf.engine.grid import STRIDE, Grid
+from karma_dmapf.engine.types import Action, turned
 
+_AHEAD: dict[str, list[tuple[tuple[int, int], ...]]] = {}
 _BACK: dict[str, list[list[int]]] = {}
 _MASKS: dict[str, tuple[int, tuple[int, int, int, int], int]] = {}
 _NEIGHBOURS: dict[str, list[tuple[tuple[int, int], ...]]] = {}
+_STEPS: dict[tuple, tuple] = {}
 
 
 def last_busy(occ, n_cells: int, cell: int, eff: int) -> int:
@@ -17,6 +29,50 @@ def last_busy(occ, n_cells: int, cell: int, eff: int) -> int:
         if occ[t * n_cells + cell] != -1:
             return t
     return -1
+
+
+def _direction(action: int, heading: int) -> int:
+    """The direction a move action goes from a heading (-1: the action keeps the cell)."""
+    if action == Action.FORWARD:
+        return heading
+    return action - Action.MOVE_N if action >= Action.MOVE_N else -1
+
+
+def steps(grid: Grid) -> tuple[tuple[tuple[tuple[int, int], ...], ...], tuple[tuple[tuple[int, int], ...], ...]]:
+    """The action model's move table: per heading, its stays as (heading after, action), a wait
+    first, and its moves as (direction, action) (``grid.fwd`` tells where each leads), each in
+    the model's action order."""
+    return _model(grid.actions)[:2]
+
+
+def stays(grid: Grid) -> tuple[tuple[int, ...], ...]:
+    """Per heading, the headings a robot can have one step later on the same cell (:func:`steps`)."""
+    return _model(grid.actions)[2]
+
+
+def move_dirs(grid: Grid) -> tuple[tuple[int, ...], ...]:
+    """Per heading, the directions of the model's moves (:func:`steps`)."""
+    return _model(grid.actions)[3]
+
+
+def _model(actions: tuple[int, ...]) -> tuple:
+    got = _STEPS.get(actions)
+    if got is None:
+        stay = tuple(tuple((turned(h, a), int(a)) for a in actions if _direction(a, h) < 0) for h in range(4))
+        move = tuple(tuple((_direction(a, h), int(a)) for a in actions if _direction(a, h) >= 0) for h in range(4))
+        got = _STEPS[actions] = (stay, move, tuple(tuple(nh for nh, _ in r) for r in stay),
+                                 tuple(tuple(d for d, _ in r) for r in move))
+    return got
+
+
+def ahead(grid: Grid) -> list[tuple[tuple[int, int], ...]]:
+    """Per state (cell * 4 + heading), the moves the floor allows from it: (cell, direction)."""
+    got = _AHEAD.get(grid.key)
+    if got is None:
+        fwd, dirs = grid.fwd, move_dirs(grid)
+        got = _AHEAD[grid.key] = [tuple((fwd[(s >> 2) * 4 + d], d) for d in dirs[s & 3] if fwd[(s >> 2) * 4 + d] >= 0)
+                                  for s in range(grid.cells * 4)]
+    return got
 
 
 def back(grid: Grid) -> list[list[int]]:

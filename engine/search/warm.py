@@ -44,4 +44,4 @@ def _warm(kernels) -> None:
                 table.write_path(path, other, only_free=True)
             search_fast(grid, rng.choice(free), rng.randrange(4), rng.choice(free), table, 24)
         ga = compiled.arrays(grid)  # min_time's kernel, which a cached distance table would bypass
-        kernels.point_distance(ga.fwd, ga.xs, ga.ys, free[0], 0, free[-1], grid.four)
+        kernels.point_distance(ga.fwd, ga.model, ga.n_stays, ga.xs, ga.ys, free[0], 0, free[-1])
