@@ -7,6 +7,7 @@ class (its egoistic runs take several times longer); the target is 25 times fast
     python benchmarks/sim_speed.py                  # all scenarios, all policies
     python benchmarks/sim_speed.py --grids 5 --repeat 3
     python benchmarks/sim_speed.py --profile 15 --policies egoistic
+    python benchmarks/sim_speed.py --search python  # the Python searches (benchmarks/quick_start.py: a fresh process)
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import pstats
 import time
 
 from karma_dmapf.engine.config import SimConfig
-from karma_dmapf.engine.search import warm_kernels
+from karma_dmapf.engine.search import use_compiled, warm_kernels
 from karma_dmapf.sim.run import simulate
 
 SCENARIOS = {5: (10, 400), 10: (30, 100), 15: (80, 100)}
@@ -35,12 +36,19 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1, help="runs per case; the fastest is reported")
     ap.add_argument("--streams", default="keyed", choices=("keyed", "reference"))
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="print the N hottest functions")
+    ap.add_argument("--search", default="compiled", choices=("compiled", "auto", "python"),
+                    help="compiled: kernels loaded up front, on every floor (the default); auto: as a process "
+                         "chooses by itself (engine/search/compiled.py); python: the Python searches only")
     args = ap.parse_args()
-    # Like the interpreter's start, loading the compiled search kernels (from numba's cache; the
-    # first run ever compiles them) is once per process: timed apart, not in the first scenario.
-    t0 = time.perf_counter()
-    compiled = warm_kernels()
-    print(f"search kernels: {'loaded in %.2f s' % (time.perf_counter() - t0) if compiled else 'off (Python search)'}")
+    if args.search == "compiled":
+        # Like the interpreter's start, loading the compiled search kernels (from numba's cache;
+        # the first run ever compiles them) is once per process: timed apart, not in the first scenario.
+        t0 = time.perf_counter()
+        compiled = warm_kernels()
+        print(f"search kernels: {'loaded in %.2f s' % (time.perf_counter() - t0) if compiled else 'off (Python)'}")
+    else:
+        use_compiled(None if args.search == "auto" else False)
+        print(f"search kernels: {args.search}")
     print(f"{'scenario':16} {'policy':13} {'seconds':>8} {'target':>7} {'A* calls':>9} {'µs/A*':>7} "
           f"{'ticks/s':>8} {'completed':>9}")
     for grid in (int(g) for g in args.grids.split(",")):

@@ -21,14 +21,16 @@ from karma_dmapf.engine.search.tables import back, consts, move_dirs, stays
 if TYPE_CHECKING:
     import numpy as np
 
-#: Floors from this many cells on load the kernels at their first search: a run on the paper's
-#: 15x15 square (225 cells, 80 robots) saves more than loading costs (search 106 -> 55 µs).
+#: Floors from this many cells on load the kernels at their first search: on the paper's 15x15
+#: square (225 cells) a run with 80 robots saves more than loading costs (12 000 searches, each
+#: 95 -> 24 µs).
 LARGE_FLOOR = 200
-#: Seconds of Python fast searches after which a process on smaller floors loads the kernels:
-#: about twice their loading time, as they save a little less than half of a small floor's search
-#: time (10x10: 59 -> 37 µs a search), so that no long run pays much more than twice the better
-#: choice (the ski-rental rule). A single 10x10/30 run searches ~0.16 s.
-PYTHON_BUDGET = 1.0
+#: Seconds of Python fast searches after which a process on smaller floors loads the kernels.
+#: Compiled, a search there takes about a quarter of its Python time (10x10: 53 -> 14 µs), so
+#: after this budget the Python has cost as much more as loading does (about half a second, numba
+#: imported and its first call made): the ski-rental rule, which never pays more than twice the
+#: better choice. One 10x10/30 run searches ~0.14 s, so a process switches in its fifth.
+PYTHON_BUDGET = 0.6
 
 #: use_compiled's choice: True, False, or None (as the work decides).
 _choice: bool | None = None
