@@ -2,7 +2,10 @@
 
 One Karma run on the paper's 10x10 square with 30 robots, T = 100 (the default scenario's world),
 timed from the call (the interpreter and the package imported) to its result, in fresh
-processes; then ``karma-sim --help``. Each figure is the median over the fresh processes.
+processes; then ``karma-sim --help``. Each figure is the median over the fresh processes. They
+run with their bytecode cached, as an installed copy has it (pip writes it): in a folder of
+their own, filled by one untimed process first, even where PYTHONDONTWRITEBYTECODE is set
+(compiling the sources anew costs every process about 0.1 s).
 
     python benchmarks/quick_start.py                 # the default: kernels where they repay
     python benchmarks/quick_start.py --modes auto,compiled,python --runs 7
@@ -17,6 +20,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,9 +46,15 @@ def child(mode: str) -> None:
     print(json.dumps(out))
 
 
+#: the children's environment: bytecode cached in a folder of this benchmark's (see the docstring)
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+ENV["PYTHONPYCACHEPREFIX"] = os.path.join(tempfile.gettempdir(), "karma-dmapf-quick-start-pyc")
+
+
 def fresh(mode: str) -> dict:
     """:func:`child` in a new interpreter."""
-    proc = subprocess.run([sys.executable, __file__, "--child", mode], capture_output=True, text=True, check=True)
+    proc = subprocess.run([sys.executable, __file__, "--child", mode], capture_output=True, text=True, check=True,
+                          env=ENV)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
@@ -52,7 +62,8 @@ def scipy_import() -> float:
     """Seconds a fresh process spends importing scipy.optimize (the first assignment's), the package loaded."""
     code = ("import time, karma_dmapf.sim.run; t = time.perf_counter(); import scipy.optimize;"
             "print(time.perf_counter() - t)")
-    return float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    return float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                env=ENV).stdout)
 
 
 def help_seconds() -> float:
@@ -60,7 +71,7 @@ def help_seconds() -> float:
     exe = Path(sys.executable).with_name("karma-sim")
     cmd = [str(exe)] if exe.exists() else [shutil.which("karma-sim") or "karma-sim"]
     t0 = time.perf_counter()
-    subprocess.run([*cmd, "--help"], check=True, stdout=subprocess.DEVNULL)
+    subprocess.run([*cmd, "--help"], check=True, stdout=subprocess.DEVNULL, env=ENV)
     return time.perf_counter() - t0
 
 
@@ -73,6 +84,8 @@ def main() -> int:
     if args.child:
         child(args.child)
         return 0
+    fresh("compiled")  # fills the bytecode cache and numba's, untimed
+    help_seconds()
     print(f"10x10 / 30 robots / T = 100, Karma, seed 41; medians of {args.runs} fresh processes "
           f"(load average {os.getloadavg()[0]:.1f})")
     print(f"{'mode':9} {'first run s':>11} {'second s':>9} {'first CPU':>10} {'second CPU':>11}  numba loaded")

@@ -27,10 +27,10 @@ if TYPE_CHECKING:
 LARGE_FLOOR = 200
 #: Seconds of Python fast searches after which a process on smaller floors loads the kernels.
 #: Compiled, a search there takes about a quarter of its Python time (10x10: 53 -> 14 µs), so
-#: after this budget the Python has cost as much more as loading does (about half a second, numba
+#: after this budget the Python has cost about as much more as loading does (0.4 to 0.6 s, numba
 #: imported and its first call made): the ski-rental rule, which never pays more than twice the
-#: better choice. One 10x10/30 run searches ~0.14 s, so a process switches in its fifth.
-PYTHON_BUDGET = 0.6
+#: better choice. A 10x10/30 run searches 0.15 to 0.25 s, so a process switches in its third.
+PYTHON_BUDGET = 0.5
 
 #: use_compiled's choice: True, False, or None (as the work decides).
 _choice: bool | None = None
