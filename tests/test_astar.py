@@ -166,3 +166,20 @@ def test_strict_swaps_bar_the_swaps_the_papers_table_lets_through(actions):
         if holes == 8:
             break
     assert holes >= 8, f"{holes} holes in {cases} cases"
+
+
+@pytest.mark.parametrize("actions", ["rotate", "4-connected"])
+@pytest.mark.parametrize("crowded", [False, True])
+def test_a_goal_out_of_reach_has_no_route(actions, crowded):
+    """A floor split in two by a wall: no search from one half reaches the other (an empty table
+    once followed the distance table down forever)."""
+    from karma_dmapf.engine.maps import parse
+    from karma_dmapf.engine.reservations import Table
+
+    grid = Grid(parse("type octile\nheight 3\nwidth 5\nmap\n..@..\n..@..\n..@..\n", "split"), actions)
+    table = Table.empty(grid.cells, 12)
+    if crowded:
+        table.write_path([grid.cell(1, 0)], 7, only_free=False)
+    start, goal = grid.cell(0, 1), grid.cell(4, 1)
+    assert search_fast(grid, start, 0, goal, table, 12) is None
+    assert min_time(grid, start, 0, goal) == -1

@@ -41,7 +41,7 @@ def search_fast(
     kernels = compiled.kernels_for(grid)
     dist = distance_entry(grid, goal, kernels)
     h0 = int(dist[start * 4 + heading])
-    if h0 > eff:
+    if not 0 <= h0 <= eff:  # -1: the goal is out of reach on this floor (where the descent would never end)
         return None
     tt_span = eff + 2
     sbits = ((eff + 1) * n_cells * 8).bit_length()
