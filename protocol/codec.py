@@ -14,6 +14,11 @@ class ProtocolError(ValueError):
     """A message that cannot be decoded, is of the wrong shape, or speaks another version."""
 
 
+#: The largest message decoded: a Start with the largest map and a thousand robots' poses is
+#: about 1 MB; anything beyond is refused before a byte of it is parsed.
+MAX_MESSAGE_BYTES = 4 * 1024 * 1024
+
+
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(AnyMessage)
 _record_decoder = msgspec.msgpack.Decoder(TickRecord)
@@ -26,13 +31,18 @@ def encode(msg: Message) -> bytes:
 
 
 def decode(data: bytes) -> Message:
-    """A message from bytes, or :class:`ProtocolError` naming what is wrong."""
+    """A message from bytes, or :class:`ProtocolError` naming what is wrong (never another exception:
+    whatever a payload makes the decoder raise, a recursion or memory error included, is this one)."""
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(f"a message of {len(data)} bytes (at most {MAX_MESSAGE_BYTES})")
     try:
         msg = _decoder.decode(data)
     except msgspec.ValidationError as exc:
-        raise ProtocolError(f"malformed message: {exc}") from None
+        raise ProtocolError(f"malformed message: {str(exc)[:200]}") from None
     except msgspec.DecodeError as exc:
-        raise ProtocolError(f"undecodable message: {exc}") from None
+        raise ProtocolError(f"undecodable message: {str(exc)[:200]}") from None
+    except Exception as exc:  # noqa: BLE001 - a payload must never raise anything but ProtocolError
+        raise ProtocolError(f"undecodable message ({type(exc).__name__})") from None
     if msg.v != PROTOCOL_VERSION:
         raise ProtocolError(f"protocol version {msg.v} is not {PROTOCOL_VERSION}")
     return msg

@@ -14,6 +14,13 @@ from karma_dmapf.protocol.checks import ADDRESSED, Refusals, World, problem
 from karma_dmapf.protocol.codec import ProtocolError, decode
 from karma_dmapf.protocol.messages import Message
 
+#: The longest key a message may come on (ours are a few dozen characters).
+MAX_KEY = 256
+#: Before its run is known (an agent before its Start), the senders a process takes messages
+#: from: ids up to this. Every table kept per sender is bounded by the run's identities, this
+#: before them; a larger world's robots above it are fetched once the run is known.
+EARLY_SENDERS = 10_000
+
 
 @dataclass
 class Counters:
@@ -83,11 +90,28 @@ class Gate:
         c = self.counters
         c.received += 1
         c.bytes_received += len(data)
+        try:
+            return self._admit(key, data, run)
+        except Exception as exc:  # noqa: BLE001 - no payload may end the process: contained, counted
+            return self.refuse("?", -1, "error", f"{type(exc).__name__} while admitting a message on {key[:80]}")
+
+    def member(self, sender: int) -> bool:
+        """Whether ``sender`` is an identity of the run (before it is known: a bounded range of ids)."""
+        return 0 <= sender <= (self.dims.agents if self.dims is not None else EARLY_SENDERS)
+
+    def _admit(self, key: str, data: bytes, run: str | None) -> Message | None:
+        c = self.counters
+        # who wrote it, from the key alone, before a byte of the payload is parsed; a key of no
+        # identity of the run is refused without a table entry of its own (counted as sender -1)
+        if len(key) > MAX_KEY:
+            return self.refuse("?", -1, "key", f"a key of {len(key)} characters")
         named = keys.sender_of(self.world, key)
+        if named is None or not self.member(named):
+            return self.refuse("?", -1, "key", f"no identity of this run writes {key[:80]}")
         try:
             msg = decode(data)
         except ProtocolError as exc:
-            return self.refuse("?", -1 if named is None else named, "decode", str(exc))
+            return self.refuse("?", named, "decode", str(exc))
         if run is not None and msg.run != run:
             c.foreign += 1
             return None

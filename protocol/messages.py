@@ -14,8 +14,11 @@ took a large share of a 1 000-robot run's time (docs/benchmarks.md, "Where the t
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import msgspec
 
+from karma_dmapf.engine.maps import MAX_SIDE
 from karma_dmapf.engine.results import NegotiationRecord
 
 PROTOCOL_VERSION = 3  # 3: fleet vectors instead of (agent, n) pairs; a turn's own versions
@@ -49,10 +52,19 @@ class AgentPose(msgspec.Struct, frozen=True, array_like=True):
     heading: int
 
 
+#: A name in a message's table (a setting, a counter): short, so that no table can grow a result.
+Name = Annotated[str, msgspec.Meta(max_length=64)]
+#: A setting's value in a Start: a scalar, never a container (nothing to nest a decoder into),
+#: the longest a map's text (MAX_SIDE rows of MAX_SIDE cells and a header).
+SettingValue = Annotated[str, msgspec.Meta(max_length=(MAX_SIDE + 1) * MAX_SIDE + 256)] | int | float | bool | None
+#: A table of counters an agent reports: a few dozen names at most.
+Counts = Annotated[dict[Name, int], msgspec.Meta(max_length=64)]
+
+
 class Start(Message, tag=True):
     """Coordinator → all: the run's configuration and every agent's spawn pose."""
 
-    config: dict
+    config: Annotated[dict[Name, SettingValue], msgspec.Meta(max_length=64)]
     poses: list[AgentPose]
 
 
@@ -157,7 +169,7 @@ class PlanDone(Message, tag=True):
     versions: list[tuple[int, int]]
     negotiations: list[NegotiationRecord]
     restores: list[int]
-    cases: dict[str, int]
+    cases: Counts
     #: the counted messages the turn sent, per destination (ALL: to every other agent), which
     #: the next Tick's ``expect`` must include
     delivered: list[tuple[int, int]] = []
@@ -239,7 +251,7 @@ class Report(Message, tag=True):
 
     astar_calls: int
     balance: float
-    wire: dict[str, int] = {}  # the agent's transport counters (over Zenoh)
+    wire: Counts = {}  # the agent's transport counters (over Zenoh)
 
 
 class Finished(Message, tag=True):

@@ -1,0 +1,115 @@
+"""No message ends a process: whatever a payload or a key holds, the gate refuses it, counts it and
+goes on, with every table it keeps per sender bounded by the run's identities (issue 25, point 1)."""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+
+from karma_dmapf.engine.config import SimConfig
+from karma_dmapf.protocol import gate as gate_module
+from karma_dmapf.protocol import keys
+from karma_dmapf.protocol import messages as m
+from karma_dmapf.protocol.checks import Refusals, World
+from karma_dmapf.protocol.codec import MAX_MESSAGE_BYTES, encode
+from karma_dmapf.protocol.gate import EARLY_SENDERS, Counters, Gate
+
+WORLD = "w"
+CFG = SimConfig(grid=5, agents=10)
+
+
+def gate(known: bool = True, me: int = 3) -> Gate:
+    """A process's gate (agent 3 unless told), the run known or not yet."""
+    g = Gate(WORLD, me, Counters(), Refusals(keys.identity(me)))
+    if known:
+        g.dims = World.of(CFG)
+    return g
+
+
+def start_with(config_bytes: bytes) -> bytes:
+    """A Start whose config is the given msgpack bytes (built by hand: no encoder would nest so deep)."""
+    data = msgspec.msgpack.encode({"type": "Start", "v": m.PROTOCOL_VERSION, "tick": 0, "sender": 0,
+                                   "config": "HOLE", "poses": []})
+    return data.replace(msgspec.msgpack.encode("HOLE"), config_bytes)
+
+
+def refused(g: Gate, key: str, data: bytes, reason: str) -> None:
+    before = g.counters.rejected
+    assert g.admit(key, data, None) is None
+    assert g.counters.rejected == before + 1
+    assert any(k.endswith(f": {reason}") for k in g.refusals.counts), g.refusals.counts
+
+
+@pytest.mark.parametrize("depth", [1_000, 200_000])
+def test_a_start_nested_deep_is_refused_not_a_crash(depth):
+    # a map of one key whose value is an array `depth` deep: msgspec used to raise RecursionError
+    deep = b"\x81\xa1a" + b"\x91" * depth + b"\x01"
+    refused(gate(known=False), keys.outbox(WORLD, 0, keys.ALL), start_with(deep), "decode")
+
+
+def test_a_start_carries_scalars_only_and_short_names():
+    ok = m.Start(tick=0, sender=0, config=CFG.to_dict(), poses=[])
+    assert gate(known=False).admit(keys.outbox(WORLD, 0, keys.ALL), encode(ok), None) == ok
+    for cfg in ({"grid": [5]}, {"x" * 65: 1}, {str(k): k for k in range(65)}):
+        refused(gate(known=False), keys.outbox(WORLD, 0, keys.ALL), start_with(msgspec.msgpack.encode(cfg)), "decode")
+
+
+def test_a_report_cannot_grow_the_result_with_long_or_many_names():
+    key = keys.outbox(WORLD, 2, keys.COORDINATOR)
+    for wire in ({"k" * 10_000: 1}, {f"refused {k}": 1 for k in range(100)}):
+        data = msgspec.msgpack.encode({"type": "Report", "v": m.PROTOCOL_VERSION, "tick": 0, "sender": 2,
+                                       "astar_calls": 1, "balance": 20.0, "wire": wire})
+        refused(gate(me=keys.COORDINATOR), key, data, "decode")
+
+
+def test_a_message_too_large_is_refused_before_it_is_parsed(monkeypatch):
+    from karma_dmapf.protocol import codec
+
+    class Spy:
+        calls = 0
+
+        def decode(self, data):
+            Spy.calls += 1
+            raise AssertionError("parsed")
+
+    monkeypatch.setattr(codec, "_decoder", Spy())
+    refused(gate(), keys.outbox(WORLD, 2, 3), b"\x00" * (MAX_MESSAGE_BYTES + 1), "decode")
+    assert Spy.calls == 0
+
+
+def test_a_key_of_no_identity_of_the_run_is_refused_before_decoding(monkeypatch):
+    decoded = []
+    monkeypatch.setattr(gate_module, "decode", lambda data: decoded.append(data))
+    g = gate()
+    tick = encode(m.Tick(tick=1, sender=0))
+    for key in (f"karma/{WORLD}/viewer/all", f"karma/{WORLD}/agent-11/all", f"karma/{WORLD}/agent-99999999/to/agent-3",
+                "karma/other/coordinator/all", "karma/" + "x" * 300):
+        refused(g, key, tick, "key")
+    assert decoded == []
+    # before the run is known, ids up to EARLY_SENDERS may write (their early routes are kept)
+    early = gate(known=False)
+    refused(early, f"karma/{WORLD}/agent-{EARLY_SENDERS + 1}/all", tick, "key")
+
+
+def test_invented_senders_add_no_table_entries():
+    g = gate()
+    for k in range(20_000):
+        sender = 1_000_000 + k
+        data = encode(m.Trajectory(tick=1, sender=sender, agent=sender, version=1, t0=1, x=1, y=1, heading=0,
+                                   actions=[], seq=k + 1))
+        g.admit(keys.outbox(WORLD, sender, keys.ALL), data, None)
+    assert g.counters.rejected == 20_000
+    assert len(g.refusals.counts) == 1 and len(g.refusals._told) == 1
+    assert len(g.dedup._seen) == 0
+
+
+def test_an_exception_anywhere_in_admission_is_contained_and_counted(monkeypatch):
+    def boom(*_):
+        raise RecursionError("a check that blew up")
+
+    monkeypatch.setattr(gate_module, "problem", boom)
+    g = gate()
+    data = encode(m.Tick(tick=1, sender=0, seq=1))
+    refused(g, keys.outbox(WORLD, 0, keys.ALL), data, "error")
+    monkeypatch.undo()
+    assert g.admit(keys.outbox(WORLD, 0, keys.ALL), encode(m.Tick(tick=1, sender=0, seq=2)), None) is not None
