@@ -5,7 +5,8 @@ A world is run over the in-memory bus with one view per agent (as processes have
 coordinator auditing; at the chosen moment every brain is copied, and every message each
 received so far (as the bytes and key it came on) is kept as a seed. Each fuzzed message is a
 seed mutated (a field set to an extreme, a wrong type, a list grown or emptied, a tag changed,
-bytes flipped or cut, another sender's key) and handed to a fresh copy of the brain now and
+bytes flipped or cut, another sender's key; or its structure: deep nesting, a huge container, a
+lying length header, a long key, an invented sender: :func:`structural`) and handed to a fresh copy of the brain now and
 then; a crash is an exception out of the brain, a hang a message that takes over a second.
 """
 
@@ -121,10 +122,38 @@ def _mutate_value(v, rng: np.random.Generator):
     return v
 
 
+def structural(key: str, data: bytes, rng: np.random.Generator) -> tuple[str, bytes]:
+    """A message mutated in its structure rather than its values, the way a decoder is attacked:
+    a field nested thousands of arrays deep, a container grown huge, a length header that lies,
+    a key grown long or naming an invented sender."""
+    what = int(rng.integers(5))
+    obj = msgspec.msgpack.decode(data)
+    fields = [f for f in obj if f != "type"]
+    name = fields[int(rng.integers(len(fields)))] if fields else "type"
+    hole = msgspec.msgpack.encode("\x00HOLE\x00")
+    if what == 0:  # nesting: the value becomes an array `depth` deep (no encoder would build it)
+        depth = int(_pick(rng, [100, 1_000, 100_000]))
+        obj[name] = "\x00HOLE\x00"
+        return key, msgspec.msgpack.encode(obj).replace(hole, b"\x91" * depth + b"\x01")
+    if what == 1:  # a huge container: a long list or a wide table
+        obj[name] = list(range(200_000)) if rng.random() < 0.5 else {f"k{i}": i for i in range(20_000)}
+        return key, msgspec.msgpack.encode(obj)
+    if what == 2:  # a length header that lies: an array32 of 2**32 - 1 elements, then a few bytes
+        obj[name] = "\x00HOLE\x00"
+        return key, msgspec.msgpack.encode(obj).replace(hole, b"\xdd\xff\xff\xff\xff\x01\x02")
+    if what == 3:  # a long key
+        return key + "/" + "x" * int(_pick(rng, [300, 10_000])), data
+    parts = key.split("/")  # an invented sender: one of a million ids
+    parts[2] = keys.identity(int(rng.integers(1_000, 1_000_000)))
+    return "/".join(parts), data
+
+
 def mutate(key: str, data: bytes, rng: np.random.Generator, now: int | None = None) -> tuple[str, bytes]:
     """A mutated copy of one message (its key, its bytes); most of them moved to the tick ``now``
     (or one beside it) so that they reach the brain's logic rather than its tick window."""
     r = rng.random()
+    if r >= 0.95:
+        return structural(key, data, rng)
     if r < 0.1:  # bytes flipped, cut or grown
         b = bytearray(data)
         for _ in range(int(rng.integers(1, 6))):
@@ -198,7 +227,11 @@ def fuzz(snap: Snapshot, receiver: int, n: int, seed: int = 0, refresh: int = 10
         stats.fed += 1
         before = (gate.counters.rejected, gate.counters.foreign + gate.counters.duplicates + gate.counters.echoes)
         t0 = time.perf_counter()
-        msg = gate.admit(key, data, snap.run)
+        try:
+            msg = gate.admit(key, data, snap.run)
+        except Exception as exc:  # what no process may see: the gate must contain it
+            stats.crashes.append(f"gate: {type(exc).__name__}: {exc}"[:300])
+            continue
         if msg is None:
             stats.turned_away += gate.counters.rejected - before[0]
             stats.other_runs_repeats_echoes += (gate.counters.foreign + gate.counters.duplicates

@@ -54,3 +54,26 @@ def test_the_fuzzer_finds_what_the_checks_stop():
     finally:
         gate.problem = checks
     assert crashes > 0
+
+
+def test_structural_mutations_are_refused_at_the_gate_and_never_crash():
+    """Deep nesting, huge containers, lying length headers, long keys and invented senders: the
+    gate turns every one away (none is a message of the run), counted, and no table grows."""
+    import numpy as np
+
+    from karma_dmapf.protocol.checks import Refusals, World
+    from karma_dmapf.protocol.gate import Counters, Gate
+    from karma_dmapf.sim.fuzz import WORLD, structural
+
+    snap = snapshot(SimConfig(policy="karma", grid=5, agents=6, ticks=60, seed=3), 20)
+    rng = np.random.default_rng(5)
+    for receiver in (0, 1):
+        gate = Gate(WORLD, receiver, Counters(), Refusals(f"fuzzed {receiver}"))
+        gate.dims = World.of(snap.config)
+        seeds = snap.seeds[receiver]
+        for _ in range(150):
+            key, data = structural(*seeds[int(rng.integers(len(seeds)))], rng)
+            assert gate.admit(key, data, snap.run) is None, key[:60]
+        assert gate.counters.rejected == 150
+        assert all(k.split(" from ")[1].split(":")[0] in {"-1", *map(str, range(7))} for k in gate.refusals.counts)
+        assert len(gate.dedup._seen) <= 7
