@@ -207,6 +207,7 @@ class AgentBrain:
 
     # ------------------------------------------------------------------ the coordinator's orders
     def _on_start(self, msg: m.Start) -> list[Envelope]:
+        self.others.placed(msg.poses)
         for p in msg.poses:
             if p.agent == self.id:
                 self.tick = msg.tick

@@ -20,25 +20,44 @@ class Others:
         self.grid = grid
         self.view = view
         self.refusals = refusals
+        self.start: dict[int, tuple[int, int]] = {}  # agent -> (cell, heading) the Start placed it on
+
+    def placed(self, poses: list[m.AgentPose]) -> None:
+        """The poses the Start placed the robots on (where each one's first route must begin)."""
+        self.start = {p.agent: (self.grid.cell(p.x, p.y), p.heading) for p in poses}
 
     def take(self, msg: m.Trajectory) -> None:
-        """Take in another agent's route if it is newer and continues the last one it had."""
+        """Take in another agent's route if it is newer and starts where the robot stands."""
         view, grid = self.view, self.grid
         if msg.agent == self.me or msg.agent in view.ghosts:
             return
         known = view.trajectories.get(msg.agent)
         if known is not None and known.version >= msg.version:
             return
-        if known is not None and msg.version == known.version + 1:
-            # the next route of an agent starts where its last one has it at that tick
-            if msg.t0 < known.t0 or (known.cells[known.offset(msg.t0)], known.heads[known.offset(msg.t0)]) != \
-                    (grid.cell(msg.x, msg.y), msg.heading):
-                self.refusals.refuse(type(msg).__name__, msg.sender, "route",
-                                     f"agent {msg.agent}'s route {msg.version} does not start where "
-                                     f"route {known.version} has it at tick {msg.t0}")
-                return
+        wrong = self._discontinuous(msg, known)
+        if wrong is not None:
+            # the old route stays: a route that does not continue it is a teleport (or a lie)
+            self.refusals.refuse(type(msg).__name__, msg.sender, "route", wrong)
+            return
         view.update(Traj.build(grid, msg.agent, msg.version, msg.t0, grid.cell(msg.x, msg.y), msg.heading,
                                msg.actions))
+
+    def _discontinuous(self, msg: m.Trajectory, known: Traj | None) -> str | None:
+        """Why a new route of another agent cannot be taken (None: it starts where the robot stands)."""
+        # Whatever its version: a route that skips one is held to the last this agent has. Over a
+        # network a skip is a route fetched before the one between has come; that one comes later
+        # on the sender's ordered key, and the fetched one after it, so the refusal heals itself.
+        here = (self.grid.cell(msg.x, msg.y), msg.heading)
+        said = f"agent {msg.agent}'s route {msg.version} starts at ({msg.x}, {msg.y}, {msg.heading}) at tick {msg.t0}"
+        if msg.t0 > self.view.tick + 1:  # this agent may be a tick behind the sender, never more
+            return f"{said}, after tick {self.view.tick + 1}"
+        if known is None:
+            placed = self.start.get(msg.agent)
+            return None if placed is None or here == placed else f"{said}, not where the Start placed it"
+        k = known.offset(msg.t0)
+        if msg.t0 < known.t0 or (known.cells[k], known.heads[k]) != here:
+            return f"{said}, where route {known.version} has it elsewhere"
+        return None
 
     def take_claims(self, msg: m.Tick) -> None:
         """Take in the cells a Tick says robots claim (right of way)."""

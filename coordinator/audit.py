@@ -41,7 +41,7 @@ class Fault:
 
     agent: int
     tick: int
-    reason: str  # a short word: pose, status, ack, turn, rule, balance, levy, report
+    reason: str  # a short word: route, pose, status, ack, turn, rule, balance, levy, report
     detail: str
 
 
@@ -90,12 +90,25 @@ class Auditor:
         self.sent: dict[int, dict[int, int]] = {}  # counted messages each agent sent this turn, per destination
 
     # ------------------------------------------------------------------ routes
-    def check_route(self, traj: m.Trajectory, last: m.Trajectory) -> tuple[str, str] | None:
-        """An agent's next route must start where its last one has it at that tick."""
+    def check_route(self, traj: m.Trajectory, last: m.Trajectory | None, tick: int,
+                    placed: tuple[int, int, int] | None = None) -> tuple[str, str] | None:
+        """A new route, whatever its version, must start no later than now where the agent's last
+        one has it at that tick (its first one: on the pose it was placed on, ``placed``)."""
+        # Only the continuity of every route holds a robot to legal moves: checking it for the next
+        # version alone let an insider skip one and start anywhere (issue 25).
+        here = (self.grid.cell(traj.x, traj.y), traj.heading)
+        said = f"route {traj.version} starts at ({traj.x}, {traj.y}, {traj.heading}) at tick {traj.t0}"
+        if traj.t0 > tick:  # a later start would put the robot there at once
+            return "route", f"{said}, after tick {tick}"
+        if last is None:
+            if placed is None or here == (self.grid.cell(placed[0], placed[1]), placed[2]):
+                return None
+            return "route", f"{said}, where the robot was placed at {placed}"
         tr = self.routes.of(last)
         k = tr.offset(traj.t0)
-        if traj.t0 < last.t0 or (tr.cells[k], tr.heads[k]) != (self.grid.cell(traj.x, traj.y), traj.heading):
-            return "route", f"route {traj.version} starts at ({traj.x}, {traj.y}, {traj.heading}) at tick {traj.t0}"
+        if traj.t0 < last.t0 or (tr.cells[k], tr.heads[k]) != here:
+            x, y = self.grid.xy(tr.cells[k])
+            return "route", f"{said}, where route {last.version} has ({x}, {y}, {tr.heads[k]})"
         return None
 
     def check_state(self, st: m.State, traj: m.Trajectory | None, task: TaskRecord | None,

@@ -145,8 +145,10 @@ class CoordinatorBrain:
         state = self.state
         known = state.trajectories.get(msg.agent)
         if msg.agent in state.live and (known is None or msg.version > known.version):
-            if self.auditor is not None and known is not None and msg.version == known.version + 1:
-                wrong = self.auditor.check_route(msg, known)
+            # every new route is held to the last (a tick run again after a restart is taken on the
+            # agents' word: routes committed while no coordinator listened are missing from its books)
+            if self.auditor is not None and self.phase is not Phase.RESUMED and state.tick != self.auditor.unheard:
+                wrong = self.auditor.check_route(msg, known, state.tick, state.poses.get(msg.agent))
                 if wrong is not None:
                     return self._fault(msg.agent, *wrong)
             state.trajectories[msg.agent] = msg

@@ -102,7 +102,10 @@ class TaskDesk:
             state.last_calls[a] = st.astar_calls
             if st.picked is not None:
                 rec = self.books.by_id.get(st.picked)
-                if rec is not None and rec.picked is None:
+                # a pickup counts only of the robot's own task, on its pickup cell (audited: where the
+                # verified route has it)
+                if rec is not None and rec.picked is None and rec.agent == a and \
+                        self.grid.cell(st.x, st.y) == rec.pickup:
                     rec.picked, rec.min_task = t, st.min_task
                     self.this_tick.events.append(TaskEvent("picked", rec.id, a, st.min_task))
         self._watch_progress()
@@ -152,8 +155,7 @@ class TaskDesk:
     def close(self) -> list[Envelope]:
         """Book the deliveries, in task-list order, and release their agents."""
         state, out = self.state, []
-        finished = [task for task in state.tasks if task.agent is not None
-                    and state.states[task.agent].at_delivery and state.states[task.agent].task == task.id]
+        finished = [task for task in state.tasks if task.agent is not None and self._delivers(task)]
         for task in finished:
             task.completed = state.tick
             state.tasks.remove(task)
@@ -166,6 +168,13 @@ class TaskDesk:
                 self.auditor.credit(task.agent, delay)
             out.append(self.outbox.send(task.agent, m.Release, agent=task.agent, task=task.id, delay=delay))
         return out
+
+    def _delivers(self, task: TaskRecord) -> bool:
+        """Whether the State of the task's robot delivers it: the task picked up, the robot on its
+        delivery cell (audited: where the verified route has it), not just saying so."""
+        st = self.state.states.get(task.agent)
+        return st is not None and st.at_delivery and st.task == task.id and task.picked is not None \
+            and self.grid.cell(st.x, st.y) == task.delivery
 
     def top_up(self) -> None:
         """Spawn tasks until the pool is full, or until no task fits."""
