@@ -8,6 +8,7 @@ process goes on.
 
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import time
@@ -116,13 +117,20 @@ class AgentRuntime:
             return []
 
     def wire_stats(self) -> dict[str, int]:
-        """The transport counters and every refusal, for the final Report."""
+        """The transport counters and the refusals, for the final Report: within a Report's bounds
+        (the most frequent refusals by name, the rest summed as one), so an agent under attack
+        still reports."""
         out = self.link.counters.totals() | {"bid timeouts": self.bid_timeouts}
-        for key, n in self.link.refusals.counts.items():
-            out[f"refused {key}"] = n
-        if self.brain is not None:
-            for key, n in self.brain.refusals.counts.items():
-                out[f"refused {key}"] = out.get(f"refused {key}", 0) + n
+        refused: collections.Counter = collections.Counter()
+        for counts in (self.link.refusals.counts, self.brain.refusals.counts if self.brain is not None else {}):
+            for key, n in counts.items():
+                refused[f"refused {key}"[:m.MAX_NAME]] += n
+        room = m.MAX_COUNTS - len(out) - 1
+        kept = refused.most_common(room)
+        out.update(kept)
+        rest = sum(refused.values()) - sum(n for _, n in kept)
+        if rest:
+            out["refused others"] = rest
         return out
 
     def _fetch_missing(self) -> None:

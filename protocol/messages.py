@@ -52,13 +52,16 @@ class AgentPose(msgspec.Struct, frozen=True, array_like=True):
     heading: int
 
 
+#: The longest name in a message's table, and the most entries of an agent's counters.
+MAX_NAME = 64
+MAX_COUNTS = 64
 #: A name in a message's table (a setting, a counter): short, so that no table can grow a result.
-Name = Annotated[str, msgspec.Meta(max_length=64)]
+Name = Annotated[str, msgspec.Meta(max_length=MAX_NAME)]
 #: A setting's value in a Start: a scalar, never a container (nothing to nest a decoder into),
 #: the longest a map's text (MAX_SIDE rows of MAX_SIDE cells and a header).
 SettingValue = Annotated[str, msgspec.Meta(max_length=(MAX_SIDE + 1) * MAX_SIDE + 256)] | int | float | bool | None
 #: A table of counters an agent reports: a few dozen names at most.
-Counts = Annotated[dict[Name, int], msgspec.Meta(max_length=64)]
+Counts = Annotated[dict[Name, int], msgspec.Meta(max_length=MAX_COUNTS)]
 
 
 class Start(Message, tag=True):

@@ -113,3 +113,19 @@ def test_an_exception_anywhere_in_admission_is_contained_and_counted(monkeypatch
     refused(g, keys.outbox(WORLD, 0, keys.ALL), data, "error")
     monkeypatch.undo()
     assert g.admit(keys.outbox(WORLD, 0, keys.ALL), encode(m.Tick(tick=1, sender=0, seq=2)), None) is not None
+
+
+def test_an_agent_under_attack_still_reports_within_a_reports_bounds():
+    """An agent that refused thousands of kinds of forgery sends a Report the gate admits."""
+    from types import SimpleNamespace
+
+    from karma_dmapf.agent.runtime import AgentRuntime
+
+    refusals = Refusals("agent 2")
+    for k in range(500):
+        refusals.refuse("Trajectory", k % 11, f"reason{k}" + "x" * 80)
+    fake = SimpleNamespace(link=SimpleNamespace(counters=Counters(), refusals=refusals), brain=None, bid_timeouts=0)
+    wire = AgentRuntime.wire_stats(fake)
+    assert sum(v for k, v in wire.items() if k.startswith("refused")) == 500
+    report = m.Report(tick=9, sender=2, astar_calls=1, balance=20.0, wire=wire, seq=1)
+    assert gate(me=keys.COORDINATOR).admit(keys.outbox(WORLD, 2, keys.COORDINATOR), encode(report), None) == report
