@@ -126,6 +126,7 @@ class FaultHandler:
         """An agent stopped for good: out of the run, its cells blocked, its tasks released, a Gone first."""
         state = self.state
         state.live.discard(aid)
+        state.stopped.append([aid, state.tick])
         cells = self._block_cells_of(aid, taken)
         out = self._release_tasks_of(aid)
         state.freeze = True

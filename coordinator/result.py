@@ -74,6 +74,7 @@ class Outcome:
             rejected=dict(rejected),
             faults=[{"agent": f.agent, "tick": f.tick, "reason": f.reason, "detail": f.detail} for f in faults.faults],
             interlocks=faults.interlocks,
+            stopped=[list(s) for s in state.stopped],
             departures={"stopped agents": len(self.ids) - len(state.live) - len(faults.faults),
                         "faults": len(faults.faults), "interlocks": faults.interlocks, "stalls": faults.stalls,
                         "rejected messages": sum(rejected.values())},

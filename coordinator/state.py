@@ -47,6 +47,7 @@ class CoordinatorState(msgspec.Struct):
     # per agent with a goal: [task, picked (0/1), the closest it came (actions), the tick it last came closer]
     progress: dict[int, list[int]] = msgspec.field(default_factory=dict)
     stuck: list[list[int]] = msgspec.field(default_factory=list)  # [agent, since, until (-1: still stuck)]
+    stopped: list[list[int]] = msgspec.field(default_factory=list)  # [agent, tick it was taken out]
 
     def copy(self) -> CoordinatorState:
         """An independent copy (a checkpoint: later ticks change none of its parts)."""

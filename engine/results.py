@@ -119,6 +119,9 @@ class RunResult:
     #: how the run departed from the lockstep model: timeouts, stopped agents, faults, interlocks,
     #: messages turned away (all 0: it ran as the model says)
     departures: dict[str, int] = field(default_factory=dict)
+    #: every robot taken out of the run, [agent, tick]: stopped, killed, lost or faulted (``faults``
+    #: says which were faults); ``karma-sim --stop TICK:AGENT`` runs the same stops in the simulator
+    stopped: list[list[int]] = field(default_factory=list)
 
     @property
     def stuck_robots(self) -> int:
@@ -159,4 +162,5 @@ class RunResult:
         out["departures"] = dict(self.departures)
         out["faults"] = list(self.faults)
         out["rejected"] = dict(self.rejected)
+        out["stopped"] = [list(s) for s in self.stopped]
         return out

@@ -27,9 +27,9 @@ SinkFactory = Callable[[SimConfig, Any], Any]
 
 
 def _run_one(args: tuple) -> RunResult:
-    config, keep_records, view, make_sink = args
+    config, keep_records, view, make_sink, stops = args
     sink = None if view is None else make_sink(config, view)
-    result = simulate(config, sink=sink)
+    result = simulate(config, sink=sink, stops=stops)
     if not keep_records:
         result.records = []
     result.completed = {}  # per-task records stay in the worker: only metrics travel back
@@ -47,12 +47,14 @@ def progress_bar(total: int, enabled: bool | None = None, label: str = "runs"):
 def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bool = False,
              progress: bool | None = None,
              on_result: Callable[[RunResult], None] | None = None,
-             views: list | None = None, make_sink: SinkFactory | None = None) -> list[RunResult]:
+             views: list | None = None, make_sink: SinkFactory | None = None,
+             stops: dict[int, list[int]] | None = None) -> list[RunResult]:
     """Run configurations, in parallel over ``jobs`` processes; results in input order.
 
     ``views`` gives per run None (no sink) or what ``make_sink(config, view)`` turns into that
     run's sink (``karma-sim`` passes Rerun targets: ("record", path), ("spawn", None), ...). Over
-    several processes ``make_sink`` must be picklable: a module-level function.
+    several processes ``make_sink`` must be picklable: a module-level function. ``stops``: robots
+    stopped for good in every run (``{tick: [agent, ...]}``, see :func:`sim.run.simulate`).
     """
     jobs = jobs or os.cpu_count() or 1
     views = views or [None] * len(configs)
@@ -62,14 +64,15 @@ def run_many(configs: list[SimConfig], jobs: int | None = None, keep_records: bo
     results: list[RunResult | None] = [None] * len(configs)
     if jobs <= 1 or len(configs) <= 1:
         for k, cfg in enumerate(configs):
-            results[k] = _run_one((cfg, keep_records, views[k], make_sink))
+            results[k] = _run_one((cfg, keep_records, views[k], make_sink, stops))
             if on_result:
                 on_result(results[k])
             bar.update()
         bar.close()
         return results  # type: ignore[return-value]
     with ProcessPoolExecutor(max_workers=min(jobs, len(configs)), initializer=warm_kernels) as pool:
-        futures = {pool.submit(_run_one, (cfg, keep_records, views[k], make_sink)): k for k, cfg in enumerate(configs)}
+        futures = {pool.submit(_run_one, (cfg, keep_records, views[k], make_sink, stops)): k
+                   for k, cfg in enumerate(configs)}
         for fut in as_completed(futures):
             k = futures[fut]
             results[k] = fut.result()

@@ -16,10 +16,12 @@ from karma_dmapf.sim.batch import expand, run_many, summary_by_policy
 from karma_dmapf.sim.scenario import (
     DEFAULT_SCENARIO,
     ScenarioError,
+    check_stops,
     load_scenario,
     load_scenario_file,
     parse_policies,
     parse_seeds,
+    parse_stops,
 )
 
 TABLE = (
@@ -55,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true", help="print no table")
+    p.add_argument("--stop", metavar="TICK:AGENT[,...]",
+                   help="stop robots for good just before a tick, as a killed process would be (e.g. 29:2,40:7); "
+                        "the result's 'stopped' lists who was taken out when (scenario files: stops)")
     add_viewer_arguments(p, "PATH", "write a recording: a .rrd file for one run, "
                          "else a folder with one <policy>-seed<seed>.rrd per run")
     return p
@@ -114,7 +119,7 @@ def rerun_sink(config: SimConfig, view: tuple):
     return RerunSink(rec, batch=kind == "record")
 
 
-def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int]]:
+def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int], dict[int, list[int]] | None]:
     if args.scenario:
         data, policies, seeds = load_scenario_file(args.scenario)
     else:
@@ -125,6 +130,9 @@ def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int]
             policies, seeds = ["karma"], [41]
     overrides = {name: getattr(args, name) for name in SETTINGS if getattr(args, name, None) is not None}
     data.update(overrides)
+    stops = data.pop("stops", None)
+    if args.stop is not None:
+        stops = parse_stops(args.stop)
     if args.policies is not None:
         policies = parse_policies(args.policies)
     if args.seeds is not None:
@@ -134,9 +142,11 @@ def _settings(args: argparse.Namespace) -> tuple[SimConfig, list[str], list[int]
             data[k] = int(data[k])
     try:
         base = SimConfig(**data, policy=policies[0], seed=seeds[0])
+        if stops is not None:
+            check_stops(stops, base.ticks, base.agents)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(str(exc)) from None
-    return base, policies, seeds
+    return base, policies, seeds, stops
 
 
 def _fmt(s: dict, digits: int) -> str:
@@ -200,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        base, policies, seeds = _settings(args)
+        base, policies, seeds, stops = _settings(args)
     except ScenarioError as exc:
         parser.error(str(exc))
     configs = expand(base, policies, seeds)
@@ -220,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             events_fh.flush()
 
     try:
-        results = run_many(configs, jobs=args.jobs, keep_records=events_fh is not None,
+        results = run_many(configs, jobs=args.jobs, keep_records=events_fh is not None, stops=stops,
                            progress=args.progress, on_result=write_events, views=views, make_sink=rerun_sink)
     except KeyboardInterrupt:
         sys.stderr.write("karma-sim: interrupted\n")

@@ -56,6 +56,46 @@ def parse_seeds(spec: Any) -> list[int]:
     return out
 
 
+#: The most robots one run may stop.
+MAX_STOPS = 10_000
+
+
+def parse_stops(spec: Any) -> dict[int, list[int]]:
+    """Robots stopped for good: "29:2,40:7" (TICK:AGENT) or a list of [tick, agent] pairs, as
+    ``{tick: [agent, ...]}``; a run's result lists them back as ``stopped``."""
+    if isinstance(spec, str):
+        pairs = []
+        for part in filter(None, (p.strip() for p in spec.split(","))):
+            tick, colon, agent = part.partition(":")
+            if not (colon and tick.strip().isdigit() and agent.strip().isdigit()):
+                raise ScenarioError(f"bad stop {part!r}: use TICK:AGENT, e.g. 29:2")
+            pairs.append([int(tick), int(agent)])
+    elif isinstance(spec, list) and all(isinstance(p, list) and len(p) == 2 for p in spec):
+        pairs = spec
+    else:
+        raise ScenarioError(f"stops must be a text like '29:2,40:7' or a list of [tick, agent] pairs, got {spec!r}")
+    if len(pairs) > MAX_STOPS:
+        raise ScenarioError(f"at most {MAX_STOPS} stops, got {len(pairs)}")
+    out: dict[int, list[int]] = {}
+    for tick, agent in pairs:
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in (tick, agent)) or tick < 1 or agent < 1:
+            raise ScenarioError(f"a stop is a tick and an agent, both at least 1, got {[tick, agent]!r}")
+        if agent in (a for agents in out.values() for a in agents):
+            raise ScenarioError(f"agent {agent} is stopped twice")
+        out.setdefault(tick, []).append(agent)
+    return out
+
+
+def check_stops(stops: dict[int, list[int]], ticks: int, agents: int) -> None:
+    """Raise ScenarioError unless every stop names a tick of the run and one of its robots."""
+    for tick, who in stops.items():
+        if tick > ticks:
+            raise ScenarioError(f"a stop at tick {tick}, after the run's last tick {ticks}")
+        for a in who:
+            if a > agents:
+                raise ScenarioError(f"a stop of agent {a}, but the run has {agents} agents")
+
+
 def parse_policies(spec: Any) -> list[str]:
     """Policies from "karma,egoistic", "all", or a list."""
     if isinstance(spec, str):
@@ -70,7 +110,8 @@ def parse_policies(spec: Any) -> list[str]:
 
 def load_scenario(text: str, origin: str = "scenario",
                   base: str | None = None) -> tuple[dict[str, Any], list[str], list[int]]:
-    """(config fields, policies, seeds) from TOML text (a map file is looked for beside ``base``)."""
+    """(config fields, policies, seeds) from TOML text (a map file is looked for beside ``base``); a
+    ``stops`` key comes back among the fields, as :func:`parse_stops` reads it, for the caller to take out."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -78,10 +119,11 @@ def load_scenario(text: str, origin: str = "scenario",
     known = set(SETTINGS) - {"policy", "seed"}
     policies = parse_policies(data.pop("policies", data.pop("policy", ["karma"])))
     seeds = parse_seeds(data.pop("seeds", data.pop("seed", [41])))
+    stops = parse_stops(data.pop("stops")) if "stops" in data else None
     unknown = sorted(set(data) - known)
     if unknown:
         raise ScenarioError(f"{origin}: unknown key(s) {', '.join(unknown)}; "
-                            f"known: policies, seeds, {', '.join(sorted(known))}")
+                            f"known: policies, seeds, stops, {', '.join(sorted(known))}")
     if "max_balance" in data and data["max_balance"] == "none":
         data["max_balance"] = None
     if "map" in data:
@@ -92,9 +134,13 @@ def load_scenario(text: str, origin: str = "scenario",
         except InputFileError as exc:
             raise ScenarioError(f"{origin}: {exc}") from None
     try:
-        SimConfig(**data, policy=policies[0], seed=seeds[0])
+        cfg = SimConfig(**data, policy=policies[0], seed=seeds[0])
+        if stops is not None:
+            check_stops(stops, cfg.ticks, cfg.agents)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{origin}: {exc}") from None
+    if stops is not None:
+        data["stops"] = stops
     return data, policies, seeds
 
 
