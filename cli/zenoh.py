@@ -15,7 +15,7 @@ import zenoh
 
 from karma_dmapf.cli.options import is_loopback
 from karma_dmapf.protocol import keys
-from karma_dmapf.security.keystore import KeystoreError, load
+from karma_dmapf.security.keystore import KeystoreError, check_enclave, load
 
 
 def zenoh_error(exc: BaseException) -> str:
@@ -86,6 +86,9 @@ def _secure(conf: zenoh.Config, root: str, world: str, identity: str | None, mod
         if identity is None:
             raise KeystoreError("this process has no identity in a secured world")
         cert, key = store.enclave(identity)
+        # here, before any session: Zenoh finds a bad file only when it connects, and then says
+        # "Unable to connect" without naming it
+        check_enclave(cert, key, store.ca, identity)
     except KeystoreError as exc:
         raise ValueError(f"--keystore: {exc}") from None
     for ep in list(listen) + list(connect):

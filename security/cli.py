@@ -21,19 +21,22 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("create", help="make a keystore in a new or empty folder")
     c.add_argument("dir")
     c.add_argument("--world", required=True, type=world, help="the world's name (its keys' prefix)")
-    c.add_argument("--agents", required=True, type=positive_int, help="how many agents the world has")
-    c.add_argument("--viewers", type=positive_int, default=1, help="how many viewer identities (default 1)")
+    c.add_argument("--agents", required=True, type=positive_int, help="how many agents the world has (at most 1000)")
+    c.add_argument("--viewers", type=positive_int, default=1,
+                   help="how many viewer identities (default 1, at most 100)")
     c.add_argument("--host", action="append", default=[], metavar="NAME",
                    help="a further host name or address the processes reach each other by (repeatable; "
-                        "localhost, 127.0.0.1, hub and coordinator are always in)")
+                        "localhost, 127.0.0.1, hub and coordinator are always in; at most 64 more)")
     c.add_argument("--exist-ok", action="store_true",
                    help="if DIR already holds a keystore for this world and number of agents, keep it")
     s = sub.add_parser("show", help="what a keystore holds")
     s.add_argument("dir")
     args = p.parse_args(argv)
-    from karma_dmapf.security.keystore import DEFAULT_HOSTS, KeystoreError, create, load
+    from karma_dmapf.security.keystore import DEFAULT_HOSTS, KeystoreError, check_counts, create, load
 
     try:
+        if args.cmd == "create":  # before anything is read or made: a count out of bounds is a typo
+            check_counts(args.agents, args.viewers, tuple(args.host))
         if args.cmd == "show":
             store = load(args.dir)
             print(json.dumps({"world": store.world, "agents": store.agents, "identities": store.identities()},

@@ -4,8 +4,16 @@ deployed alone; and one clear line for everything wrong with one."""
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
+import os
+import shutil
 import stat
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import pytest
 from cryptography import x509
@@ -14,7 +22,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from karma_dmapf.cli.zenoh import zenoh_config
 from karma_dmapf.security.acl import access_control
 from karma_dmapf.security.cli import main as keystore_main
-from karma_dmapf.security.keystore import KeystoreError, create, load
+from karma_dmapf.security.keystore import VALID_DAYS, KeystoreError, check_counts, check_enclave, create, load
 
 
 @pytest.fixture(scope="module")
@@ -145,3 +153,217 @@ def test_the_access_control_a_secured_session_carries_by_mode(store):
     assert _get(hub, "listen/endpoints") == ["tls/127.0.0.1:7447"]
     with pytest.raises(ValueError, match="tls/ only"):
         zenoh_config(_args(root, mode="router", listen=["tcp/127.0.0.1:7447"], connect=[]), identity="hub")
+
+
+# ---------------------------------------------------------------------- keys checked at start
+# Every file of an enclave that TLS would refuse when connecting is refused when the program
+# starts, before any session: one line naming the file, exit 2. The certificates are made here.
+
+def _ca_key(store):
+    from cryptography.hazmat.primitives import serialization
+
+    return serialization.load_pem_private_key((store.root / "private" / "ca.key.pem").read_bytes(), None)
+
+
+def _issue(store, name, public_key, before, after, ca=False):
+    """A certificate for ``name`` signed by the store's CA, valid from ``before`` to ``after``."""
+    from cryptography.hazmat.primitives import hashes
+
+    ca_cert = x509.load_pem_x509_certificate(store.ca.read_bytes())
+    subject = ca_cert.subject if ca else x509.Name([x509.NameAttribute(x509.oid.NameOID.COMMON_NAME, name)])
+    return (x509.CertificateBuilder().subject_name(subject).issuer_name(ca_cert.subject).public_key(public_key)
+            .serial_number(x509.random_serial_number()).not_valid_before(before).not_valid_after(after)
+            .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True)
+            .sign(_ca_key(store), hashes.SHA256()).public_bytes(_pem_encoding()))
+
+
+def _pem_encoding():
+    from cryptography.hazmat.primitives.serialization import Encoding
+
+    return Encoding.PEM
+
+
+def _key_of(enclave):
+    from cryptography.hazmat.primitives import serialization
+
+    return serialization.load_pem_private_key((enclave / "key.pem").read_bytes(), None)
+
+
+def _corrupt_pem(path):
+    lines = path.read_bytes().splitlines()
+    lines[2] = b"!" * len(lines[2])  # the framing stays, the body is no longer base64 DER
+    path.write_bytes(b"\n".join(lines) + b"\n")
+
+
+def _replace_with_dir(path):
+    path.unlink()
+    path.mkdir()
+
+
+def _expire(enclave, store, name, days):
+    now = dt.datetime.now(dt.UTC)
+    span = (now - dt.timedelta(days=30), now - dt.timedelta(days=1)) if days < 0 else \
+        (now + dt.timedelta(days=1), now + dt.timedelta(days=30))
+    (enclave / "cert.pem").write_bytes(_issue(store, name, _key_of(enclave).public_key(), *span))
+
+
+def _expire_ca(enclave, store):
+    now = dt.datetime.now(dt.UTC)
+    ca_key = _ca_key(store)
+    (enclave / "ca.pem").write_bytes(_issue(store, "", ca_key.public_key(), now - dt.timedelta(days=30),
+                                            now - dt.timedelta(days=1), ca=True))
+
+
+#: (name, the file the line must name, what to do to an enclave, words the line says)
+BAD_ENCLAVES = [
+    ("missing certificate", "cert.pem", lambda e, s, o, n: (e / "cert.pem").unlink(), "missing"),
+    ("missing key", "key.pem", lambda e, s, o, n: (e / "key.pem").unlink(), "missing"),
+    ("missing CA", "ca.pem", lambda e, s, o, n: (e / "ca.pem").unlink(), "missing"),
+    ("certificate not PEM", "cert.pem", lambda e, s, o, n: (e / "cert.pem").write_text("not a cert\n"), "not a PEM"),
+    ("key not PEM", "key.pem", lambda e, s, o, n: (e / "key.pem").write_bytes(b"\x00\x01garbage"), "not a PEM"),
+    ("CA not PEM", "ca.pem", lambda e, s, o, n: (e / "ca.pem").write_text(""), "not a PEM"),
+    ("certificate corrupt", "cert.pem", lambda e, s, o, n: _corrupt_pem(e / "cert.pem"), "corrupt"),
+    ("key corrupt", "key.pem", lambda e, s, o, n: _corrupt_pem(e / "key.pem"), "corrupt"),
+    ("CA corrupt", "ca.pem", lambda e, s, o, n: _corrupt_pem(e / "ca.pem"), "corrupt"),
+    ("certificate unreadable", "cert.pem", lambda e, s, o, n: _replace_with_dir(e / "cert.pem"), "not a file"),
+    ("key of another identity", "key.pem",
+     lambda e, s, o, n: shutil.copy(s.root / "enclaves" / ("hub" if n == "viewer" else "viewer") / "key.pem", e),
+     "not the private key"),
+    ("certificate expired", "cert.pem", lambda e, s, o, n: _expire(e, s, n, -1), "expired"),
+    ("certificate not yet valid", "cert.pem", lambda e, s, o, n: _expire(e, s, n, +1), "not valid before"),
+    ("CA expired", "ca.pem", lambda e, s, o, n: _expire_ca(e, s), "expired"),
+    ("certificate and key of another CA", "cert.pem",
+     lambda e, s, o, n: [shutil.copy(o.root / "enclaves" / n / f, e / f) for f in ("cert.pem", "key.pem")],
+     "not signed by the CA"),
+    ("CA of another keystore", "ca.pem", lambda e, s, o, n: shutil.copy(o.ca, e / "ca.pem"), "not signed by the CA"),
+]
+if os.geteuid() != 0:  # root reads a file whatever its mode: the directory case above stands in for it
+    BAD_ENCLAVES.append(("key unreadable", "key.pem", lambda e, s, o, n: (e / "key.pem").chmod(0), "cannot be read"))
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory):
+    base = tmp_path_factory.mktemp("pristine")
+    # the other keystore is of the same world: its CA has the same name, only the signatures differ
+    return create(base / "keys", "demo", 1), create(base / "other", "demo", 1)
+
+
+def _broken_enclave(tmp_path, pristine, case, identity):
+    store, other = pristine
+    _, file, mutate, _ = case
+    enclave = tmp_path / f"{case[0].replace(' ', '-')}-{identity}"
+    shutil.copytree(store.root / "enclaves" / identity, enclave)
+    mutate(enclave, store, other, identity)
+    return enclave, enclave / file
+
+
+def _program(name):
+    here = Path(sys.executable).parent / name
+    if here.exists():
+        return [str(here)]
+    return [sys.executable, "-m", {"karma-agent": "karma_dmapf.agent.cli", "karma-coordinator":
+                                   "karma_dmapf.coordinator.cli", "karma-keystore": "karma_dmapf.security.cli"}[name]]
+
+
+@pytest.mark.processes
+def test_a_bad_certificate_key_or_ca_is_refused_at_start_naming_the_file(tmp_path, pristine):
+    # no hub anywhere: a process that got past the check would wait for one until the timeout kills it
+    endpoint = "tls/127.0.0.1:9"
+    runs = []
+    for case in BAD_ENCLAVES:
+        for program, identity, extra in (("karma-agent", "agent-1", ["--id", "1"]),
+                                         ("karma-coordinator", "coordinator", ["--agents", "1", "--grid", "5"])):
+            enclave, file = _broken_enclave(tmp_path, pristine, case, identity)
+            argv = _program(program) + extra + ["--world", "demo", "--keystore", str(enclave), "--connect", endpoint]
+            runs.append((case, program, file, argv))
+
+    def run(item):
+        return subprocess.run(item[3], capture_output=True, text=True, timeout=60)
+
+    with ThreadPoolExecutor(8) as pool:
+        done = list(pool.map(run, runs))
+    for (case, program, file, _), proc in zip(runs, done):
+        err = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(err) == 1, (case[0], program, proc.returncode, proc.stderr)
+        assert str(file) in err[0] and case[3] in err[0] and err[0].startswith(f"{program}: error: --keystore:"), \
+            (case[0], program, err)
+
+
+def test_the_hub_and_the_viewer_check_their_enclaves_too(tmp_path, pristine):
+    for case in BAD_ENCLAVES:
+        for identity, mode in (("hub", "router"), ("viewer", "client")):
+            enclave, file = _broken_enclave(tmp_path, pristine, case, identity)
+            args = _args(enclave, mode=mode, listen=["tls/127.0.0.1:0"] if mode == "router" else [],
+                         connect=[] if mode == "router" else ["tls/127.0.0.1:9"])
+            with pytest.raises(ValueError) as exc:
+                zenoh_config(args, mode=mode, identity=identity)
+            assert str(file) in str(exc.value) and case[3] in str(exc.value), (case[0], identity, exc.value)
+
+
+def test_a_whole_keystore_is_checked_like_an_enclave(tmp_path, pristine):
+    store, _ = pristine
+    root = tmp_path / "keys"
+    shutil.copytree(store.root, root)
+    check_enclave(*load(root).enclave("agent-1"), load(root).ca, "agent-1")
+    _corrupt_pem(root / "enclaves" / "agent-1" / "cert.pem")
+    with pytest.raises(ValueError, match=f"{root / 'enclaves' / 'agent-1' / 'cert.pem'} is a corrupt"):
+        zenoh_config(_args(root), identity="agent-1")
+    (root / "ca.pem").unlink()
+    with pytest.raises(ValueError, match=f"{root / 'ca.pem'} is missing"):
+        zenoh_config(_args(root), identity="coordinator")
+
+
+def test_a_certificate_must_name_its_process_and_be_valid_now(pristine):
+    store, _ = pristine
+    cert, key = store.enclave("coordinator")
+    with pytest.raises(KeystoreError, match=f"{cert} is the certificate of coordinator, not of 'agent-1'"):
+        check_enclave(cert, key, store.ca, "agent-1")
+    later = dt.datetime.now(dt.UTC) + dt.timedelta(days=VALID_DAYS + 1)
+    with pytest.raises(KeystoreError, match=f"{store.ca} expired"):
+        check_enclave(cert, key, store.ca, "coordinator", now=later)
+    with pytest.raises(KeystoreError, match="not the certificate of a certificate authority"):
+        check_enclave(cert, key, cert, "coordinator")
+
+
+def test_the_keystore_command_bounds_its_counts(tmp_path):
+    target = tmp_path / "keys"
+    started = time.monotonic()
+    proc = subprocess.run(_program("karma-keystore") + ["create", str(target), "--world", "w", "--agents", "100000000"],
+                          capture_output=True, text=True, timeout=60)
+    assert time.monotonic() - started < 10  # refused before a single key is made
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1 and "1 to 1000 agents, not 100000000" in err[0], proc.stderr
+    assert not target.exists()
+    for argv, message in [(["--agents", "1001"], "not 1001"), (["--agents", "2", "--viewers", "101"], "viewers"),
+                          (["--agents", "2"] + [f"--host=h{i}" for i in range(65)], "at most 64 further host names"),
+                          (["--agents", "2", "--host", "not a host"], "neither a host name"),
+                          (["--agents", "2", "--host", "a" * 300], "neither a host name")]:
+        with pytest.raises(SystemExit) as exc:
+            keystore_main(["create", str(target), "--world", "w", *argv])
+        assert exc.value.code == 2, argv
+        with pytest.raises(KeystoreError, match=message):
+            check_counts(*_counts(argv))
+    assert not target.exists()
+    with pytest.raises(KeystoreError, match="1 to 1000 agents"):
+        create(target, "w", 10**8)
+    assert keystore_main(["create", str(target), "--world", "w", "--agents", "1", "--host", "10.0.0.7",
+                          "--host", "robot-1.example.org"]) == 0
+
+
+def _counts(argv):
+    opts = argparse.ArgumentParser()
+    opts.add_argument("--agents", type=int)
+    opts.add_argument("--viewers", type=int, default=1)
+    opts.add_argument("--host", action="append", default=[])
+    a = opts.parse_args(argv)
+    return a.agents, a.viewers, tuple(a.host)
+
+
+def test_a_keystore_claiming_too_many_agents_is_not_one(tmp_path, pristine):
+    store, _ = pristine
+    root = tmp_path / "keys"
+    shutil.copytree(store.root, root)
+    meta = json.loads((root / "world.json").read_text())
+    (root / "world.json").write_text(json.dumps(meta | {"agents": 10**9}))
+    with pytest.raises(KeystoreError, match="not a karma keystore"):
+        load(root)
