@@ -25,6 +25,10 @@ class StuckError(RuntimeError):
     """A run that made no progress within the step timeout."""
 
 
+#: The largest count an agent's Report may put in a result (counters beyond are its word, capped).
+SELF_REPORTED_CAP = 10**9
+
+
 class DuplicateIdentity(RuntimeError):
     """Another coordinator is already alive in this world."""
 
@@ -290,21 +294,22 @@ class CoordinatorRuntime:
         result = self.brain.result
         result.wall_seconds = time.perf_counter() - t0
         result.message_counts = dict(self.link.counters.by_type)
+        # an agent's counters are its own word: bounded, kept apart from this process's accounts
+        # (self_reported), never added as keys or lines of its own (the rejected table, departures)
+        said = {str(aid): {k: min(max(int(n), 0), SELF_REPORTED_CAP) for k, n in report.wire.items()}
+                for aid, report in sorted(self.brain.reports.items())}
         agents: collections.Counter = collections.Counter()
-        for report in self.brain.reports.values():
-            agents.update(report.wire)
+        for counts in said.values():
+            agents.update(counts)
         self.wire = self.link.counters.totals() | {
             "agents": dict(agents), "agents_reporting": sum(1 for r in self.brain.reports.values() if r.wire),
             "phase_seconds": {k: round(v, 4) for k, v in sorted(self.phase_seconds.items())}}
         # what the processes turned away: the coordinator's link, its brain, and every agent's report
         for key, n in self.link.refusals.counts.items():
             result.rejected[f"coordinator: {key}"] = n
-        for aid, report in sorted(self.brain.reports.items()):
-            for key, n in report.wire.items():
-                if key.startswith("refused "):
-                    result.rejected[f"agent {aid}: {key[8:]}"] = n
+        result.self_reported = said
         result.departures.update({
-            "bid timeouts": agents.get("bid timeouts", 0), "turn timeouts": self.turn_timeouts,
+            "bid timeouts (self-reported)": agents.get("bid timeouts", 0), "turn timeouts": self.turn_timeouts,
             "routes overdue": self.routes_overdue,
             "rejected messages": sum(result.rejected.values())})
         return result

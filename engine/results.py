@@ -122,6 +122,9 @@ class RunResult:
     #: every robot taken out of the run, [agent, tick]: stopped, killed, lost or faulted (``faults``
     #: says which were faults); ``karma-sim --stop TICK:AGENT`` runs the same stops in the simulator
     stopped: list[list[int]] = field(default_factory=list)
+    #: what agents said of themselves and nobody checked (over processes: each agent's transport
+    #: counters and refusals from its final Report, by agent id), apart from the run's own accounts
+    self_reported: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
     def stuck_robots(self) -> int:
@@ -163,4 +166,5 @@ class RunResult:
         out["faults"] = list(self.faults)
         out["rejected"] = dict(self.rejected)
         out["stopped"] = [list(s) for s in self.stopped]
+        out["self_reported"] = {a: dict(c) for a, c in self.self_reported.items()}
         return out

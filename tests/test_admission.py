@@ -129,3 +129,25 @@ def test_an_agent_under_attack_still_reports_within_a_reports_bounds():
     assert sum(v for k, v in wire.items() if k.startswith("refused")) == 500
     report = m.Report(tick=9, sender=2, astar_calls=1, balance=20.0, wire=wire, seq=1)
     assert gate(me=keys.COORDINATOR).admit(keys.outbox(WORLD, 2, keys.COORDINATOR), encode(report), None) == report
+
+
+def test_an_agents_report_is_its_word_apart_from_the_coordinators_accounts():
+    """A lying Report (10**15 bid timeouts, invented refusal lines) adds nothing to the result's
+    rejected table, is capped, and is marked as the agent's own word."""
+    from types import SimpleNamespace
+
+    from karma_dmapf.coordinator.runtime import SELF_REPORTED_CAP, CoordinatorRuntime
+    from karma_dmapf.sim.run import simulate
+
+    result = simulate(SimConfig(grid=5, agents=3, ticks=5))
+    lie = m.Report(tick=5, sender=2, astar_calls=1, balance=20.0,
+                   wire={"bid timeouts": 10**15, "refused Decision from 1: forged": 10**15})
+    fake = SimpleNamespace(brain=SimpleNamespace(result=result, reports={2: lie}),
+                           link=SimpleNamespace(counters=Counters(), refusals=Refusals("coordinator")),
+                           turn_timeouts=0, routes_overdue=0, phase_seconds={})
+    out = CoordinatorRuntime._result(fake, 0.0)
+    assert out.rejected == {} and out.departures["rejected messages"] == 0
+    assert out.self_reported == {"2": {"bid timeouts": SELF_REPORTED_CAP,
+                                       "refused Decision from 1: forged": SELF_REPORTED_CAP}}
+    assert out.departures["bid timeouts (self-reported)"] == SELF_REPORTED_CAP and "bid timeouts" not in out.departures
+    assert out.row()["self_reported"] == out.self_reported
