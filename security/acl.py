@@ -1,7 +1,8 @@
 """The access-control rules of a world (Zenoh's ``access_control``, enforced by the hub).
 
-Default deny. Every identity may write (publish, serve, reply, hold a liveliness token) only
-under its own prefix ``karma/<world>/<identity>/``; it may read what its role reads: an agent its
+Default deny. Every identity but a viewer may write (publish, serve, reply, hold a liveliness
+token) only under its own prefix ``karma/<world>/<identity>/``; a viewer writes nothing (it only
+watches: a message on its prefix could only be a forgery); it may read what its role reads: an agent its
 own inbox and every broadcast; the coordinator everything (it audits the negotiations); a
 viewer the broadcasts and the event records. Queries and presence are open to every member of
 the world. A process without a certificate of the world's CA never gets past the TLS handshake.
@@ -21,9 +22,13 @@ def _reads(world: str, name: str) -> list[str]:
     """The key expressions an identity subscribes to."""
     if name == keys.COORDINATOR_NAME:
         return [f"karma/{world}/**"]
-    if name.startswith(keys.VIEWER_NAME):
+    if _is_viewer(name):
         return [keys.broadcasts(world), keys.events(world)]
     return [f"karma/{world}/*/to/{name}", keys.broadcasts(world)]
+
+
+def _is_viewer(name: str) -> bool:
+    return name.startswith(keys.VIEWER_NAME)
 
 
 def members(agents: int, viewers: int = 1) -> list[str]:
@@ -40,9 +45,10 @@ def mesh_control(world: str, agents: int, viewers: int = 1) -> dict:
     names = members(agents, viewers)
     rules, subjects, policies = [], [], []
     for name in names:
+        # another's prefix, and a viewer's (viewers write nothing, not even under their own)
         rules.append({"id": f"{name} forges", "permission": "deny", "flows": ["ingress"], "messages": _WRITE,
                       "key_exprs": [f"{keys.prefix(world, other)}/**" for other in names + [keys.HUB_NAME]
-                                    if other != name]})
+                                    if other != name or _is_viewer(other)]})
         subjects.append({"id": name, "cert_common_names": [name]})
         policies.append({"rules": [f"{name} forges"], "subjects": [name]})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
@@ -62,13 +68,16 @@ def access_control(world: str, agents: int, viewers: int = 1) -> dict:
     policies = [{"rules": ["members ask and watch presence", "members get answers and presence"],
                  "subjects": ["members"]}]
     for name in names:
-        rules.append({"id": f"{name} writes", "permission": "allow", "flows": ["ingress"], "messages": _WRITE,
-                      "key_exprs": [f"{keys.prefix(world, name)}/**"]})
+        mine = [f"{name} subscribes", f"{name} reads"]
+        if not _is_viewer(name):
+            rules.append({"id": f"{name} writes", "permission": "allow", "flows": ["ingress"], "messages": _WRITE,
+                          "key_exprs": [f"{keys.prefix(world, name)}/**"]})
+            mine.insert(0, f"{name} writes")
         rules.append({"id": f"{name} subscribes", "permission": "allow", "flows": ["ingress"],
                       "messages": _READ_SETUP, "key_exprs": _reads(world, name)})
         rules.append({"id": f"{name} reads", "permission": "allow", "flows": ["egress"], "messages": ["put"],
                       "key_exprs": _reads(world, name)})
         subjects.append({"id": name, "cert_common_names": [name]})
-        policies.append({"rules": [f"{name} writes", f"{name} subscribes", f"{name} reads"], "subjects": [name]})
+        policies.append({"rules": mine, "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

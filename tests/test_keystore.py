@@ -20,7 +20,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 
 from karma_dmapf.cli.zenoh import zenoh_config
-from karma_dmapf.security.acl import access_control
+from karma_dmapf.security.acl import access_control, mesh_control
 from karma_dmapf.security.cli import main as keystore_main
 from karma_dmapf.security.keystore import VALID_DAYS, KeystoreError, check_counts, check_enclave, create, load
 
@@ -81,7 +81,11 @@ def test_the_hubs_rules_let_each_identity_write_only_under_its_own_prefix():
     acl = access_control("demo", 2)
     writes = {r["id"].split()[0]: r["key_exprs"] for r in acl["rules"] if r["id"].endswith(" writes")}
     assert writes == {"coordinator": ["karma/demo/coordinator/**"], "agent-1": ["karma/demo/agent-1/**"],
-                      "agent-2": ["karma/demo/agent-2/**"], "viewer": ["karma/demo/viewer/**"]}
+                      "agent-2": ["karma/demo/agent-2/**"]}  # a viewer writes nothing
+    viewer = next(p for p in acl["policies"] if p["subjects"] == ["viewer"])
+    assert viewer["rules"] == ["viewer subscribes", "viewer reads"]
+    mesh = {r["id"].split()[0]: r["key_exprs"] for r in mesh_control("demo", 2)["rules"]}
+    assert all("karma/demo/viewer/**" in denied for denied in mesh.values())  # nobody takes a viewer's word
     assert acl["default_permission"] == "deny"
     reads = {r["id"].split()[0]: r["key_exprs"] for r in acl["rules"] if r["id"].endswith(" reads")}
     assert reads["agent-1"] == ["karma/demo/*/to/agent-1", "karma/demo/*/all"]
