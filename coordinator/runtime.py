@@ -309,7 +309,12 @@ class CoordinatorRuntime:
             result.rejected[f"coordinator: {key}"] = n
         result.self_reported = said
         result.departures.update({
-            "bid timeouts (self-reported)": agents.get("bid timeouts", 0), "turn timeouts": self.turn_timeouts,
+            "bid timeouts (self-reported)": agents.get("bid timeouts", 0),
+            # what the agents turned away (their word, one line): a forgery that reached an agent
+            # may have changed the run, and the result must say the run departed
+            "rejected messages (self-reported)": min(sum(n for k, n in agents.items() if k.startswith("refused ")),
+                                                     SELF_REPORTED_CAP),
+            "turn timeouts": self.turn_timeouts,
             "routes overdue": self.routes_overdue,
             "rejected messages": sum(result.rejected.values())})
         return result

@@ -150,4 +150,5 @@ def test_an_agents_report_is_its_word_apart_from_the_coordinators_accounts():
     assert out.self_reported == {"2": {"bid timeouts": SELF_REPORTED_CAP,
                                        "refused Decision from 1: forged": SELF_REPORTED_CAP}}
     assert out.departures["bid timeouts (self-reported)"] == SELF_REPORTED_CAP and "bid timeouts" not in out.departures
+    assert out.departures["rejected messages (self-reported)"] == SELF_REPORTED_CAP and out.departed
     assert out.row()["self_reported"] == out.self_reported
