@@ -283,7 +283,7 @@ def _show(value: Any) -> str:
 
 def check_setting(name: str, v: Any) -> None:
     """Raise ValueError unless ``v`` fits the setting's declared type, choices and range."""
-    hint, meta = _hints()[name], _META[name]
+    hint, meta = _HINTS[name], _META[name]
     if typing.get_origin(hint) is Literal:
         choices = get_args(hint)
         if v not in choices:
@@ -310,15 +310,8 @@ def check_setting(name: str, v: Any) -> None:
                          f"{name} must be at least {_show(lo)}, got {v}")
 
 
-_HINTS: dict[str, Any] = {}
-
-
-def _hints() -> dict[str, Any]:
-    if not _HINTS:
-        _HINTS.update(typing.get_type_hints(SimConfig))
-    return _HINTS
-
-
+#: Each setting's type, read once from the annotations (the checks and the CLI go by it).
+_HINTS: dict[str, Any] = typing.get_type_hints(SimConfig)
 #: The settings, in declaration order (every field but :attr:`SimConfig.from_profile`).
 SETTINGS: tuple[str, ...] = tuple(f.name for f in fields(SimConfig) if f.metadata)
 _META = {f.name: f.metadata for f in fields(SimConfig) if f.metadata}
