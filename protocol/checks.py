@@ -26,12 +26,38 @@ from karma_dmapf.protocol.messages import ALL, COORDINATOR
 
 log = logging.getLogger(__name__)
 
-#: What each role may send.
-COORDINATOR_SENDS = frozenset({m.Start, m.Tick, m.Release, m.Assign, m.Turn, m.Gone, m.Freeze, m.End, m.Finished})
-AGENT_SENDS = frozenset({m.Trajectory, m.State, m.AssignAck, m.PlanDone, m.Offer, m.Bid, m.Decision, m.Restore,
-                         m.Levy, m.Report})
+#: What each role sends on each channel of its prefix (:func:`protocol.keys.channel_of`), as the
+#: code sends it: the coordinator's brain, outbox, desk and fault handling, the agents' brain and
+#: planner and partner sides, and the two queryables that answer with a message. The gate decodes
+#: a message with only its key's kinds, so that a kind its sender's role never sends there is
+#: refused before it is built. A channel of no entry carries no message at all: the coordinator's
+#: ``events`` and ``history`` carry event records, every ``alive`` a liveliness token, a ``to`` the
+#: coordinator or an agent to itself nothing, and a viewer writes nothing anywhere.
+SENDS: dict[tuple[str, str], frozenset[type]] = {
+    ("coordinator", "all"): frozenset({m.Start, m.Tick, m.Gone, m.Freeze, m.End, m.Finished}),
+    ("coordinator", "to/agent"): frozenset({m.Release, m.Assign, m.Turn}),
+    ("coordinator", "start"): frozenset({m.Start}),
+    ("agent", "all"): frozenset({m.Trajectory, m.Levy}),
+    ("agent", "to/coordinator"): frozenset({m.State, m.AssignAck, m.PlanDone, m.Report}),
+    ("agent", "to/agent"): frozenset({m.Offer, m.Bid, m.Decision, m.Restore}),
+    ("agent", "traj"): frozenset({m.Trajectory}),
+}
+
+
+def role(sender: int) -> str:
+    """The role of a process id: ``coordinator`` or ``agent`` (a viewer has no id that writes)."""
+    return "coordinator" if sender == COORDINATOR else "agent"
+
+
+def _sent_by(who: str) -> frozenset[type]:
+    return frozenset().union(*(kinds for (r, _), kinds in SENDS.items() if r == who))
+
+
+#: What each role may send, anywhere.
+COORDINATOR_SENDS = _sent_by("coordinator")
+AGENT_SENDS = _sent_by("agent")
 #: The kinds that are broadcast (all others go to one receiver).
-BROADCAST = frozenset({m.Start, m.Tick, m.Gone, m.Freeze, m.End, m.Finished, m.Trajectory, m.Levy})
+BROADCAST = SENDS[("coordinator", "all")] | SENDS[("agent", "all")]
 #: The kinds that name their one receiver in a ``to`` field.
 ADDRESSED = frozenset({m.Offer, m.Bid, m.Decision, m.Restore})
 _BIG = 2 ** 31

@@ -10,8 +10,8 @@ import hashlib
 from dataclasses import dataclass, field
 
 from karma_dmapf.protocol import keys
-from karma_dmapf.protocol.checks import ADDRESSED, Refusals, World, problem
-from karma_dmapf.protocol.codec import ProtocolError, decode
+from karma_dmapf.protocol.checks import ADDRESSED, SENDS, Refusals, World, problem, role
+from karma_dmapf.protocol.codec import ForbiddenKind, Kinds, ProtocolError, decode
 from karma_dmapf.protocol.messages import Message
 
 #: The longest key a message may come on (ours are a few dozen characters).
@@ -20,6 +20,8 @@ MAX_KEY = 256
 #: from: ids up to this. Every table kept per sender is bounded by the run's identities, this
 #: before them; a larger world's robots above it are fetched once the run is known.
 EARLY_SENDERS = 10_000
+#: Per (role of the writer, channel of the key): a decoder of just the kinds that role sends there.
+_KINDS = {route: Kinds(kinds) for route, kinds in SENDS.items()}
 
 
 @dataclass
@@ -108,8 +110,19 @@ class Gate:
         named = keys.sender_of(self.world, key)
         if named is None or not self.member(named):
             return self.refuse("?", -1, "key", f"no identity of this run writes {key[:80]}")
+        # and what its role sends on that key: a key that carries nothing of it is refused unread,
+        # and the payload is decoded as one of those kinds only
+        only = _KINDS.get((role(named), keys.channel_of(self.world, key)))
+        if only is None:
+            return self.refuse("?", named, "key", f"no message of {keys.identity(named)} travels on {key[:80]}")
+        mine = named == self.me and hashlib.blake2b(data, digest_size=8).digest() in self.own
+        if mine:  # known by its bytes: nothing to decode
+            c.echoes += 1
+            return None
         try:
-            msg = decode(data)
+            msg = decode(data, only)
+        except ForbiddenKind as exc:
+            return self._forbidden(exc, named, key, run)
         except ProtocolError as exc:
             return self.refuse("?", named, "decode", str(exc))
         if run is not None and msg.run != run:
@@ -117,11 +130,8 @@ class Gate:
             return None
         kind = type(msg).__name__
         if named != msg.sender:
-            return self.refuse(kind, msg.sender, "key", f"it came on {key}")
+            return self.refuse(kind, self._claimed(msg.sender), "key", f"it came on {key}")
         if msg.sender == self.me:
-            if hashlib.blake2b(data, digest_size=8).digest() in self.own:
-                c.echoes += 1
-                return None
             return self.refuse(kind, msg.sender, "impersonation", "a message in this process's name it never sent")
         if not self.dedup.first_time(msg.sender, msg.seq, data):
             c.duplicates += 1
@@ -136,6 +146,28 @@ class Gate:
             return self.refuse(kind, msg.sender, *bad)
         c.by_type[kind] = c.by_type.get(kind, 0) + 1
         return msg
+
+    def _forbidden(self, exc: ForbiddenKind, named: int, key: str, run: str | None) -> None:
+        """A kind its key does not carry, refused as a decoded one would be: another run's is
+        dropped, one naming another sender than its key is refused for that, and the rest for
+        their kind (what its writer's role never sends there)."""
+        if run is not None and exc.run != run:
+            self.counters.foreign += 1
+            return None
+        if exc.sender != named:
+            return self.refuse(exc.kind, self._claimed(exc.sender), "key", f"it came on {key[:80]}")
+        if named == self.me:
+            return self.refuse(exc.kind, named, "impersonation", "a message in this process's name it never sent")
+        receiver = keys.receiver_of(self.world, key)
+        if receiver is not None and receiver != self.me:
+            # on another's key, as a decoded one: overheard, but not for this one
+            return self.refuse(exc.kind, named, "address", f"it came on {key[:80]}")
+        return self.refuse(exc.kind, named, "kind", f"{keys.identity(named)} sends no {exc.kind} on {key[:80]}")
+
+    def _claimed(self, sender: int) -> int:
+        """Whom a refusal is counted against when a message names another sender than its key:
+        the one it names if that is an identity of the run, else -1 (no table entry per invented id)."""
+        return sender if self.member(sender) else -1
 
     def refuse(self, kind: str, sender: int, reason: str, detail: str = "") -> None:
         """Turn a message away, counted."""

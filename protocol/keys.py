@@ -90,6 +90,25 @@ def receiver_of(world: str, key: str) -> int | None:
     return pid_of(parts[4])
 
 
+#: The channels a key names by one word after its writer's prefix.
+_CHANNELS = frozenset({"all", "traj", "start", "events", "history", "alive"})
+
+
+def channel_of(world: str, key: str) -> str | None:
+    """What a key of this world is for, after its writer's prefix: ``all``, ``to/coordinator``,
+    ``to/agent``, ``traj``, ``start``, ``events``, ``history`` or ``alive`` (None: none of ours,
+    such as a key to a viewer or one grown longer)."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[:2] == ["karma", world] and parts[3] in _CHANNELS:
+        return parts[3]
+    if len(parts) != 5 or parts[:2] != ["karma", world] or parts[3] != "to":
+        return None
+    dest = pid_of(parts[4])
+    if dest is None:
+        return None
+    return "to/coordinator" if dest == COORDINATOR else "to/agent"
+
+
 def events(world: str) -> str:
     """The coordinator's per-tick event records."""
     return f"{prefix(world, COORDINATOR_NAME)}/events"

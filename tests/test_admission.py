@@ -10,7 +10,7 @@ from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.protocol import gate as gate_module
 from karma_dmapf.protocol import keys
 from karma_dmapf.protocol import messages as m
-from karma_dmapf.protocol.checks import Refusals, World
+from karma_dmapf.protocol.checks import SENDS, Refusals, World, role
 from karma_dmapf.protocol.codec import MAX_MESSAGE_BYTES, encode
 from karma_dmapf.protocol.gate import EARLY_SENDERS, Counters, Gate
 
@@ -152,3 +152,133 @@ def test_an_agents_report_is_its_word_apart_from_the_coordinators_accounts():
     assert out.departures["bid timeouts (self-reported)"] == SELF_REPORTED_CAP and "bid timeouts" not in out.departures
     assert out.departures["rejected messages (self-reported)"] == SELF_REPORTED_CAP and out.departed
     assert out.row()["self_reported"] == out.self_reported
+
+
+# ---------------------------------------------------------------------- kinds per role and channel
+# What each role sends on each channel of its prefix (protocol.checks.SENDS) is read from the key
+# before the payload: a key that carries nothing of its writer's role is refused unread, and a
+# payload is decoded as one of its key's kinds only, so a forbidden kind is never built.
+
+ALL_KINDS = list(m.AnyMessage.__args__)
+
+
+def route_key(role: str, channel: str) -> tuple[str, int, int]:
+    """(a key of that role and channel, the writer it names, a receiver the key reaches)."""
+    named = keys.COORDINATOR if role == "coordinator" else 2
+    prefix = keys.prefix(WORLD, keys.identity(named))
+    if channel == "to/coordinator":
+        return f"{prefix}/to/coordinator", named, keys.COORDINATOR
+    if channel == "to/agent":
+        return f"{prefix}/to/agent-3", named, 3
+    return f"{prefix}/{channel}", named, 3
+
+
+def header_only(kind: str, sender: int) -> bytes:
+    """A message of ``kind`` with the header and none of its own fields: no decoder could build it."""
+    return msgspec.msgpack.encode({"type": kind, "v": m.PROTOCOL_VERSION, "tick": 1, "sender": sender, "seq": 7})
+
+
+@pytest.mark.parametrize("route", sorted(SENDS), ids="-".join)
+def test_a_kind_its_key_does_not_carry_is_refused_for_its_kind_before_it_is_built(route):
+    key, named, me = route_key(*route)
+    forbidden = [k for k in ALL_KINDS if k not in SENDS[route]]
+    assert forbidden
+    for kind in forbidden:
+        g = gate(me=me)
+        refused(g, key, header_only(kind.__name__, named), "kind")
+        assert set(g.refusals.counts) == {f"{kind.__name__} from {named}: kind"}
+    for kind in SENDS[route]:  # its own kinds are built: admitted, or refused for their missing fields
+        g = gate(me=me)
+        msg = g.admit(key, header_only(kind.__name__, named), None)
+        assert type(msg) is kind or set(g.refusals.counts) == {f"? from {named}: decode"}, g.refusals.counts
+
+
+@pytest.mark.parametrize("key, msg", [
+    (keys.outbox(WORLD, 2, keys.ALL), m.Tick(tick=1, sender=2, seq=1)),  # an agent's Tick on its broadcasts
+    (keys.outbox(WORLD, 2, keys.ALL), m.Report(tick=1, sender=2, seq=1, astar_calls=1, balance=20.0)),
+    (keys.outbox(WORLD, 2, keys.COORDINATOR),
+     m.Trajectory(tick=1, sender=2, seq=1, agent=2, version=1, t0=1, x=1, y=1, heading=0, actions=[])),
+    (keys.outbox(WORLD, 2, 3), m.State(tick=1, sender=2, seq=1, x=1, y=1, heading=0, status=0, task=None,
+                                       remaining=0, balance=1.0, version=1)),
+    (keys.outbox(WORLD, 0, 3), m.Start(tick=0, sender=0, seq=1, config={}, poses=[])),
+    (keys.outbox(WORLD, 0, keys.ALL), m.Assign(tick=1, sender=0, seq=1, agent=3, task=1, pickup_x=1, pickup_y=1,
+                                               delivery_x=2, delivery_y=2)),
+    (keys.trajectory(WORLD, 2), m.Levy(tick=1, sender=2, seq=1, yielder=2, delta=1, round=1)),
+    (keys.start(WORLD), m.Tick(tick=1, sender=0, seq=1)),
+])
+def test_a_whole_message_of_a_kind_its_key_does_not_carry_is_refused_for_its_kind(key, msg):
+    g = gate(me=3 if keys.receiver_of(WORLD, key) != keys.COORDINATOR else keys.COORDINATOR)
+    refused(g, key, encode(msg), "kind")
+
+
+def test_a_key_that_carries_nothing_of_its_writer_is_refused_unread(monkeypatch):
+    decoded = []
+    monkeypatch.setattr(gate_module, "decode", lambda data, only=None: decoded.append(data))
+    traj = encode(m.Trajectory(tick=1, sender=2, agent=2, version=1, t0=1, x=1, y=1, heading=0, actions=[], seq=1))
+    tick = encode(m.Tick(tick=1, sender=0, seq=1))
+    for key, data in [(f"karma/{WORLD}/agent-2/{c}", traj) for c in ("start", "events", "history", "alive")] + [
+            (f"karma/{WORLD}/coordinator/{c}", tick) for c in ("events", "history", "alive", "traj")] + [
+            (f"karma/{WORLD}/coordinator/to/coordinator", tick), (f"karma/{WORLD}/agent-2/to/viewer", traj),
+            (f"karma/{WORLD}/agent-2/to/hub", traj), (f"karma/{WORLD}/agent-2/all/more", traj),
+            (f"karma/{WORLD}/agent-2/to/agent-3/more", traj), (f"karma/{WORLD}/agent-2/to", traj),
+            (f"karma/{WORLD}/agent-2", traj), (f"karma/{WORLD}/agent-2/somewhere", traj)]:
+        g = gate()
+        refused(g, key, data, "key")
+    assert decoded == []
+
+
+def test_a_forbidden_kind_is_refused_as_a_decoded_one_would_be():
+    """Another run's is dropped; one naming another sender than its key is refused for that (counted
+    against the one it names if that is of the run, else -1); one in the receiver's own name is an
+    impersonation; one overheard on another's key is not for this receiver."""
+    key = keys.outbox(WORLD, 2, keys.ALL)
+    g = gate()
+    assert g.admit(key, encode(m.Tick(tick=1, sender=2, run="old", seq=1)), "new") is None
+    assert g.counters.foreign == 1 and g.counters.rejected == 0
+    refused(g, key, encode(m.Tick(tick=1, sender=0, seq=2)), "key")
+    assert "Tick from 0: key" in g.refusals.counts
+    refused(g, key, encode(m.Tick(tick=1, sender=10**6, seq=3)), "key")
+    assert "Tick from -1: key" in g.refusals.counts
+    refused(gate(me=2), key, encode(m.Tick(tick=1, sender=2, seq=4)), "impersonation")
+    overheard = keys.outbox(WORLD, 2, 4)
+    refused(gate(me=keys.COORDINATOR), overheard, encode(m.Tick(tick=1, sender=2, seq=5)), "address")
+
+
+def test_a_message_naming_invented_senders_on_a_members_key_adds_no_table_entries():
+    g = gate(me=keys.COORDINATOR)
+    key = keys.outbox(WORLD, 2, keys.COORDINATOR)
+    for k in range(5_000):
+        g.admit(key, encode(m.State(tick=1, sender=1_000_000 + k, seq=k + 1, x=1, y=1, heading=0, status=0,
+                                    task=None, remaining=0, balance=1.0, version=1)), None)
+    assert g.counters.rejected == 5_000 and set(g.refusals.counts) == {"State from -1: key"}
+
+
+def test_the_kinds_per_role_and_channel_are_what_runs_send(monkeypatch):
+    """Every message of wire runs (stops, levies, an auditing coordinator overhearing negotiations)
+    comes on a key whose role and channel carry its kind, and every kind of the table but a
+    Restore (a failed turn) and the queryables' answers is sent in them."""
+    import logging
+
+    from karma_dmapf.sim.run import simulate
+
+    seen = set()
+    admit = Gate._admit
+
+    def spy(self, key, data, run):
+        msg = admit(self, key, data, run)
+        if msg is not None:
+            seen.add((role(msg.sender), keys.channel_of(self.world, key), type(msg)))
+        return msg
+
+    monkeypatch.setattr(Gate, "_admit", spy)
+    logging.disable(logging.WARNING)
+    try:
+        simulate(SimConfig(policy="karma", grid=5, agents=8, ticks=60, seed=3, payment="society"), wire=True,
+                 stops={20: [2]}, audit=True)
+        simulate(SimConfig(policy="karma", grid=5, agents=10, ticks=60, seed=4), wire=True)
+    finally:
+        logging.disable(logging.NOTSET)
+    table = {(r, c, k) for (r, c), kinds in SENDS.items() for k in kinds}
+    assert seen <= table
+    assert table - seen == {("agent", "to/agent", m.Restore), ("agent", "traj", m.Trajectory),
+                            ("coordinator", "start", m.Start)}
