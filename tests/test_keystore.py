@@ -77,18 +77,56 @@ def test_a_process_secures_its_session_with_its_enclave_or_says_why_not(store):
         zenoh_config(_args(store.root / "enclaves"), identity="agent-1")
 
 
-def test_the_hubs_rules_let_each_identity_write_only_under_its_own_prefix():
+def test_the_hubs_rules_let_each_identity_write_only_the_keys_it_uses():
     acl = access_control("demo", 2)
-    writes = {r["id"].split()[0]: r["key_exprs"] for r in acl["rules"] if r["id"].endswith(" writes")}
-    assert writes == {"coordinator": ["karma/demo/coordinator/**"], "agent-1": ["karma/demo/agent-1/**"],
-                      "agent-2": ["karma/demo/agent-2/**"]}  # a viewer writes nothing
+    writes = {r["id"]: r["key_exprs"] for r in acl["rules"] if " writes (" in r["id"]}
+    assert writes == {
+        "coordinator writes (put)": ["karma/demo/coordinator/all", "karma/demo/coordinator/to/agent-$*",
+                                     "karma/demo/coordinator/events"],
+        "coordinator writes (serve)": ["karma/demo/coordinator/start", "karma/demo/coordinator/history"],
+        "coordinator writes (token)": ["karma/demo/coordinator/alive"],
+        "agent-1 writes (put)": ["karma/demo/agent-1/all", "karma/demo/agent-1/to/coordinator",
+                                 "karma/demo/agent-1/to/agent-$*"],
+        "agent-1 writes (serve)": ["karma/demo/agent-1/traj"], "agent-1 writes (token)": ["karma/demo/agent-1/alive"],
+        "agent-2 writes (put)": ["karma/demo/agent-2/all", "karma/demo/agent-2/to/coordinator",
+                                 "karma/demo/agent-2/to/agent-$*"],
+        "agent-2 writes (serve)": ["karma/demo/agent-2/traj"], "agent-2 writes (token)": ["karma/demo/agent-2/alive"],
+    }  # a viewer writes nothing
+    never = {r["id"]: (r["permission"], r["key_exprs"]) for r in acl["rules"] if r["id"].endswith("never writes")}
+    assert never == {"agent-1 never writes": ("deny", ["karma/demo/agent-1/to/agent-1"]),
+                     "agent-2 never writes": ("deny", ["karma/demo/agent-2/to/agent-2"])}
     viewer = next(p for p in acl["policies"] if p["subjects"] == ["viewer"])
     assert viewer["rules"] == ["viewer subscribes", "viewer reads"]
-    mesh = {r["id"].split()[0]: r["key_exprs"] for r in mesh_control("demo", 2)["rules"]}
-    assert all("karma/demo/viewer/**" in denied for denied in mesh.values())  # nobody takes a viewer's word
     assert acl["default_permission"] == "deny"
     reads = {r["id"].split()[0]: r["key_exprs"] for r in acl["rules"] if r["id"].endswith(" reads")}
     assert reads["agent-1"] == ["karma/demo/*/to/agent-1", "karma/demo/*/all"]
+    # a query must reach the queryable that answers it (without this no query of a secured world had an answer)
+    egress = next(r for r in acl["rules"] if r["id"] == "members get answers and presence")
+    assert "query" in egress["messages"]
+
+
+def test_every_channel_a_role_sends_a_message_on_is_one_its_rules_let_it_write():
+    from karma_dmapf.protocol import keys
+    from karma_dmapf.protocol.checks import SENDS
+    from karma_dmapf.security.acl import writes
+
+    for (role, channel) in SENDS:
+        name = "coordinator" if role == "coordinator" else "agent-1"
+        key = {"to/agent": f"karma/demo/{name}/to/agent-$*"}.get(channel, f"karma/demo/{name}/{channel}")
+        assert key in sum(writes("demo", name).values(), []), (role, channel)
+        assert keys.channel_of("demo", key.replace("$*", "2")) == channel
+
+
+def test_the_mesh_refuses_writes_under_anothers_prefix_and_on_channels_one_never_writes():
+    mesh = {r["id"]: r["key_exprs"] for r in mesh_control("demo", 2)["rules"]}
+    assert all("karma/demo/viewer/**" in denied for rule, denied in mesh.items() if rule.endswith(" forges"))
+    assert "karma/demo/agent-2/**" in mesh["agent-1 forges"] and "karma/demo/agent-1/**" not in mesh["agent-1 forges"]
+    assert {"karma/demo/agent-1/events", "karma/demo/agent-1/start", "karma/demo/agent-1/to/agent-1",
+            "karma/demo/agent-1/traj"} <= set(mesh["agent-1 strays (put)"])
+    assert "karma/demo/agent-1/all" not in mesh["agent-1 strays (put)"]
+    assert "karma/demo/agent-1/traj" not in mesh["agent-1 strays (serve)"]
+    assert "karma/demo/coordinator/events" not in mesh["coordinator strays (put)"]
+    assert mesh["members never delete"] == ["karma/demo/**"]
 
 
 def test_the_keystore_command(tmp_path, capsys):
