@@ -77,3 +77,29 @@ def test_structural_mutations_are_refused_at_the_gate_and_never_crash():
         assert gate.counters.rejected == 150
         assert all(k.split(" from ")[1].split(":")[0] in {"-1", *map(str, range(7))} for k in gate.refusals.counts)
         assert len(gate.dedup._seen) <= 7
+
+
+def _may_write(name: str, key: str) -> bool:
+    """What agent ``name`` publishes on: its broadcasts, to the coordinator, to another agent."""
+    head = f"karma/livefuzz/{name}/"
+    rest = key[len(head):] if key.startswith(head) else None
+    return rest in ("all", "to/coordinator") or (rest is not None and rest.startswith("to/agent-")
+                                                 and rest[9:].isdigit() and rest != f"to/{name}")
+
+
+@pytest.mark.processes
+def test_a_secured_world_outlives_its_insiders_mutated_messages(tmp_path):
+    """Real messages captured in a running secured world, mutated (values and structure, keys and
+    channels) and published into it with agent 1's certificate and the viewer's: no process dies,
+    the coordinator writes its result, no robots collide; the hub lets nothing of the viewer's
+    through and nothing of agent 1's on a key it does not write; the rest reaches the gates."""
+    from karma_dmapf.sim.fuzz import live
+
+    out = live(SimConfig(policy="karma", grid=5, agents=6, ticks=40, seed=3), 300, tmp_path, seed=3, rate=15)
+    assert out.deaths() == [] and out.stopped == ["hub"], (out.exit_codes, out.stopped)
+    assert out.result_written and out.violations == 0
+    assert sum(out.sent.values()) == 300 and min(out.sent.values()) > 100, out.sent
+    assert out.passed_hub.get("viewer", 0) == 0 and "viewer" not in out.passed_keys
+    assert out.passed_hub["agent-1"] > 50
+    assert [k for k in out.passed_keys["agent-1"] if not _may_write("agent-1", k)] == []
+    assert out.rejected > 50  # what got through reached the coordinator's gate and brain, and was turned away
