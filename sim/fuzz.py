@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
+import karma_dmapf.engine.search.compiled as compiled
 from karma_dmapf.agent.brain import AgentBrain
 from karma_dmapf.coordinator.brain import CoordinatorBrain, Phase
 from karma_dmapf.engine.config import SimConfig
@@ -222,6 +223,17 @@ def fuzz(snap: Snapshot, receiver: int, n: int, seed: int = 0, refresh: int = 10
              if kinds is None or msgspec.msgpack.decode(s[1]).get("type") in kinds]
     if not seeds:
         raise ValueError(f"no message of {kinds} reached {receiver} before the snapshot")
+    # Python searches throughout: a process that crossed the kernels' budget in an earlier run would
+    # load and compile them inside one fuzzed message (13 s under a loaded test run, counted as a hang)
+    saved = compiled._choice
+    compiled.use_compiled(False)
+    try:
+        return _fuzz(snap, receiver, n, rng, seeds, refresh)
+    finally:
+        compiled.use_compiled(saved)
+
+
+def _fuzz(snap: Snapshot, receiver: int, n: int, rng: np.random.Generator, seeds, refresh: int) -> Stats:
     stats = Stats()
     original = snap.coordinator if receiver == COORDINATOR else snap.agents[receiver]
     brain = gate = None
