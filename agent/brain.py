@@ -239,6 +239,10 @@ class AgentBrain:
             astar_calls=self.planner.calls))])
 
     def _on_release(self, msg: m.Release) -> list[Envelope]:
+        # judged here, not on arrival: one that waited for its Gone is judged once the Gone is in
+        wrong = _vet_release(self, msg)
+        if wrong is not None:
+            return self._refuse(msg, *wrong)
         self.status, self.task, self.pickup, self.delivery = Status.IDLE, None, -1, -1
         self.balance = self.rules.credited(self.balance, msg.delay)
         return []
@@ -383,4 +387,4 @@ def _vet_turn(brain: AgentBrain, msg: m.Turn) -> tuple[str, str] | None:
     return None
 
 
-_VET = {m.Start: _vet_start, m.Assign: _vet_assign, m.Release: _vet_release, m.Turn: _vet_turn}
+_VET = {m.Start: _vet_start, m.Assign: _vet_assign, m.Turn: _vet_turn}

@@ -34,6 +34,8 @@ class WaitingRoom:
             return self._got[msg.tick - 1] >= self._owed(msg)
         if kind is m.End:
             return self._got[msg.tick] >= self._owed(msg)
+        if kind is m.Release:  # a task cancelled by a robot that stopped: once its Gone is here
+            return msg.stopped == 0 or msg.stopped in self.others.view.ghosts
         return True
 
     def _owed(self, msg: m.Tick | m.End | m.Turn) -> int:

@@ -61,7 +61,8 @@ class CoordinatorBrain:
         self.this_tick = TickScratch()
         self.books = RunBooks()
         self.outbox = Outbox(run, config.agents, self.state)
-        #: the simulator's fault injection: {tick: [agent, ...]} stop just before it (a kill between two ticks)
+        #: the simulator's fault injection: {tick: [agent, ...]} whose processes are gone as that tick
+        #: begins: they never answer its Tick and are stopped as any process that is gone (agent_lost)
         self.scheduled_stops: dict[int, list[int]] = {}
         self.phase = Phase.NEW
         self.result: RunResult | None = None
@@ -83,20 +84,9 @@ class CoordinatorBrain:
         self.records, self.completed, self.reports = self.books.records, self.books.completed, self.outcome.reports
 
     # ------------------------------------------------------------------ what the runtimes read
-    @property
-    def tick(self) -> int:
-        """The current tick."""
-        return self.state.tick
-
-    @property
-    def done(self) -> bool:
-        """Whether the run has ended and its result is available."""
-        return self.result is not None
-
-    @property
-    def live(self) -> set[int]:
-        """The agents still in the run (the state's own set)."""
-        return self.state.live
+    tick = property(lambda self: self.state.tick, doc="The current tick.")
+    done = property(lambda self: self.result is not None, doc="Whether the run has ended and its result is available.")
+    live = property(lambda self: self.state.live, doc="The agents still in the run (the state's own set).")
 
     @property
     def current_planner(self) -> int | None:
@@ -109,8 +99,7 @@ class CoordinatorBrain:
         self.rejected[f"{kind}: {reason}"] += 1
         if (msg.sender, kind) not in self._told:
             self._told.add((msg.sender, kind))
-            log.warning("coordinator: rejected a %s from %d at tick %d: %s", kind, msg.sender, self.state.tick,
-                        reason)
+            log.warning("coordinator: rejected a %s from %d at tick %d: %s", kind, msg.sender, self.tick, reason)
         return []
 
     # ------------------------------------------------------------------ set-up
@@ -124,6 +113,7 @@ class CoordinatorBrain:
     def handle(self, msg: m.Message) -> list[Envelope]:
         """React to one message; returns the messages to send."""
         kind = type(msg)
+        self.fault_handler.heard(msg)
         handler = self._HANDLERS.get(kind)
         if handler is None:
             if kind in self._OVERHEARD:
@@ -131,9 +121,12 @@ class CoordinatorBrain:
                     if msg.sender != self.current_planner and kind is not m.Bid:
                         return self._reject(msg, "a negotiation outside its sender's turn")
                     self.auditor.overhear(msg)
+                    # a partner whose process is gone will never bid: stopped now, the planner told
+                    out = self._stop_lost(msg.to) if kind is m.Offer and msg.to in self.state.dying else []
                     done = self.this_tick.done
                     if done is not None and self.auditor.heard_all(done):
-                        return self._turn_done(done)
+                        return out + self._turn_done(done)
+                    return out
                 return []
             return self._reject(msg, "not a message for the coordinator")
         phases = self._PHASES.get(kind)
@@ -169,6 +162,7 @@ class CoordinatorBrain:
         if t > self.config.ticks:
             self.phase = Phase.ENDING
             self.state.tick = t - 1
+            self.fault_handler.forget_lost()  # a process that is gone sends no Report
             return [(ALL, self.outbox.msg(m.End, expect=self.outbox.take_owed()))]
         self.state.tick = t
         self.phase = Phase.STATES
@@ -176,16 +170,13 @@ class CoordinatorBrain:
         keep = self.this_tick.events if t == 1 and self.config.loop == "benchmark" else []  # the initial tasks
         self.this_tick.restart(events=keep)
         expect = self.outbox.take_owed()
-        out = []
-        for aid in self.scheduled_stops.pop(t, []):
-            out.extend(self.agent_gone(aid))
-        out.append((ALL, self.outbox.msg(m.Tick, expect=expect, claims=self.desk.claims(t))))
-        return self.freeze_before(out)
+        self.state.dying.update(self.state.live & set(self.scheduled_stops.pop(t, [])))
+        return self.freeze_before([(ALL, self.outbox.msg(m.Tick, expect=expect, claims=self.desk.claims(t)))])
 
     def idle(self) -> list[Envelope]:
         """Run the ticks of a world nobody is left in (no one would ever answer them)."""
         out: list[Envelope] = []
-        while not self.state.live and not self.done:
+        while not self.state.live - self.state.dying and not self.done:
             if self.phase is Phase.STATES:
                 out.extend(self._states_complete())
             elif self.phase is Phase.ENDING:
@@ -203,13 +194,17 @@ class CoordinatorBrain:
         return self._states_complete()
 
     def _states_complete(self) -> list[Envelope]:
-        if not self.state.live <= set(self.state.states) or self.state.routes_behind_states():
+        state = self.state
+        if not state.live - state.dying <= set(state.states) or state.routes_behind_states():
             return []
         out = []
         if self.auditor is not None:
             faults, taken = self.fault_handler.audit_states()
             for f in faults:
                 out.extend(self._fault(f.agent, f.reason, f.detail, f.tick, wake=False, taken=taken))
+        # after every State is judged against the books as they stood (a take-out releases tasks:
+        # done earlier, an honest State still on its way would contradict them)
+        out.extend(self.fault_handler.stop_unreported())
         self.recovery.adopt_deferred()
         self._book_states()
         self.this_tick.stages = list(self.order.stages)
@@ -247,7 +242,7 @@ class CoordinatorBrain:
 
     def _assign(self) -> tuple[list[Envelope], bool]:
         """Hand out tasks; the tick goes on once every AssignAck is in."""
-        out = self.desk.assign()
+        out = self.desk.assign() + self.fault_handler.stop_lost_assignees()
         if self.this_tick.assigned:
             self.phase = Phase.ACKS
         return out, bool(self.this_tick.assigned)
@@ -272,13 +267,17 @@ class CoordinatorBrain:
         """The planners of this tick take their turns, one after the other."""
         self.turns.begin()
         self.phase = Phase.PLANNING
-        turn = self.turns.next()
-        return ([], False) if turn is None else ([turn], True)
+        gone, turn = self._next_turn()
+        return (gone, False) if turn is None else (gone + [turn], True)
 
     def _turn_over(self) -> list[Envelope]:
         """The next planner's Turn, or the rest of the tick after the last one."""
-        turn = self.turns.next()
-        return self._advance() if turn is None else [turn]
+        gone, turn = self._next_turn()
+        return gone + (self._advance() if turn is None else [turn])
+
+    def _next_turn(self) -> tuple[list[Envelope], Envelope | None]:
+        """The next planner's Turn; a planner whose process is gone is stopped instead (the turn is lost)."""
+        return self.fault_handler.stop_lost_planners(self.turns.upcoming), self.turns.next()
 
     def _on_plan_done(self, msg: m.PlanDone) -> list[Envelope]:
         if msg.tick != self.state.tick or self.turns.planner() != msg.sender or self.this_tick.done is not None:
@@ -313,16 +312,18 @@ class CoordinatorBrain:
         """The next Tick, once every route the tick committed (the interlock checks them) and, with
         the audit, every bid to settle is here: until then the world waits in the ROUTES phase."""
         state = self.state
+        out = self.fault_handler.stop_lost_owing_routes()
         if any(state.trajectories[a].version < state.versions.get(a, 0) for a in state.live
                if a in state.trajectories) or (self.auditor is not None and self.auditor.missing_bids(state.live)):
             self.phase = Phase.ROUTES
-            return []
-        out = []
+            return out
         if self.auditor is not None:  # the tick's Karma, as the agents settled it
             for f in self.auditor.close_tick(state.tick, state.live):
                 if f.agent in state.live:
                     out.extend(self._fault(f.agent, f.reason, f.detail, f.tick, wake=False))
-        if state.tick < self.config.ticks and self.fault_handler.interlock():
+        # (with a Freeze on its way everyone holds still anyway: routes drawn before a robot stopped
+        # may still cross its cells, and no one follows them)
+        if state.tick < self.config.ticks and not state.freeze and self.fault_handler.interlock():
             state.freeze = True
         self.recovery.keep()
         return out + self._begin_tick(state.tick + 1)
@@ -367,14 +368,27 @@ class CoordinatorBrain:
         self.fault_handler.blame(aid, reason, detail, tick)
         return self.agent_gone(aid, wake=wake, taken=taken)
 
-    def agent_gone(self, aid: int, wake: bool = True, taken: set[int] | None = None) -> list[Envelope]:
+    def agent_lost(self, aid: int) -> list[Envelope]:
+        """An agent's process is gone (its presence vanished): stopped where the simulator's stop of
+        the first tick it did not report stops it, or at once if the tick still needs it."""
+        now = self.fault_handler.lose(aid, self.phase, self.current_planner)
+        if now:
+            return self._stop_lost(aid)
+        return self._states_complete() if now is False and self.phase is Phase.STATES else []
+
+    def _stop_lost(self, aid: int) -> list[Envelope]:
+        """Stop a process that is gone in the middle of a tick that needs it (FaultHandler.take_out's ``after``)."""
+        return self.agent_gone(aid, after=self.fault_handler.last_heard.get(aid, 0))
+
+    def agent_gone(self, aid: int, wake: bool = True, taken: set[int] | None = None,
+                   after: int | None = None) -> list[Envelope]:
         """An agent stopped for good (crash, kill, lost link, a turn that never ended): out, and not awaited."""
         if aid not in self.state.live or self.phase in (Phase.NEW, Phase.DONE):
             return []
         if self.phase is Phase.ENDING:  # nothing moves any more: just stop waiting for its report
             self.state.live.discard(aid)
             return self._finish() if self.state.live <= set(self.reports) else []
-        out = self.fault_handler.take_out(aid, taken)
+        out = self.fault_handler.take_out(aid, taken, after)
         return out + self._stop_waiting_for(aid) if wake else out
 
     def _stop_waiting_for(self, aid: int) -> list[Envelope]:
@@ -382,10 +396,8 @@ class CoordinatorBrain:
         this_tick = self.this_tick
         if self.phase is Phase.STATES:
             return self._states_complete()
-        if self.phase is Phase.ACKS:
-            # its task went back to the pool: stop waiting for its acknowledgement
-            this_tick.assigned = [t for t in this_tick.assigned if self.books.by_id[t].agent in self.state.live]
-            this_tick.acks = {t: a for t, a in this_tick.acks.items() if t in this_tick.assigned}
+        if self.phase is Phase.ACKS:  # its task went back to the pool: stop waiting for its acknowledgement
+            self.fault_handler.forget_assignments_of_stopped()
             return self._acks_complete()
         if self.phase is Phase.PLANNING and self.turns.planner() == aid:
             this_tick.done = None  # what it sent reached the others (their counts are at least the Tick's)

@@ -96,15 +96,18 @@ class TaskDesk:
         state, t = self.state, self.state.tick
         state.poses.update(now)
         state.pose_tick = t
-        for a in sorted(state.live):
+        holders = {task.agent for task in state.tasks}
+        for a in sorted(state.live & state.states.keys()):
             st = state.states[a]
-            state.status[a] = st.status
+            # a task taken from the robot this tick (a robot that stopped blocks its cells) leaves it
+            # idle, whatever its State, sent before the Release reached it, says
+            state.status[a] = st.status if a in holders else Status.IDLE
             state.last_calls[a] = st.astar_calls
             if st.picked is not None:
                 rec = self.books.by_id.get(st.picked)
                 # a pickup counts only of the robot's own task, on its pickup cell (audited: where the
                 # verified route has it)
-                if rec is not None and rec.picked is None and rec.agent == a and \
+                if rec is not None and rec.picked is None and rec.agent == a and a in holders and \
                         self.grid.cell(st.x, st.y) == rec.pickup:
                     rec.picked, rec.min_task = t, st.min_task
                     self.this_tick.events.append(TaskEvent("picked", rec.id, a, st.min_task))

@@ -39,6 +39,7 @@ class FaultHandler:
         self.faults: list[Fault] = []
         self.interlocks = 0  # ticks the committed routes would have made two robots meet: everyone held still
         self.stalls = 0  # agents stopped for not answering a phase in time
+        self.last_heard: dict[int, int] = {}  # the highest sequence number heard from each agent
 
     # ------------------------------------------------------------------ who is at fault
     def blame(self, aid: int, reason: str, detail: str, tick: int | None = None) -> None:
@@ -54,7 +55,7 @@ class FaultHandler:
         faults = []
         if state.tick == audit.unheard:
             return [], set()  # a tick run again: the agents answer from memory, routes of later moments mixed in
-        for a in sorted(state.live):
+        for a in sorted(state.live & state.states.keys()):  # (one whose process is gone may not have reported)
             st = state.states[a]
             held = next((t for t in state.tasks if t.agent == a), None)
             wrong = audit.check_state(st, state.trajectories.get(a), held, state.status.get(a, Status.IDLE))
@@ -69,9 +70,13 @@ class FaultHandler:
         audit.reanchor = False
         for f in faults:
             state.states.pop(f.agent, None)  # what it said is not taken: it is stopped where it was seen last
-        # the others have moved already: the cells they stand on now cannot be blocked
-        taken = {self.grid.cell(st.x, st.y) for a, st in state.states.items() if a in state.live}
-        return faults, taken
+        return faults, self.held_now()
+
+    def held_now(self) -> set[int]:
+        """The cells the agents' States of this tick put them on (the others have moved already:
+        those cells cannot be blocked for a robot that stops now)."""
+        state = self.state
+        return {self.grid.cell(st.x, st.y) for a, st in state.states.items() if a in state.live}
 
     def routes_overdue(self, fault: Callable[..., list[Envelope]]) -> list[Envelope]:
         """The routes (and bids) the ROUTES phase waits for never came: ``fault`` takes their agents out."""
@@ -112,7 +117,8 @@ class FaultHandler:
             for a in behind:
                 log.error("agent %d reported route %d at tick %d, which it never published", a,
                           state.states[a].version, state.tick)
-            return sorted((state.live - set(state.states)) | set(behind))
+            # (one whose process is gone is stopped when the others are in, not as late)
+            return sorted((state.live - state.dying - set(state.states)) | set(behind))
         if phase is Phase.ACKS:
             return sorted({self.books.by_id[t].agent for t in this_tick.assigned if t not in this_tick.acks})
         if phase is Phase.ENDING:
@@ -121,12 +127,111 @@ class FaultHandler:
             return [planner]
         return []
 
+    # ------------------------------------------------------------------ a process that is gone
+    def heard(self, msg: m.Message) -> None:
+        """Note a message of an agent: where a process that dies next fell silent."""
+        if msg.sender > 0 and msg.seq > self.last_heard.get(msg.sender, 0):
+            self.last_heard[msg.sender] = msg.seq
+
+    def lose(self, aid: int, phase: Phase, planner: int | None) -> bool | None:
+        """A process that is gone: True if it must be stopped now (the tick in ``phase`` still waits
+        for it), False if it is marked to be stopped at the end of the next STATES phase, None if
+        it is not in the run (or marked already)."""
+        state = self.state
+        if aid not in state.live or aid in state.dying:
+            return None
+        if phase not in (Phase.STATES, Phase.ACKS, Phase.PLANNING, Phase.ROUTES) or self.owes(aid, phase, planner):
+            log.warning("agent %d is gone at tick %d and the %s phase waits for it: it is stopped now", aid,
+                        state.tick, phase.value)
+            return True
+        log.warning("agent %d is gone at tick %d (phase %s); it is stopped once the others have reported", aid,
+                    state.tick, phase.value)
+        state.dying.add(aid)
+        return False
+
+    def stop_lost(self, aid: int) -> list[Envelope]:
+        """Take out a process that is gone in the middle of a tick that needs it (see :meth:`take_out`)."""
+        return self.take_out(aid, after=self.last_heard.get(aid, 0))
+
+    def stop_unreported(self) -> list[Envelope]:
+        """The processes gone before they reported this tick stop at the end of its STATES phase,
+        where the simulator's stops do."""
+        state, out = self.state, []
+        gone = sorted(state.dying - set(state.states))
+        taken = self.held_now() if gone else set()
+        for aid in gone:
+            out.extend(self.take_out(aid, taken))
+        return out
+
+    def stop_lost_assignees(self) -> list[Envelope]:
+        """An assignee whose process is gone never acknowledges: stopped now, its task back in the pool."""
+        this_tick, out = self.this_tick, []
+        dead = sorted({self.books.by_id[t].agent for t in this_tick.assigned} & self.state.dying)
+        for aid in dead:
+            out.extend(self.stop_lost(aid))
+        self.forget_assignments_of_stopped()
+        return out
+
+    def forget_lost(self) -> None:
+        """The processes that are gone leave the run without a word (at its end nothing moves)."""
+        self.state.live -= self.state.dying
+        self.state.dying.clear()
+
+    def forget_assignments_of_stopped(self) -> None:
+        """The tick's assignments to agents no longer in the run are awaited no more."""
+        this_tick = self.this_tick
+        this_tick.assigned = [t for t in this_tick.assigned if self.books.by_id[t].agent in self.state.live]
+        this_tick.acks = {t: a for t, a in this_tick.acks.items() if t in this_tick.assigned}
+
+    def stop_lost_planners(self, upcoming: Callable[[], int | None]) -> list[Envelope]:
+        """The planners next in turn whose processes are gone, stopped (their turns are lost)."""
+        out = []
+        while (aid := upcoming()) is not None and aid in self.state.dying:
+            out.extend(self.stop_lost(aid))
+        return out
+
+    def stop_lost_owing_routes(self) -> list[Envelope]:
+        """The processes that are gone owing the tick a route: they publish nothing more."""
+        return [env for aid in sorted(self.state.dying) if self.owes_route(aid) for env in self.stop_lost(aid)]
+
+    def owes(self, aid: int, phase: Phase, planner: int | None) -> bool:
+        """Whether the tick under way (in ``phase``) still waits for an answer, a turn, a bid or a
+        route of ``aid`` (a process that is gone: if not, it is stopped once the next tick's States are in)."""
+        state, this_tick = self.state, self.this_tick
+        if phase is Phase.STATES:
+            return aid in state.states and aid in state.routes_behind_states()
+        if phase is Phase.ACKS:
+            return any(self.books.by_id[t].agent == aid for t in this_tick.assigned if t not in this_tick.acks)
+        if phase is Phase.PLANNING and (planner == aid or self._owes_bid(aid)):
+            return True
+        return self.owes_route(aid)
+
+    def _owes_bid(self, aid: int) -> bool:
+        """Whether a planner has asked ``aid`` for a bid it has not given (seen by the audit)."""
+        if self.auditor is None:
+            return False
+        heard = self.auditor.log
+        asked = {(o.sender, o.round) for o in heard if type(o) is m.Offer and o.to == aid}
+        return bool(asked - {(b.to, b.round) for b in heard if type(b) is m.Bid and b.sender == aid})
+
+    def owes_route(self, aid: int) -> bool:
+        """Whether ``aid`` owes the tick a route it committed to, or (audited) a decision on a bid."""
+        state = self.state
+        traj = state.trajectories.get(aid)
+        if traj is not None and traj.version < state.versions.get(aid, 0):
+            return True
+        return self.auditor is not None and any(p == aid for p, _, _ in self.auditor.missing_bids(state.live))
+
     # ------------------------------------------------------------------ what a stopped agent leaves
-    def take_out(self, aid: int, taken: set[int] | None = None) -> list[Envelope]:
-        """An agent stopped for good: out of the run, its cells blocked, its tasks released, a Gone first."""
+    def take_out(self, aid: int, taken: set[int] | None = None, after: int | None = None) -> list[Envelope]:
+        """An agent stopped for good: out of the run, its cells blocked, its tasks released, a Gone first.
+        ``after``: it is a process that is gone in the middle of a tick that needed it, and the last
+        message heard from it had this number. No stop at a tick's start gives that run, so its
+        ``stopped`` entry says where the simulator's stop silences it: [agent, tick, after]."""
         state = self.state
         state.live.discard(aid)
-        state.stopped.append([aid, state.tick])
+        state.dying.discard(aid)
+        state.stopped.append([aid, state.tick] if after is None else [aid, state.tick, after])
         cells = self._block_cells_of(aid, taken)
         out = self._release_tasks_of(aid)
         state.freeze = True
@@ -152,7 +257,9 @@ class FaultHandler:
                 cells.append(tr.cells[k + 1])
         if taken is None:
             taken = {grid.cell(p[0], p[1]) for a, p in state.poses.items() if a in state.live}
-        cells = [c for c in cells if c not in taken or c == cells[0]]
+        # A robot that stopped before it reported the tick may or may not have made its move: both
+        # cells are blocked, but one another robot has moved onto since shows that it did.
+        cells = [c for c in cells if c not in taken] or cells[:1]
         for c in cells:
             state.ghost_cells[c] = aid
         return cells
@@ -175,7 +282,9 @@ class FaultHandler:
                 self._drop(task)
                 if holder is not None and holder in state.live:
                     state.status[holder] = Status.IDLE
-                    out.append(self.outbox.send(holder, m.Release, agent=holder, task=task.id))
+                    out.append(self.outbox.send(holder, m.Release, agent=holder, task=task.id,
+                                                stopped=state.ghost_cells.get(task.pickup,
+                                                                              state.ghost_cells.get(task.delivery))))
         return out
 
     def _drop(self, task: TaskRecord) -> None:

@@ -102,7 +102,7 @@ class CoordinatorRuntime:
                 # An agent leaves after its final Report, which may still be on its way: at the
                 # end of the run only a missing Report counts (see the grace period in run()).
                 log.error("agent %d left the run at tick %d", aid, self.brain.tick)
-                self._send(self.brain.agent_gone(aid))
+                self._send(self.brain.agent_lost(aid))
 
     def _presence_first(self, replies):
         held = []
@@ -189,8 +189,9 @@ class CoordinatorRuntime:
         self._running = True
         gone = []
         for aid in sorted(want - self.alive):
+            # (stopped as any process that is gone is: once the others have reported the tick)
             log.error("agent %d did not come back to the resumed run; it is stopped", aid)
-            gone.extend(self.brain.agent_gone(aid))
+            gone.extend(self.brain.agent_lost(aid))
         self._send(self.brain.freeze_before(gone + out))
 
     def _step(self) -> None:

@@ -30,6 +30,10 @@ class CoordinatorState(msgspec.Struct):
 
     tick: int = 0
     live: set[int] = msgspec.field(default_factory=set)  # agents still in the run
+    # agents of ``live`` whose process is gone: taken out where a stop of the simulator's would
+    # be (the end of the STATES phase of the first tick they did not report), or at once if the
+    # tick needs something of them before (an answer, a turn, a bid, a route)
+    dying: set[int] = msgspec.field(default_factory=set)
     ghost_cells: dict[int, int] = msgspec.field(default_factory=dict)  # cell -> the stopped agent on it
     trajectories: dict[int, m.Trajectory] = msgspec.field(default_factory=dict)  # latest committed
     freeze: bool = False  # an agent stopped: everyone holds still before the next Tick

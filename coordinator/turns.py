@@ -36,6 +36,11 @@ class PlanningTurns:
         this_tick = self.this_tick
         return this_tick.order[this_tick.turn - 1] if 0 < this_tick.turn <= len(this_tick.order) else None
 
+    def upcoming(self) -> int | None:
+        """The planner whose turn :meth:`next` would hand out, if any."""
+        this_tick = self.this_tick
+        return next((a for a in this_tick.order[this_tick.turn:] if a in self.state.live), None)
+
     def next(self) -> Envelope | None:
         """The next planner's Turn (a planner that stopped loses its turn), or None after the last."""
         this_tick = self.this_tick

@@ -119,12 +119,15 @@ class Trajectory(Message, tag=True):
 
 
 class Release(Message, tag=True):
-    """Coordinator → agent: your delivery is booked; you are idle. ``delay``: the task's delay
-    as booked (its Karma credit under a delay-credit rule)."""
+    """Coordinator → agent: your delivery is booked, or your task is cancelled because the
+    robot ``stopped`` now blocks its cells (its Gone, broadcast on another key, may come after
+    this); you are idle. ``delay``: the task's delay as booked (its Karma credit under a
+    delay-credit rule)."""
 
     agent: int
     task: int
     delay: int = 0
+    stopped: int = 0  # 0: a delivery
 
 
 class Assign(Message, tag=True):

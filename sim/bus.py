@@ -44,6 +44,9 @@ class Bus:
         self.queue: deque[tuple[int, Envelope]] = deque()
         #: agents that stopped: they get nothing more, and what they had not handed over is lost
         self.stopped: set[int] = set()
+        #: agents whose process dies once it has sent its message of this sequence number (a death
+        #: in the middle of a tick, as the coordinator of processes reports it: see simulate's stops)
+        self.silent_after: dict[int, int] = {}
         # Agents of one simulation share one trajectory view (sim/run.py): once the first of them
         # has taken a route in, it is a no-op for every other, which then only needs the
         # message if it holds messages back until it is ready. Skipping the rest saves a call
@@ -94,10 +97,11 @@ class Bus:
         # an auditing coordinator overhears what agents say to each other, as over Zenoh
         overhears = self.coordinator.auditor is not None
         self.post(COORDINATOR, first)
-        seen, seen_n = None, -1
+        seen, seen_n, seen_d = None, -1, 0
         waiting = {a for a in order if agents[a].waiting.held}  # agents holding messages back
         gated, gates, admit = self.wire, self.gates, self.admit
         key, data = "", b""  # under wire: what the message in hand was published as
+        silent, dies = self.silent_after, None  # the agent whose last message was the one in hand
 
         def deliver(aid: int, msg) -> None:
             if gated:  # the receiver gets what its own gate decodes and lets through
@@ -113,6 +117,10 @@ class Bus:
                 waiting.discard(aid)
 
         while True:
+            if dies is not None:  # its last message is out: the process is gone, and the coordinator sees it go
+                stopped.add(dies)
+                self.post(COORDINATOR, self.coordinator.agent_lost(dies))
+                dies = None
             if hooked:
                 self.before_delivery()
             if not queue:
@@ -120,12 +128,14 @@ class Bus:
                 if not queue:
                     return
             sender, (dest, msg) = queue.popleft()
-            live = self.coordinator.live
-            if live is not seen or len(live) != seen_n:  # a stop (or a new coordinator)
-                seen, seen_n = live, len(live)
-                stopped.update(a for a in agents if a not in live)
+            live, dying = self.coordinator.live, self.coordinator.state.dying
+            if live is not seen or len(live) != seen_n or len(dying) != seen_d:  # a stop (or a new coordinator)
+                seen, seen_n, seen_d = live, len(live), len(dying)
+                stopped.update(a for a in agents if a not in live or a in dying)
             if sender != COORDINATOR and sender in stopped:
                 continue  # what a stopped agent had sent but not yet handed over is lost
+            if silent and silent.get(sender) == msg.seq:
+                dies = sender
             counts[type(msg).__name__] += 1
             if self.observer is not None:
                 self.observer(msg)

@@ -57,8 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true", help="print no table")
-    p.add_argument("--stop", metavar="TICK:AGENT[,...]",
-                   help="stop robots for good just before a tick, as a killed process would be (e.g. 29:2,40:7); "
+    p.add_argument("--stop", metavar="TICK:AGENT[:AFTER][,...]",
+                   help="robots whose process is gone as a tick begins, as a killed process's would be (e.g. "
+                        "29:2,40:7; TICK:AGENT:AFTER: it dies within the tick, after its message numbered AFTER); "
                         "the result's 'stopped' lists who was taken out when (scenario files: stops)")
     add_viewer_arguments(p, "PATH", "write a recording: a .rrd file for one run, "
                          "else a folder with one <policy>-seed<seed>.rrd per run")

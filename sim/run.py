@@ -16,12 +16,15 @@ from karma_dmapf.sim.bus import Bus
 
 
 def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None, sink=None,
-             stops: dict[int, list[int]] | None = None, audit: bool = False, agent=AgentBrain) -> RunResult:
+             stops: dict[int, list[int | tuple[int, int]]] | None = None, audit: bool = False,
+             agent=AgentBrain) -> RunResult:
     """Run a whole simulation in this process and return its result.
 
     ``sink`` (for example a :class:`viz.sink.RerunSink`) sees every message through its
     ``on_message`` and every tick's event record through its ``on_record``. ``stops`` injects
-    faults: ``{tick: [agent, ...]}`` stop for good just before that tick, as killed processes would.
+    faults: ``{tick: [agent, ...]}`` whose processes are gone as that tick begins (they never report
+    it), as killed processes would be; an entry ``(agent, after)`` instead dies within the tick, once
+    it has sent its message of sequence number ``after`` (a result's ``stopped`` entry of three).
     ``audit`` has the coordinator check every agent's word, as it does over processes; ``agent``
     makes the agent brains (a test may hand in a liar). ``wire`` sends every message through the
     codec and each receiver's admission gate, as between processes (:class:`sim.bus.Bus`).
@@ -36,8 +39,9 @@ def simulate(config: SimConfig, wire: bool = False, layout: Layout | None = None
     streams = make_streams(config.streams, config.seed)
     coordinator = CoordinatorBrain(config, streams=streams, layout=layout, audit=audit)
     agents = {a: agent(a, config, view=view, streams=streams) for a in coordinator.ids}
-    coordinator.scheduled_stops = {t: list(a) for t, a in (stops or {}).items()}
+    coordinator.scheduled_stops = {t: [a for a in who if isinstance(a, int)] for t, who in (stops or {}).items()}
     bus = Bus(coordinator, agents, wire=wire, observer=sink.on_message if sink is not None else None)
+    bus.silent_after = {a[0]: a[1] for who in (stops or {}).values() for a in who if not isinstance(a, int)}
     if sink is not None:
         coordinator.on_record = sink.on_record
     bus.run(coordinator.start())

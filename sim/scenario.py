@@ -60,38 +60,46 @@ def parse_seeds(spec: Any) -> list[int]:
 MAX_STOPS = 10_000
 
 
-def parse_stops(spec: Any) -> dict[int, list[int]]:
+def parse_stops(spec: Any) -> dict[int, list[int | tuple[int, int]]]:
     """Robots stopped for good: "29:2,40:7" (TICK:AGENT) or a list of [tick, agent] pairs, as
-    ``{tick: [agent, ...]}``; a run's result lists them back as ``stopped``."""
+    ``{tick: [agent, ...]}``; a run's result lists them back as ``stopped``. TICK:AGENT:AFTER (a
+    triple in a list) is a process that died within the tick, after its message numbered AFTER,
+    as a result's ``stopped`` entry [agent, tick, after] of a run of processes says; it comes back
+    as ``(agent, after)`` in the tick's list."""
     if isinstance(spec, str):
         pairs = []
         for part in filter(None, (p.strip() for p in spec.split(","))):
-            tick, colon, agent = part.partition(":")
-            if not (colon and tick.strip().isdigit() and agent.strip().isdigit()):
-                raise ScenarioError(f"bad stop {part!r}: use TICK:AGENT, e.g. 29:2")
-            pairs.append([int(tick), int(agent)])
-    elif isinstance(spec, list) and all(isinstance(p, list) and len(p) == 2 for p in spec):
+            fields = [f.strip() for f in part.split(":")]
+            if len(fields) not in (2, 3) or not all(f.isdigit() for f in fields):
+                raise ScenarioError(f"bad stop {part!r}: use TICK:AGENT (e.g. 29:2) or TICK:AGENT:AFTER")
+            pairs.append([int(f) for f in fields])
+    elif isinstance(spec, list) and all(isinstance(p, list) and len(p) in (2, 3) for p in spec):
         pairs = spec
     else:
         raise ScenarioError(f"stops must be a text like '29:2,40:7' or a list of [tick, agent] pairs, got {spec!r}")
     if len(pairs) > MAX_STOPS:
         raise ScenarioError(f"at most {MAX_STOPS} stops, got {len(pairs)}")
-    out: dict[int, list[int]] = {}
-    for tick, agent in pairs:
-        if not all(isinstance(v, int) and not isinstance(v, bool) for v in (tick, agent)) or tick < 1 or agent < 1:
-            raise ScenarioError(f"a stop is a tick and an agent, both at least 1, got {[tick, agent]!r}")
-        if agent in (a for agents in out.values() for a in agents):
+    out: dict[int, list[int | tuple[int, int]]] = {}
+    named: set[int] = set()
+    for pair in pairs:
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in pair) or min(pair) < 1:
+            raise ScenarioError(f"a stop is a tick and an agent (and a message number), each at least 1, "
+                                f"got {pair!r}")
+        tick, agent = pair[0], pair[1]
+        if agent in named:
             raise ScenarioError(f"agent {agent} is stopped twice")
-        out.setdefault(tick, []).append(agent)
+        named.add(agent)
+        out.setdefault(tick, []).append(agent if len(pair) == 2 else (agent, pair[2]))
     return out
 
 
-def check_stops(stops: dict[int, list[int]], ticks: int, agents: int) -> None:
+def check_stops(stops: dict[int, list[int | tuple[int, int]]], ticks: int, agents: int) -> None:
     """Raise ScenarioError unless every stop names a tick of the run and one of its robots."""
     for tick, who in stops.items():
         if tick > ticks:
             raise ScenarioError(f"a stop at tick {tick}, after the run's last tick {ticks}")
         for a in who:
+            a = a if isinstance(a, int) else a[0]
             if a > agents:
                 raise ScenarioError(f"a stop of agent {a}, but the run has {agents} agents")
 

@@ -79,20 +79,23 @@ def test_a_stopped_agents_carried_task_is_lost_and_the_one_it_drove_to_goes_back
 
 
 class _Gones:
-    """A sink that keeps every Gone and each agent's last committed route before it."""
+    """A sink that keeps every Gone, the stopped agent's last committed route before it, and
+    where the others' States of that tick put them."""
 
     def __init__(self) -> None:
-        self.routes, self.gones, self.poses = {}, [], {}
+        self.routes, self.gones, self.now = {}, [], {}
 
     def on_message(self, msg) -> None:
         if isinstance(msg, m.Trajectory):
             self.routes[msg.agent] = msg
+        elif isinstance(msg, m.State):
+            self.now[msg.sender] = (msg.tick, (msg.x, msg.y))
         elif isinstance(msg, m.Gone):
-            others = {p for a, p in self.poses.items() if a != msg.agent}
+            others = {p for a, (t, p) in self.now.items() if a != msg.agent and t == msg.tick}
             self.gones.append((msg, self.routes.get(msg.agent), others))
 
     def on_record(self, record) -> None:
-        self.poses = {a.agent: (a.x, a.y) for a in record.agents}
+        pass
 
     def finish(self) -> None:
         pass
@@ -109,13 +112,11 @@ def test_a_stopped_robot_blocks_its_cell_and_the_next_cell_of_its_route():
             visited, _ = grid.replay(grid.cell(route.x, route.y), route.heading, route.actions)
             path = [grid.xy(c) for c in visited]
             k = min(max(tick - 1 - route.t0, 0), len(path) - 1)  # where its route had it when last seen
-            assert path[k] == cells[0]
-            # the next cell is blocked too, unless another robot stands there
-            if k + 1 < len(path) and path[k + 1] != cells[0] and path[k + 1] not in others:
-                assert cells[1:] == [path[k + 1]], (seed, gone)
-                moving += 1
-            else:
-                assert cells[1:] == []
+            # it stopped before reporting the tick: where it was seen last and where its route took
+            # it next are blocked, but a cell another robot has moved onto since (it did move)
+            both = list(dict.fromkeys(path[k:k + 2]))
+            assert cells == ([c for c in both if c not in others] or both[:1]), (seed, gone)
+            moving += len(both) == 2 and both[1] in cells
     assert moving >= 3
 
 

@@ -56,7 +56,8 @@ class CrashingBus(Bus):
 
     def _restart(self) -> None:
         self.epoch += 1
-        self.stopped.update(a for a in self.agents if a not in self.coordinator.live)
+        old = self.coordinator  # (a process gone is missing for its successor, as the runtime finds it)
+        self.stopped.update(a for a in self.agents if a not in old.live or a in old.state.dying)
         for item in list(self.queue):
             if item[0] == m.COORDINATOR or item[1][0] == m.COORDINATOR:
                 self.queue.remove(item)
@@ -68,7 +69,7 @@ class CrashingBus(Bus):
         # as the runtime asks the agents' queryables for the routes committed meanwhile
         coord.adopt_routes([b.latest_trajectory() for a, b in sorted(self.agents.items()) if a not in self.stopped])
         out = coord.resume_tick()
-        gone = [env for a in sorted(self.stopped & coord.live) for env in coord.agent_gone(a)]
+        gone = [env for a in sorted(self.stopped & coord.live) for env in coord.agent_lost(a)]
         self.post(m.COORDINATOR, coord.freeze_before(gone + out))
 
 
