@@ -13,7 +13,7 @@ coordinator wrote its result, its violations and refusals; exits 1 on a death, a
 a violation, or a message past the hub on a key its sender may not write.
 
     python benchmarks/fuzz.py --live                      # 2 000 messages, 6 agents, 60 ticks
-    python benchmarks/fuzz.py --live --messages 5000 --agents 10 --ticks 100 --rate 10
+    python benchmarks/fuzz.py --live --messages 5000 --agents 10 --ticks 100 --rate 10 --payment society
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ def main() -> int:
     ap.add_argument("--grid", type=int, default=5, help="with --live")
     ap.add_argument("--ticks", type=int, default=60, help="with --live")
     ap.add_argument("--rate", type=float, default=10.0, help="with --live: the coordinator's ticks per second")
+    ap.add_argument("--policy", default="karma", help="with --live")
+    ap.add_argument("--payment", default="peer", choices=["peer", "society", "none"], help="with --live")
     ap.add_argument("--keep", metavar="DIR", help="with --live: keep the keystore, logs and result here")
     args = ap.parse_args()
     logging.disable(logging.CRITICAL)  # the faults it provokes are logged as errors: the table counts them
@@ -83,7 +85,8 @@ def live_main(args) -> int:
 
     from karma_dmapf.sim.fuzz import live
 
-    cfg = SimConfig(policy="karma", grid=args.grid, agents=args.agents, ticks=args.ticks, seed=args.seed)
+    cfg = SimConfig(policy=args.policy, grid=args.grid, agents=args.agents, ticks=args.ticks, seed=args.seed,
+                    payment=args.payment)
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="karma-livefuzz-"))
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -97,6 +100,9 @@ def live_main(args) -> int:
     print(f"  mutated answers to trajectory queries: {out.replies}")
     print("exit codes: " + json.dumps(out.exit_codes) + (f"; ended by the harness: {', '.join(out.stopped)}"
                                                          if out.stopped else ""))
+    if out.faults:
+        print(f"faults: {len(out.faults)}, of agents {sorted({f['agent'] for f in out.faults})} "
+              f"({', '.join(sorted({f['reason'] for f in out.faults}))})")
     print(f"process deaths: {len(out.deaths())}{' (' + ', '.join(out.deaths()) + ')' if out.deaths() else ''}; "
           f"result written: {out.result_written}; violations: {out.violations}; refused by the coordinator: "
           f"{out.rejected}; departed: {out.departed}; {time.perf_counter() - t0:.1f} s")

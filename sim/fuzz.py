@@ -290,6 +290,7 @@ class Live:
     violations: int | None = None
     rejected: int | None = None  # what the coordinator's gate and brain turned away, from its result
     departed: bool | None = None
+    faults: list[dict] = field(default_factory=list)  # the agents the coordinator found lying, from its result
     seconds: float = 0.0
 
     def deaths(self) -> list[str]:
@@ -485,4 +486,5 @@ def live(config: SimConfig, messages: int, work, seed: int = 0, insider: int = 1
         out.result_written = True
         out.violations, out.departed = run.get("violations"), run.get("departed")
         out.rejected = sum(run.get("rejected", {}).values())
+        out.faults = list(run.get("faults", []))
     return out
