@@ -9,6 +9,7 @@ import sys
 from karma_dmapf.cli.options import OneLineParser, add_zenoh_arguments, positive_int, seconds
 from karma_dmapf.cli.zenoh import zenoh_config, zenoh_error
 from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.timing import BID_TIMEOUT
 
 
 def build_parser() -> OneLineParser:
@@ -17,8 +18,10 @@ def build_parser() -> OneLineParser:
     p.add_argument("--id", type=positive_int, required=True, help="agent id, 1..n")
     p.add_argument("--orphan-timeout", type=seconds, default=60.0,
                    help="seconds without a coordinator before the agent leaves")
-    p.add_argument("--bid-timeout", type=seconds, default=2.0,
-                   help="seconds to wait for a Bid; an agent that does not answer is an obstacle for that decision")
+    p.add_argument("--bid-timeout", type=seconds, default=BID_TIMEOUT,
+                   help=f"seconds to wait for a Bid from a partner whose process is alive (default {BID_TIMEOUT:.0f}: "
+                        "on a loaded machine a partner is slow, not dead); one that does not answer in time, or "
+                        "whose process is gone, is an obstacle for that decision")
     p.add_argument("--compiled-search", action="store_true",
                    help="plan with the compiled search kernels (numba: the same routes, faster on large maps, "
                         "about 170 MB more per process); default: the Python search")

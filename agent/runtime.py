@@ -21,6 +21,7 @@ from karma_dmapf.protocol.checks import World, problem
 from karma_dmapf.protocol.codec import encode
 from karma_dmapf.protocol.link import Link
 from karma_dmapf.protocol.messages import COORDINATOR
+from karma_dmapf.protocol.timing import BID_TIMEOUT, HUB_TIMEOUT, PRESENCE_CHECK
 
 log = logging.getLogger(__name__)
 
@@ -33,9 +34,11 @@ class AgentRuntime:
     """Moves one agent brain's messages over Zenoh until the run ends."""
 
     def __init__(self, agent_id: int, world: str, zconf, fetch_after: float = 0.05,
-                 orphan_timeout: float = 60.0, bid_timeout: float = 2.0) -> None:
+                 orphan_timeout: float = 60.0, bid_timeout: float = BID_TIMEOUT) -> None:
         self.bid_timeout = bid_timeout
         self._asked_since: float | None = None
+        self._seen_at = self._next_check = 0.0  # when the partner asked was last seen present; checked next
+        self.slow_partners = 0  # bids that came only after a presence check: a slow partner, waited for
         self.id = agent_id
         self.world = world
         self.fetch_after = fetch_after
@@ -120,7 +123,7 @@ class AgentRuntime:
         """The transport counters and the refusals, for the final Report: within a Report's bounds
         (the most frequent refusals by name, the rest summed as one), so an agent under attack
         still reports."""
-        out = self.link.counters.totals() | {"bid timeouts": self.bid_timeouts}
+        out = self.link.counters.totals() | {"bid timeouts": self.bid_timeouts, "slow partners": self.slow_partners}
         refused: collections.Counter = collections.Counter()
         for counts in (self.link.refusals.counts, self.brain.refusals.counts if self.brain is not None else {}):
             for key, n in counts.items():
@@ -155,38 +158,69 @@ class AgentRuntime:
     def run(self) -> int:
         """Serve until the coordinator ends the run (0) or stays away too long (1)."""
         gone_since: float | None = None
+        hub_checked = 0.0
         while True:
             try:
                 kind, key, data = self.link.inbox.get(timeout=0.02)
             except queue.Empty:
                 kind = None
             now = time.monotonic()
-            if kind == "gone":
+            if kind == "gone" and data == b"hub":
+                pass  # the coordinator's token went with this process's way to the hub: see below
+            elif kind == "gone":
                 gone_since = now
                 log.warning("agent %d: the coordinator is gone; holding still", self.id)
             elif kind == "alive":
                 gone_since = None
             elif kind == "msg" and self._take(key, data):
                 return 0
+            if now - hub_checked > 0.1:
+                hub_checked = now
+                if self._watch_hub(now):
+                    return 1
             if self.brain is None:
                 if kind is None:
                     self._ask_for_start()
                 continue
-            self._watch_waits(now)
+            if self.link.hub_lost_at is None:  # (nobody can answer while the hub is away)
+                self._watch_waits(now)
             if gone_since is not None and now - gone_since > self.orphan_timeout:
                 log.error("agent %d: no coordinator for %.0f s; leaving", self.id, self.orphan_timeout)
                 return 1
 
+    def _watch_hub(self, now: float) -> bool:
+        """A hub that went out of reach is waited for (what it may have lost is published again
+        once it is back); True if it stayed away too long and the agent leaves."""
+        news = self.link.watch_hub()
+        if news == "lost":
+            log.warning("agent %d: the hub is out of reach; holding still", self.id)
+        elif news == "back":
+            log.warning("agent %d: the hub is back", self.id)
+            self._asked_since = None  # a bid's wait starts again: the partner could not answer meanwhile
+        lost = self.link.hub_lost_at
+        if lost is not None and now - lost > max(self.orphan_timeout, HUB_TIMEOUT):
+            log.error("agent %d: no hub for %.0f s; leaving", self.id, now - lost)
+            return True
+        return False
+
     def _watch_waits(self, now: float) -> None:
-        """A partner that does not bid in time is an obstacle; missing trajectories are fetched."""
-        if self.brain.asking is not None:
+        """A partner that does not bid is waited for while its process is alive (up to the bid
+        timeout), and is an obstacle once it is gone; missing trajectories are fetched."""
+        asking = self.brain.asking
+        if asking is not None:
             if self._asked_since is None:
-                self._asked_since = now
-            elif now - self._asked_since > self.bid_timeout:
+                self._asked_since = self._seen_at = now
+                self._next_check = now + PRESENCE_CHECK
+            elif now - self._asked_since > self.bid_timeout or (
+                    now >= self._next_check and not self._partner_present(asking[0], now)):
+                # (one that is gone is normally taken out by the coordinator first: its Gone, not
+                # this check, decides the bid, as in the simulator; this is the fallback)
                 self.bid_timeouts += 1
                 self.link.send_all(self.brain.bid_timed_out())
                 self._asked_since = None
         else:
+            if self._asked_since is not None and now - self._asked_since > PRESENCE_CHECK:
+                self.slow_partners += 1
             self._asked_since = None
         if self.brain.wanted():
             if self._waiting_since is None:
@@ -197,6 +231,14 @@ class AgentRuntime:
                 self._waiting_since = now
         else:
             self._waiting_since = None
+
+    def _partner_present(self, partner: int, now: float) -> bool:
+        """Whether the partner may still bid: its liveliness token is there, or was at the last check."""
+        self._next_check = now + PRESENCE_CHECK
+        if self.link.alive_now(keys.alive(self.world, partner)):
+            self._seen_at = now
+            return True
+        return now - self._seen_at <= PRESENCE_CHECK
 
     def _ask_for_start(self) -> None:
         for msg in self.link.query(keys.start(self.world), None, timeout=0.2):

@@ -32,11 +32,15 @@ from karma_dmapf.sim.run import simulate
 
 
 def run_with_kill(cfg: SimConfig, victim: int, moment: int, delay: float, work: Path, world: str,
-                  timeout: float = 240.0) -> tuple[dict | None, list[dict], str]:
+                  timeout: float = 240.0, hub_down: float | None = None,
+                  keystore: str | None = None, coordinator_args: tuple[str, ...] = ()
+                  ) -> tuple[dict | None, list[dict], str]:
     """Run ``cfg`` over processes through a hub; SIGKILL ``victim`` ``delay`` s after tick
-    ``moment`` is recorded. The coordinator's run, its event records, and what went wrong ('' if nothing)."""
+    ``moment`` is recorded (victim 0: the hub, started again ``hub_down`` s later on the same
+    port; never, if None). The coordinator's run, its event records, and what went wrong ('' if nothing)."""
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if keystore else 'tcp'}/127.0.0.1:{port}"
+    secure = ["--keystore", keystore] if keystore else []
     js, ev = work / f"{world}.json", work / f"{world}.jsonl"
     procs: list[subprocess.Popen] = []
     logs = []
@@ -49,22 +53,29 @@ def run_with_kill(cfg: SimConfig, victim: int, moment: int, delay: float, work: 
         return p
 
     problem = ""
+    killed: list[subprocess.Popen] = []
+    agents: dict[int, subprocess.Popen] = {}
     try:
-        hub = start("hub", command("karma-hub") + ["--listen", endpoint, "--world", world])
+        hub_cmd = command("karma-hub") + ["--listen", endpoint, "--world", world] + secure
+        hub = start("hub", hub_cmd)
         wait_for_port(port, hub)
         coord = start("coordinator", command("karma-coordinator") + config_to_args(cfg) + [
             "--agents", str(cfg.agents), "--world", world, "--connect", endpoint, "--json", str(js),
-            "--events", str(ev)])
+            "--events", str(ev), *coordinator_args] + secure)
         agents = {aid: start(f"agent-{aid}", command("karma-agent") + [
-            "--id", str(aid), "--world", world, "--connect", endpoint, "--mode", "client", "--orphan-timeout", "5"])
-            for aid in range(1, cfg.agents + 1)}
+            "--id", str(aid), "--world", world, "--connect", endpoint, "--mode", "client", "--orphan-timeout", "5"]
+            + secure) for aid in range(1, cfg.agents + 1)}
+        agents[0] = hub
         deadline = time.monotonic() + timeout
-        killed = False
         while coord.poll() is None and time.monotonic() < deadline:
             if not killed and ev.exists() and ev.read_bytes().count(b"\n") >= moment:
                 time.sleep(delay)  # a random moment within the tick, not only between ticks
                 agents[victim].send_signal(signal.SIGKILL)
-                killed = True
+                killed.append(agents[victim])
+                if victim == 0 and hub_down is not None:  # the hub, back on its port a moment later
+                    hub.wait()
+                    time.sleep(hub_down)
+                    agents[0] = hub = start("hub-again", hub_cmd)
             time.sleep(0.002)
         if coord.poll() is None:
             problem = f"the run took longer than {timeout:.0f} s"
@@ -85,7 +96,7 @@ def run_with_kill(cfg: SimConfig, victim: int, moment: int, delay: float, work: 
         for log in logs:
             log.close()
     deaths = [f"{Path(p.args[0]).name} {p.args}" for p in procs
-              if p.returncode not in (0, -signal.SIGTERM) and p is not agents.get(victim)]
+              if p.returncode not in (0, -signal.SIGTERM) and p not in killed]
     if deaths and not problem:
         problem = f"{len(deaths)} other processes ended badly"
     run = json.loads(js.read_text())["runs"][0] if js.exists() else None
@@ -141,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=100)
     ap.add_argument("--case", action="append", metavar="SEED:VICTIM:MOMENT",
                     help="run this triple instead of drawn ones (repeatable)")
+    ap.add_argument("--hub-restart", type=float, metavar="SECONDS",
+                    help="kill the hub instead of an agent, and start it again SECONDS later on its port")
+    ap.add_argument("--secure", action="store_true", help="a secured world: mutual TLS and the hub's access control")
     ap.add_argument("--keep", metavar="DIR", help="keep the logs and results in DIR")
     args = ap.parse_args(argv)
     cases = []
@@ -154,16 +168,32 @@ def main(argv: list[str] | None = None) -> int:
         cases.append((seed, victim, moment, 0.0))
     if args.triples < 1 or args.agents < 2 or args.ticks < 30:
         ap.error("needs --triples >= 1, --agents >= 2, --ticks >= 30")
+    if args.hub_restart is not None and not 0 <= args.hub_restart <= 300:
+        ap.error("--hub-restart takes 0 to 300 seconds")
     logging.disable(logging.CRITICAL)  # the simulator's replays log the stops they make: the table says it
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="deaths-"))
     work.mkdir(parents=True, exist_ok=True)
     equal = 0
+    keystore = None
+    if args.secure:
+        from karma_dmapf.security.keystore import create
+
+        keystore = str(work / "keys")
+        if not Path(keystore).exists():
+            create(keystore, "deaths", args.agents)
     print(f"{'seed':>5} {'victim':>6} {'moment':>6} {'delay':>5} {'stopped':>12} {'tasks':>5} {'s':>5}  verdict")
     cases = cases or triples(args.triples, args.seed, args.agents, args.ticks)
     for k, (seed, victim, moment, delay) in enumerate(cases):
         cfg = SimConfig(policy=args.policy, grid=args.grid, agents=args.agents, ticks=args.ticks, seed=seed)
         t0 = time.perf_counter()
-        run, records, problem = run_with_kill(cfg, victim, moment, delay, work, f"death{k}")
+        if args.hub_restart is not None:
+            victim = 0  # the hub
+        world = "deaths" if keystore else f"death{k}"  # (a keystore is for one world)
+        run, records, problem = run_with_kill(cfg, victim, moment, delay, work, world, hub_down=args.hub_restart,
+                                              keystore=keystore)
+        if keystore:  # the next run's files must not be this one's
+            for f in work.glob("deaths.*"):
+                f.rename(work / f"death{k}{f.name[len('deaths'):]}")
         diff = [problem] if problem else differences(run, records, cfg) if run else ["no result"]
         equal += not diff
         # agent@tick, and /after for one that died within a tick that needed it

@@ -34,6 +34,10 @@ def _insert(conf: zenoh.Config, key: str, value: str, what: str) -> None:
         raise ValueError(f"{what}: {zenoh_error(exc)}") from None
 
 
+#: How a process that connects keeps trying to reach its hub or peer (milliseconds).
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def zenoh_config(args, mode: str | None = None, default_listen: bool = True,
                  identity: str | None = None) -> zenoh.Config:
     """A zenoh.Config from the common flags (ValueError naming the flag on anything Zenoh refuses).
@@ -54,6 +58,9 @@ def zenoh_config(args, mode: str | None = None, default_listen: bool = True,
     if args.connect:
         # keep trying in the background: processes of a world may start in any order
         _insert(conf, "connect/exit_on_failure", "false", "--connect")
+        # and soon again after a hub restart (Zenoh's default backs off to 4 s; measured: a client
+        # is back 0.5-0.8 s after its hub with these)
+        _insert(conf, "connect/retry", json.dumps(RECONNECT), "--connect")
     if args.lease_ms is not None:
         _insert(conf, "transport/link/tx/lease", json.dumps(args.lease_ms), "--lease-ms")
     if keystore is not None:

@@ -16,6 +16,7 @@ from karma_dmapf.cli.zenoh import zenoh_config, zenoh_error
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.metrics import METRIC_KEYS, summarize
 from karma_dmapf.protocol import keys
+from karma_dmapf.protocol.timing import STEP_TIMEOUT, TURN_TIMEOUT
 
 log = logging.getLogger("karma-coordinator")
 
@@ -78,9 +79,12 @@ def build_parser() -> OneLineParser:
                    help="if the --journal file holds a run, take it over where it ends (its configuration, "
                         "run id and world; the agents hold still meanwhile); otherwise start one")
     p.add_argument("--join-timeout", type=seconds, default=60.0, help="seconds to wait for the agents")
-    p.add_argument("--step-timeout", type=seconds, default=30.0, help="seconds without progress before giving up")
-    p.add_argument("--turn-timeout", type=seconds, default=10.0,
-                   help="seconds a planner may take; one that takes longer is stopped where it stands")
+    p.add_argument("--step-timeout", type=seconds, default=STEP_TIMEOUT,
+                   help=f"seconds without any progress before giving up (default {STEP_TIMEOUT:.0f})")
+    p.add_argument("--turn-timeout", type=seconds, default=TURN_TIMEOUT,
+                   help=f"seconds a planner, or an answer to a phase, may take from an agent whose process is "
+                        f"alive (default {TURN_TIMEOUT:.0f}: on a loaded machine an agent is slow, not dead); one "
+                        "that takes longer is stopped where it stands, one whose process is gone at once")
     p.add_argument("--progress", action="store_true", help="show the tick on stderr")
     p.add_argument("--rate", type=seconds, default=0.0, metavar="HZ",
                    help="ticks per second for live demos (default: as fast as possible)")
@@ -109,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         zconf = zenoh_config(args, identity=keys.COORDINATOR_NAME)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
-    from karma_dmapf.coordinator.runtime import CoordinatorRuntime, DuplicateIdentity, StuckError
+    from karma_dmapf.coordinator.runtime import CoordinatorRuntime, DuplicateIdentity, HubLost, StuckError
 
     if config.profile_line():
         print(config.profile_line(), flush=True)
@@ -131,6 +135,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             write_result(args.json, result, rt.wire)
         rt.seal()  # only now: a coordinator stopped before this point can be resumed
+    except HubLost as exc:  # the ticks run so far, and the result says how it ended
+        if args.json:
+            write_result(args.json, exc.result, rt.wire)
+        sys.stderr.write(f"karma-coordinator: {exc}; the result so far is written\n")
+        return 1
     except StuckError as exc:
         sys.stderr.write(f"karma-coordinator: {exc}\n")
         return 1

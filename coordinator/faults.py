@@ -28,6 +28,19 @@ from karma_dmapf.protocol.messages import ALL, Envelope
 
 log = logging.getLogger(__name__)
 
+#: The most A* searches an agent may say it made in one tick (nobody can check its count: it is its
+#: word, bounded; the most measured is 1 839, utilitarian on 15x15 with 80 robots).
+MAX_CALLS_PER_TICK = 100_000
+
+
+def calls_lie(said: int, before: int) -> tuple[str, str] | None:
+    """What is wrong with an agent's count of its A* searches, ``said`` after ``before``, if anything."""
+    if said < before:
+        return "calls", f"{said} A* calls after {before}"
+    if said - before > MAX_CALLS_PER_TICK:
+        return "calls", f"{said - before} A* calls in one tick (at most {MAX_CALLS_PER_TICK})"
+    return None
+
 
 class FaultHandler:
     """Stopped and faulty agents of one run, the cells they block and the tasks they leave."""
@@ -63,8 +76,8 @@ class FaultHandler:
                 audit.picked_up(a)
             if wrong is None:
                 wrong = audit.check_balance(a, st.balance)
-            if wrong is None and st.astar_calls < state.last_calls.get(a, 0):
-                wrong = ("calls", f"{st.astar_calls} A* calls after {state.last_calls[a]}")
+            if wrong is None:
+                wrong = calls_lie(st.astar_calls, state.last_calls.get(a, 0))
             if wrong is not None:
                 faults.append(Fault(a, state.tick, *wrong))
         audit.reanchor = False
@@ -237,6 +250,8 @@ class FaultHandler:
         state.freeze = True
         log.warning("agent %d stopped at tick %d; cells %s blocked", aid, state.tick,
                     [self.grid.xy(c) for c in cells])
+        # counted: a planner's Turn, sent on another key, must not overtake it
+        self.outbox.owe(ALL, 1)
         out.insert(0, (ALL, self.outbox.msg(m.Gone, agent=aid, cells=[self.grid.xy(c) for c in cells])))
         return out
 

@@ -5,7 +5,7 @@
 from __future__ import annotations
 
 from karma_dmapf.coordinator.audit import Auditor
-from karma_dmapf.coordinator.faults import FaultHandler
+from karma_dmapf.coordinator.faults import FaultHandler, calls_lie
 from karma_dmapf.coordinator.state import CoordinatorState, RunBooks
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.engine.grid import Grid
@@ -32,8 +32,9 @@ class Outcome:
         if self.auditor is None:
             return None
         wrong = self.auditor.check_balance(msg.sender, msg.balance)
-        if wrong is None and msg.astar_calls < self.state.last_calls.get(msg.sender, 0):
-            wrong = ("report", f"{msg.astar_calls} A* calls after {self.state.last_calls[msg.sender]}")
+        if wrong is None:
+            lie = calls_lie(msg.astar_calls, self.state.last_calls.get(msg.sender, 0))
+            wrong = None if lie is None else ("report", lie[1])
         return wrong
 
     def _holders(self) -> list[tuple[int, int, int]]:

@@ -17,6 +17,7 @@ from karma_dmapf.protocol import messages as m
 from karma_dmapf.protocol.checks import World
 from karma_dmapf.protocol.codec import encode, encode_record, record_line
 from karma_dmapf.protocol.link import Link
+from karma_dmapf.protocol.timing import AWAY_GRACE, REPORT_GRACE, STEP_TIMEOUT, SUSPECT_GRACE, TURN_TIMEOUT
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +30,14 @@ class StuckError(RuntimeError):
 SELF_REPORTED_CAP = 10**9
 
 
+class HubLost(StuckError):
+    """The hub stayed out of reach longer than the join timeout: the run ends, its result says so."""
+
+    def __init__(self, message: str, result: RunResult) -> None:
+        super().__init__(message)
+        self.result = result
+
+
 class DuplicateIdentity(RuntimeError):
     """Another coordinator is already alive in this world."""
 
@@ -37,8 +46,8 @@ class CoordinatorRuntime:
     """Runs one world's clock over Zenoh and returns the same result as the simulator."""
 
     def __init__(self, config: SimConfig, world: str, zconf, run_id: str, join_timeout: float = 60.0,
-                 step_timeout: float = 30.0, events_path: str | None = None, progress: bool = False,
-                 turn_timeout: float = 10.0, rate: float = 0.0, journal_path: str | None = None,
+                 step_timeout: float = STEP_TIMEOUT, events_path: str | None = None, progress: bool = False,
+                 turn_timeout: float = TURN_TIMEOUT, rate: float = 0.0, journal_path: str | None = None,
                  resume: Resumed | None = None) -> None:
         self.turn_timeout = turn_timeout
         self.turn_timeouts = 0  # planners stopped for taking too long
@@ -76,6 +85,12 @@ class CoordinatorRuntime:
             raise DuplicateIdentity(f"a coordinator is already alive in world {world!r}")
         self.link.gate.dims = World.of(config)
         self.alive: set[int] = set()
+        # agents whose presence went with the hub (not with their processes): judged once it is back
+        self._away: set[int] = set()
+        self._suspects: dict[int, float] = {}  # tokens gone a moment ago: with their processes, or with the hub?
+        self._away_until: float | None = None
+        self._hub_checked = 0.0
+        self.hub_outages = 0
         self._running = False
         self._start_bytes: bytes | None = None
         self.wire: dict[str, int] = {}
@@ -89,14 +104,23 @@ class CoordinatorRuntime:
         self.link.serve(keys.history(world), lambda: encode_record(list(self.brain.records[:self._journaled])))
         self.link.declare_token(keys.alive(world, m.COORDINATOR))
 
-    def _presence(self, kind: str, key: str) -> None:
+    def _presence(self, kind: str, key: str, why: bytes = b"") -> None:
         aid = keys.sender_of(self.world, key)
         if aid is None or aid == m.COORDINATOR:
             return
         if kind == "alive":
             self.alive.add(aid)
+            self._away.discard(aid)
+            self._suspects.pop(aid, None)
         else:
             self.alive.discard(aid)
+            if why == b"hub" or self.link.hub_lost_at is not None:
+                self._away.add(aid)  # its token went with this process's way to the hub
+                return
+            if why != b"judged" and self._running:
+                # a hub that dies may take the tokens before its link is seen closed: judged in a moment
+                self._suspects[aid] = time.monotonic()
+                return
             running = self._running and self.brain.phase not in (Phase.ENDING, Phase.DONE)
             if running and aid in self.brain.live:
                 # An agent leaves after its final Report, which may still be on its way: at the
@@ -112,7 +136,7 @@ class CoordinatorRuntime:
             except queue.Empty:
                 break
             if item[0] in ("alive", "gone"):
-                self._presence(item[0], item[1])
+                self._presence(*item)
             else:
                 held.append(item)
         for item in held:  # everything else keeps its order, ahead of what arrives next
@@ -145,7 +169,7 @@ class CoordinatorRuntime:
     def run(self) -> RunResult:
         """Wait for the agents, run every tick, and return the result."""
         want = self._wait_for_agents()
-        t0 = time.perf_counter()
+        t0 = self._t0 = time.perf_counter()
         self._open(want)
         self._last = time.monotonic()
         self._turn_of, self._turn_since = None, time.monotonic()
@@ -194,8 +218,44 @@ class CoordinatorRuntime:
             gone.extend(self.brain.agent_lost(aid))
         self._send(self.brain.freeze_before(gone + out))
 
+    def _watch_hub(self) -> None:
+        """A restarted hub is waited for (every process reconnects, and publishes again what the
+        old one may have lost); the agents whose presence went with it and that do not come back
+        are stopped as any process that is gone; a hub away past the join timeout ends the run."""
+        now = time.monotonic()
+        if now - self._hub_checked < 0.1:
+            return
+        self._hub_checked = now
+        news = self.link.watch_hub()
+        if news == "lost":
+            self.hub_outages += 1
+            log.error("the hub is out of reach at tick %d; waiting up to %.0f s for it", self.brain.tick,
+                      self.join_timeout)
+        elif news == "back":
+            log.warning("the hub is back at tick %d; the run goes on", self.brain.tick)
+            self._away_until = now + min(self.join_timeout, AWAY_GRACE)
+            self._last = now
+            self._routes_since, self._turn_since = None, now  # the phase waited for the hub, not for an agent
+        lost = self.link.hub_lost_at
+        if lost is not None and now - lost > self.join_timeout:
+            self.brain.result = result = self.brain.outcome.result(self.brain.rejected)
+            result.departures[f"hub away for good at tick {self.brain.tick}"] = 1
+            raise HubLost(f"the hub stayed out of reach for {self.join_timeout:.0f} s at tick {self.brain.tick}",
+                          self._result(self._t0))
+        for aid, since in list(self._suspects.items()):
+            if now - since > SUSPECT_GRACE or lost is not None:
+                del self._suspects[aid]
+                self._presence("gone", keys.alive(self.world, aid), b"hub" if lost is not None else b"judged")
+        if self._away_until is not None and now > self._away_until:
+            self._away_until = None
+            for aid in sorted(self._away - self.alive):
+                log.error("agent %d did not come back with the hub; it is stopped", aid)
+                self._send(self.brain.agent_lost(aid))
+            self._away.clear()
+
     def _step(self) -> None:
         """One message (or presence news, or a timeout) through the brain."""
+        self._watch_hub()
         now = time.perf_counter()
         self.phase_seconds[self._phase.value] += now - self._mark  # where the time goes
         self._phase, self._mark = self.brain.phase, now
@@ -208,7 +268,7 @@ class CoordinatorRuntime:
             self._idle()
             return
         if kind != "msg":
-            self._presence(kind, key)
+            self._presence(kind, key, data)
             self._last = time.monotonic()
             return
         msg = self.link.admit(key, data, self.run_id)
@@ -234,6 +294,8 @@ class CoordinatorRuntime:
     def _turn_overdue(self) -> bool:
         """Stop a planner that never finishes its turn where it stands; give up on states, acks,
         routes, bids and reports that never come (each phase may wait ``turn_timeout``)."""
+        if self.link.hub_lost_at is not None:
+            return False  # nobody can answer while the hub is away: the wait is the hub's (_watch_hub)
         phase = (self.brain.phase, self.brain.tick, len(self.brain.state.states), len(self.brain.this_tick.acks))
         if self.brain.phase in (Phase.ROUTES, Phase.STATES, Phase.ACKS):
             if self._routes_since is None or self._waited_for != phase:
@@ -261,7 +323,8 @@ class CoordinatorRuntime:
 
     def _idle(self) -> None:
         """Nothing arrived: give up on missing final reports, or on a run that is stuck."""
-        if self.brain.phase is Phase.ENDING and time.monotonic() - self._last > self.step_timeout / 2:
+        late = time.monotonic() - self._last > min(self.step_timeout / 2, REPORT_GRACE)
+        if self.brain.phase is Phase.ENDING and late:
             for aid in sorted(self.brain.live - set(self.brain.reports) - self.alive):
                 log.error("agent %d left without its final report", aid)
                 self._send(self.brain.agent_gone(aid))
@@ -302,8 +365,14 @@ class CoordinatorRuntime:
         agents: collections.Counter = collections.Counter()
         for counts in said.values():
             agents.update(counts)
+        # the A* searches each agent says it made (the metric sums them: nobody can count another's)
+        for aid in self.brain.ids:
+            report = self.brain.reports.get(aid)
+            calls = report.astar_calls if report is not None else self.brain.state.last_calls.get(aid, 0)
+            said.setdefault(str(aid), {})["A* calls"] = min(max(int(calls), 0), SELF_REPORTED_CAP)
         self.wire = self.link.counters.totals() | {
             "agents": dict(agents), "agents_reporting": sum(1 for r in self.brain.reports.values() if r.wire),
+            "hub outages": self.hub_outages,  # (waited out: a run that equals the simulator did not depart)
             "phase_seconds": {k: round(v, 4) for k, v in sorted(self.phase_seconds.items())}}
         # what the processes turned away: the coordinator's link, its brain, and every agent's report
         for key, n in self.link.refusals.counts.items():

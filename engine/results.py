@@ -123,7 +123,8 @@ class RunResult:
     #: says which were faults); ``karma-sim --stop TICK:AGENT`` runs the same stops in the simulator
     stopped: list[list[int]] = field(default_factory=list)
     #: what agents said of themselves and nobody checked (over processes: each agent's transport
-    #: counters and refusals from its final Report, by agent id), apart from the run's own accounts
+    #: counters and refusals from its final Report, and the A* searches it says it made, which the
+    #: metric "A* Calls" sums, each bounded; by agent id), apart from the run's own accounts
     self_reported: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property

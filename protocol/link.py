@@ -10,6 +10,7 @@ shares; how the session is configured from the command line is the programs' bus
 
 from __future__ import annotations
 
+import collections
 import queue
 import time
 
@@ -20,6 +21,16 @@ from karma_dmapf.protocol.checks import Refusals
 from karma_dmapf.protocol.codec import encode
 from karma_dmapf.protocol.gate import Counters, Gate
 from karma_dmapf.protocol.messages import Message
+
+#: What a link keeps of what it sent, to publish again after a hub restart: the last seconds
+#: (all of it while the hub is away), at most this many messages.
+RESEND_WINDOW = 10.0
+RESEND_MAX = 200_000
+#: Messages sent this long before the hub was found gone may have died with it.
+RESEND_MARGIN = 2.0
+#: When, after the hub is back, to publish them again: the others reconnect at their own pace
+#: (0.5-1 s with cli/zenoh.py's RECONNECT), and a repeat is dropped by its receiver.
+RESEND_AFTER = (0.3, 1.5, 4.0)
 
 
 class Link:
@@ -38,6 +49,13 @@ class Link:
         self._subs = []
         self._tokens = []
         self._queryables = []
+        # What this process published lately, to publish again once a restarted hub is back:
+        # whatever was on its way through the old one is lost, and receivers drop what they had.
+        self._sent: collections.deque[tuple[float, str, bytes]] = collections.deque()
+        self._had_router = False  # whether this session ever reached a router (a hub)
+        self.hub_lost_at: float | None = None  # since when the hub is out of reach
+        self._resend_from: float | None = None  # while the hub is away and a while after: keep all since
+        self._resends: list[float] = []  # when to publish again (others come back at their own pace)
 
     # ------------------------------------------------------------------ receiving
     def subscribe(self, key: str) -> None:
@@ -51,7 +69,9 @@ class Link:
         """Deliver liveliness appearances and disappearances into the inbox."""
         def on(sample) -> None:
             kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
-            self.inbox.put((kind, str(sample.key_expr), b""))
+            # a token that vanishes with this session's way to its hub says nothing of its process
+            down = self.hub_down()  # (and a token seen arriving tells that the session has its hub)
+            self.inbox.put((kind, str(sample.key_expr), b"hub" if kind == "gone" and down else b""))
         self._subs.append(self.session.liveliness().declare_subscriber(pattern, on, history=True))
 
     def admit(self, key: str, data: bytes, run: str | None) -> Message | None:
@@ -74,12 +94,52 @@ class Link:
         self.counters.sent += 1
         self.counters.bytes_sent += len(data)
         self.gate.sent(data)
+        now = time.monotonic()
+        sent = self._sent
+        sent.append((now, key, data))
+        keep = now - RESEND_WINDOW if self._resend_from is None else min(now - RESEND_WINDOW, self._resend_from)
+        while sent and (sent[0][0] < keep or len(sent) > RESEND_MAX):
+            sent.popleft()
         pub.put(data)
 
     def send_all(self, envelopes) -> None:
         """Publish a brain's outgoing envelopes in order."""
         for dest, msg in envelopes:
             self.send(dest, msg)
+
+    # ------------------------------------------------------------------ a hub that restarts
+    def hub_down(self) -> bool:
+        """Whether this session has lost the router (hub) it had reached; a session that never
+        had one (a peer of a mesh, the listening coordinator) never loses it."""
+        if list(self.session.info.routers_zid()):
+            self._had_router = True
+            return False
+        return self._had_router
+
+    def watch_hub(self) -> str | None:
+        """"lost" when the hub has just gone out of reach, "back" when it is reached again (what was
+        sent since shortly before it went is then published again), else None. Call it often."""
+        down, now = self.hub_down(), time.monotonic()
+        if down and self.hub_lost_at is None:
+            self.hub_lost_at, self._resend_from, self._resends = now, now - RESEND_MARGIN, []
+            return "lost"
+        if not down and self.hub_lost_at is not None:
+            self.hub_lost_at = None
+            self._resends = [now + d for d in RESEND_AFTER]
+            return "back"
+        if self._resends and now >= self._resends[0]:
+            self._resends.pop(0)
+            self.resend_since(self._resend_from)
+            if not self._resends:
+                self._resend_from = None
+        return None
+
+    def resend_since(self, t: float) -> int:
+        """Publish again what was sent since ``t`` (receivers drop repeats: Gate's duplicates); how many."""
+        again = [(key, data) for when, key, data in self._sent if when >= t]
+        for key, data in again:
+            self._pubs[key].put(data)
+        return len(again)
 
     # ------------------------------------------------------------------ presence and queries
     def declare_token(self, key: str) -> None:
@@ -109,6 +169,10 @@ class Link:
             if time.monotonic() >= deadline:
                 return True
             time.sleep(0.2)
+
+    def alive_now(self, key: str, timeout: float = 0.5) -> bool:
+        """Whether a liveliness token on ``key`` is alive in the network right now (one query)."""
+        return any(reply.ok is not None for reply in self.session.liveliness().get(key, timeout=timeout))
 
     def serve(self, key: str, answer) -> None:
         """A queryable: ``answer()`` returns bytes or None (no reply)."""

@@ -274,4 +274,4 @@ Envelope = tuple[int, Message]
 #: The messages of a tick that change an agent's state. Their receivers count them, and every
 #: Tick, Turn, Offer and End says how many each receiver must have handled first (``expect``):
 #: over a network, messages of different senders may overtake each other.
-COUNTED: frozenset[type] = frozenset({Release, Assign, Turn, Decision, Restore, Levy})
+COUNTED: frozenset[type] = frozenset({Release, Assign, Turn, Decision, Restore, Levy, Gone})

@@ -124,7 +124,8 @@ def test_an_agent_under_attack_still_reports_within_a_reports_bounds():
     refusals = Refusals("agent 2")
     for k in range(500):
         refusals.refuse("Trajectory", k % 11, f"reason{k}" + "x" * 80)
-    fake = SimpleNamespace(link=SimpleNamespace(counters=Counters(), refusals=refusals), brain=None, bid_timeouts=0)
+    fake = SimpleNamespace(link=SimpleNamespace(counters=Counters(), refusals=refusals), brain=None, bid_timeouts=0,
+                           slow_partners=0)
     wire = AgentRuntime.wire_stats(fake)
     assert sum(v for k, v in wire.items() if k.startswith("refused")) == 500
     report = m.Report(tick=9, sender=2, astar_calls=1, balance=20.0, wire=wire, seq=1)
@@ -142,13 +143,17 @@ def test_an_agents_report_is_its_word_apart_from_the_coordinators_accounts():
     result = simulate(SimConfig(grid=5, agents=3, ticks=5))
     lie = m.Report(tick=5, sender=2, astar_calls=1, balance=20.0,
                    wire={"bid timeouts": 10**15, "refused Decision from 1: forged": 10**15})
-    fake = SimpleNamespace(brain=SimpleNamespace(result=result, reports={2: lie}),
+    fake = SimpleNamespace(brain=SimpleNamespace(result=result, reports={2: lie}, ids=[1, 2, 3],
+                                                 state=SimpleNamespace(last_calls={1: 7, 3: 10**12})),
                            link=SimpleNamespace(counters=Counters(), refusals=Refusals("coordinator")),
-                           turn_timeouts=0, routes_overdue=0, phase_seconds={})
+                           turn_timeouts=0, routes_overdue=0, phase_seconds={}, hub_outages=0)
     out = CoordinatorRuntime._result(fake, 0.0)
     assert out.rejected == {} and out.departures["rejected messages"] == 0
-    assert out.self_reported == {"2": {"bid timeouts": SELF_REPORTED_CAP,
-                                       "refused Decision from 1: forged": SELF_REPORTED_CAP}}
+    # (and every agent's A* searches, which only it can count: its word, capped)
+    assert out.self_reported == {"1": {"A* calls": 7},
+                                 "2": {"bid timeouts": SELF_REPORTED_CAP,
+                                       "refused Decision from 1: forged": SELF_REPORTED_CAP, "A* calls": 1},
+                                 "3": {"A* calls": SELF_REPORTED_CAP}}
     assert out.departures["bid timeouts (self-reported)"] == SELF_REPORTED_CAP and "bid timeouts" not in out.departures
     assert out.departures["rejected messages (self-reported)"] == SELF_REPORTED_CAP and out.departed
     assert out.row()["self_reported"] == out.self_reported

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from karma_dmapf.cli.options import config_to_args
@@ -133,7 +134,7 @@ def _start_world(tmp_path: Path, cfg: SimConfig, world: str, coord_extra=(), age
     for aid in range(1, cfg.agents + 1):
         extra = (agent_extra or {}).get(aid, [])
         # an agent with a fault runs the test-only faulty runtime, every other one the real command
-        faulty = any(x in extra for x in ("--mute", "--hang-at"))
+        faulty = any(x in extra for x in ("--mute", "--hang-at", "--slow"))
         program = [sys.executable, "-m", "tests.faulty_agent"] if faulty else command("karma-agent")
         agents[aid] = w.start(program + ["--id", str(aid), "--world", world, "--connect",
                                          f"tcp/127.0.0.1:{port}", "--orphan-timeout", "5", *extra])
@@ -192,6 +193,26 @@ def test_an_agent_that_never_answers_is_an_obstacle_for_the_decision(tmp_path):
     asked = [n for r in records for n in r["negotiations"] if n[1] == 4]
     assert asked and not any(n[5] for n in asked)  # never an alternative from the silent agent
     assert any(n[5] for r in records for n in r["negotiations"] if n[1] != 4)
+
+
+@pytest.mark.processes
+def test_a_slow_partner_is_waited_for_and_the_run_equals_the_simulator(tmp_path):
+    # issue 25, point 8: alive but slow (3 s over each Offer, longer than the old 2 s bid timeout)
+    # is a loaded machine, not a dead partner: with the default timeouts nothing departs
+    cfg = SimConfig(policy="karma", grid=5, agents=6, ticks=40, seed=42)
+    w, coord, agents, js, ev = _start_world(tmp_path, cfg, "slow", agent_extra={3: ["--slow", "3"]})
+    try:
+        assert coord.wait(timeout=400) == 0
+    finally:
+        w.stop()
+    run, records = _result(js, ev)
+    want = simulate(cfg, audit=True)
+    assert run["Completed Tasks"] == want.metrics["Completed Tasks"] and run["A* Calls"] == want.metrics["A* Calls"]
+    assert records == [json.loads(msgspec.json.encode(r)) for r in want.records]
+    assert not any(run["departures"].values()), run["departures"]
+    assert run["wire"]["agents"].get("slow partners", 0) >= 1  # it was waited for, at least once
+    # the A* searches are each agent's word, and the result says so (issue 25, point 4)
+    assert sum(run["self_reported"][str(a)]["A* calls"] for a in range(1, 7)) == run["A* Calls"]
 
 
 @pytest.mark.processes

@@ -6,6 +6,7 @@ Every process runs on loopback (tcp/127.0.0.1, multicast scouting off) and is en
 from __future__ import annotations
 
 import json
+import subprocess
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -14,7 +15,7 @@ import msgspec
 import pytest
 
 from karma_dmapf.cli.options import config_to_args
-from karma_dmapf.coordinator.demo import free_port, run_world
+from karma_dmapf.coordinator.demo import command, free_port, run_world
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.sim.run import simulate
 
@@ -86,6 +87,21 @@ def test_processes_equal_the_simulator_on_10x10(policy, tmp_path):
     cfg = SimConfig(policy=policy, grid=10, agents=30, ticks=100, seed=41)
     run, records = processes(cfg, tmp_path, world=f"big-{policy}", hub=True)
     assert_same(run, records, cfg)
+
+
+@pytest.mark.heavy
+def test_a_hundred_robots_on_kiva_through_a_hub_equal_the_simulator(tmp_path):
+    # issue 25, point 8 (pytest -m heavy, about 2 minutes on 2 cores): karma-demo as a user runs it, with
+    # the default timeouts; on a loaded machine a slow partner is waited for, never taken for dead
+    js, ev = tmp_path / "kiva.json", tmp_path / "kiva.jsonl"
+    proc = subprocess.run(command("karma-demo") + ["--map", "kiva", "--agents", "100", "--ticks", "50", "--hub",
+                                                   "--json", str(js), "--events", str(ev)],
+                          capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    run = json.loads(js.read_text())["runs"][0]
+    records = [json.loads(line)["record"] for line in ev.read_text().splitlines()]
+    assert_same(run, records, SimConfig.from_dict(run["config"]))
+    assert not any(run["departures"].values()), run["departures"]
 
 
 def test_two_worlds_on_one_hub_never_see_each_other(tmp_path):

@@ -166,8 +166,11 @@ def attacked_run(kind: str, tmp_path, secured: bool = False):
     t = threading.Thread(target=impostor)
     t.start()
     try:
-        rc = run_world(config_to_args(CFG) + ["--rate", "40"], CFG.agents, world=f"atk-{kind}", port=port,
-                       json_out=str(js), timeout=120)
+        # (a forgery that stalls an open world is waited out within the run's time, not for the
+        # default minutes a slow machine is given: the test is of the harm, not of patience)
+        rc = run_world(config_to_args(CFG) + ["--rate", "40", "--turn-timeout", "8"], CFG.agents,
+                       world=f"atk-{kind}", port=port, json_out=str(js), timeout=120,
+                       extra_agent_args=["--bid-timeout", "2"])
     finally:
         stop.set()
         t.join()
