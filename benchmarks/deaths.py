@@ -26,7 +26,7 @@ from pathlib import Path
 import msgspec
 
 from karma_dmapf.cli.options import config_to_args
-from karma_dmapf.coordinator.demo import command, free_port, wait_for_port
+from karma_dmapf.coordinator.demo import World, command, free_port, wait_for_port
 from karma_dmapf.engine.config import SimConfig
 from karma_dmapf.sim.run import simulate
 
@@ -42,15 +42,10 @@ def run_with_kill(cfg: SimConfig, victim: int, moment: int, delay: float, work: 
     endpoint = f"{'tls' if keystore else 'tcp'}/127.0.0.1:{port}"
     secure = ["--keystore", keystore] if keystore else []
     js, ev = work / f"{world}.json", work / f"{world}.jsonl"
-    procs: list[subprocess.Popen] = []
-    logs = []
+    w = World()
 
     def start(name: str, argv: list[str]) -> subprocess.Popen:
-        log = open(work / f"{world}.{name}.log", "wb")
-        logs.append(log)
-        p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=log)
-        procs.append(p)
-        return p
+        return w.start(argv, log=str(work / f"{world}.{name}.log"))
 
     problem = ""
     killed: list[subprocess.Popen] = []
@@ -84,18 +79,8 @@ def run_with_kill(cfg: SimConfig, victim: int, moment: int, delay: float, work: 
         elif not killed:
             problem = f"the run ended before tick {moment}"
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for log in logs:
-            log.close()
-    deaths = [f"{Path(p.args[0]).name} {p.args}" for p in procs
+        w.stop(grace=5.0)
+    deaths = [f"{Path(p.args[0]).name} {p.args}" for p in w.procs
               if p.returncode not in (0, -signal.SIGTERM) and p not in killed]
     if deaths and not problem:
         problem = f"{len(deaths)} other processes ended badly"

@@ -84,9 +84,14 @@ class World:
 
     procs: list[subprocess.Popen] = field(default_factory=list)
 
-    def start(self, cmd: list[str], quiet: bool = True) -> subprocess.Popen:
-        """Start one process of the world."""
-        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None, stderr=None)
+    def start(self, cmd: list[str], quiet: bool = True, log: str | None = None) -> subprocess.Popen:
+        """Start one process of the world (its stderr to the file ``log``, if given)."""
+        err = open(log, "wb") if log is not None else None  # noqa: SIM115 - the process holds it
+        try:
+            p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None, stderr=err)
+        finally:
+            if err is not None:
+                err.close()  # (the child has its own copy)
         self.procs.append(p)
         return p
 
