@@ -397,7 +397,7 @@ class CoordinatorBrain:
         if self.phase is Phase.STATES:
             return self._states_complete()
         if self.phase is Phase.ACKS:  # its task went back to the pool: stop waiting for its acknowledgement
-            self.fault_handler.forget_assignments_of_stopped()
+            self.fault_handler.forget_assignments_taken_back()
             return self._acks_complete()
         if self.phase is Phase.PLANNING and self.turns.planner() == aid:
             this_tick.done = None  # what it sent reached the others (their counts are at least the Tick's)

@@ -182,7 +182,7 @@ class FaultHandler:
         dead = sorted({self.books.by_id[t].agent for t in this_tick.assigned} & self.state.dying)
         for aid in dead:
             out.extend(self.stop_lost(aid))
-        self.forget_assignments_of_stopped()
+        self.forget_assignments_taken_back()
         return out
 
     def forget_lost(self) -> None:
@@ -190,10 +190,13 @@ class FaultHandler:
         self.state.live -= self.state.dying
         self.state.dying.clear()
 
-    def forget_assignments_of_stopped(self) -> None:
-        """The tick's assignments to agents no longer in the run are awaited no more."""
-        this_tick = self.this_tick
-        this_tick.assigned = [t for t in this_tick.assigned if self.books.by_id[t].agent in self.state.live]
+    def forget_assignments_taken_back(self) -> None:
+        """The tick's assignments to agents no longer in the run, or of tasks a stopped robot's cells
+        cancelled, are awaited no more (an honest acknowledgement of one, sent before its Release
+        came, is then refused, not booked)."""
+        this_tick, state = self.this_tick, self.state
+        pool = {task.id for task in state.tasks}
+        this_tick.assigned = [t for t in this_tick.assigned if self.books.by_id[t].agent in state.live and t in pool]
         this_tick.acks = {t: a for t, a in this_tick.acks.items() if t in this_tick.assigned}
 
     def stop_lost_planners(self, upcoming: Callable[[], int | None]) -> list[Envelope]:
