@@ -114,6 +114,10 @@ def load(path: str) -> Resumed:
             if item.version != JOURNAL_VERSION:
                 raise JournalError(f"{path}: journal version {item.version}, this program reads "
                                    f"{JOURNAL_VERSION}")
+            if not item.run:
+                # a successor takes the run id from here: with none it drew a new one, and every
+                # message of the run's agents was then of another run
+                raise JournalError(f"{path}, line {lineno}: a header without a run id")
             header = item
         elif header is None:
             raise JournalError(f"{path}, line {lineno}: the journal does not start with its header")
