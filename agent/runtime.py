@@ -178,6 +178,8 @@ class AgentRuntime:
                 hub_checked = now
                 if self._watch_hub(now):
                     return 1
+            if gone_since is not None and self.link.hub_lost_at is not None:
+                gone_since = now  # (the coordinator went with the hub: the orphan's clock starts once it is back)
             if self.brain is None:
                 if kind is None:
                     self._ask_for_start()
