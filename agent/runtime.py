@@ -21,7 +21,7 @@ from karma_dmapf.protocol.checks import World, problem
 from karma_dmapf.protocol.codec import encode
 from karma_dmapf.protocol.link import Link
 from karma_dmapf.protocol.messages import COORDINATOR
-from karma_dmapf.protocol.timing import BID_TIMEOUT, HUB_TIMEOUT, PRESENCE_CHECK
+from karma_dmapf.protocol.timing import BID_TIMEOUT, HUB_TIMEOUT, PARTNER_GONE_AFTER, PRESENCE_CHECK
 
 log = logging.getLogger(__name__)
 
@@ -235,12 +235,12 @@ class AgentRuntime:
             self._waiting_since = None
 
     def _partner_present(self, partner: int, now: float) -> bool:
-        """Whether the partner may still bid: its liveliness token is there, or was at the last check."""
+        """Whether the partner may still bid: its liveliness token is there, or was lately."""
         self._next_check = now + PRESENCE_CHECK
-        if self.link.alive_now(keys.alive(self.world, partner)):
+        if self.link.alive_now(keys.alive(self.world, partner), timeout=PRESENCE_CHECK / 2):
             self._seen_at = now
             return True
-        return now - self._seen_at <= PRESENCE_CHECK
+        return now - self._seen_at <= PARTNER_GONE_AFTER
 
     def _ask_for_start(self) -> None:
         for msg in self.link.query(keys.start(self.world), None, timeout=0.2):

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 #: An agent's longest wait for a Bid from a partner whose process is alive.
 BID_TIMEOUT = 60.0
-#: How often an agent looks for the liveliness of a partner that has not bid yet (absent at two
-#: looks in a row: gone, if the coordinator has not said so first).
+#: How often an agent looks for the liveliness of a partner that has not bid yet, and how long it
+#: must have been absent to be taken for gone, if the coordinator has not said so first (its Gone
+#: normally decides; a partner reconnecting after a hub restart is briefly absent too).
 PRESENCE_CHECK = 2.0
+PARTNER_GONE_AFTER = 10.0
 #: The coordinator's longest wait for an agent whose process is alive: its planning turn, or its
 #: answer to a phase (a State, an acknowledgement, a route).
 TURN_TIMEOUT = 120.0
